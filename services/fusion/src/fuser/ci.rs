@@ -109,37 +109,164 @@ fn grad_matrix(p: &M4, crit: CiCriterion) -> M4 {
     }
 }
 
-fn gradient(infos: &[M4], p: &M4, crit: CiCriterion, g: &mut Vec<f64>) {
-    let m = grad_matrix(p, crit);
-    g.clear();
-    g.extend(infos.iter().map(|i| -linalg::dot(i, &m)));
+/// One CI weight problem: the criterion f(w) and its gradient. The
+/// optimisers below are generic over it, so the dense 4x4 form and the
+/// axis-separable form run the same iterations.
+trait Problem {
+    /// The fused covariance at given weights, in the problem's own form.
+    type Cov: Copy;
+    /// f(w) and the covariance at w; `None` on numerical breakdown.
+    fn eval(&self, w: &[f64]) -> Option<(f64, Self::Cov)>;
+    /// d f / d w_i at the covariance of an [`Problem::eval`], into `g`
+    /// (one entry per track).
+    fn gradient(&self, p: &Self::Cov, g: &mut [f64]);
+}
+
+/// The general problem on 4x4 information matrices.
+struct Dense<'a> {
+    infos: &'a [M4],
+    crit: CiCriterion,
+    reference: bool,
+}
+
+impl Problem for Dense<'_> {
+    type Cov = M4;
+    fn eval(&self, w: &[f64]) -> Option<(f64, M4)> {
+        if self.reference {
+            eval_reference(self.infos, w, self.crit)
+        } else {
+            eval(self.infos, w, self.crit)
+        }
+    }
+    fn gradient(&self, p: &M4, g: &mut [f64]) {
+        let m = grad_matrix(p, self.crit);
+        for (gi, i) in g.iter_mut().zip(self.infos) {
+            *gi = -linalg::dot(i, &m);
+        }
+    }
+}
+
+/// Information of one axis, the symmetric 2x2 [[p, q], [q, r]] over
+/// (position, velocity) of that axis, as (p, q, r).
+type Sym2 = [f64; 3];
+
+/// Inverse of a symmetric positive-definite 2x2 and its determinant;
+/// `None` unless positive definite (p > 0, det > 0, finite).
+#[inline]
+fn inv2(m: Sym2) -> Option<(Sym2, f64)> {
+    let det = m[0] * m[2] - m[1] * m[1];
+    if !(m[0] > 0.0 && det > 0.0 && det.is_finite()) {
+        return None;
+    }
+    Some(([m[2] / det, -m[1] / det, m[0] / det], det))
+}
+
+/// Is a covariance separable by axis: no entry couples (x, vx) with
+/// (y, vy)? Tracks of the per-axis Kalman filter of MODEL.md §3 always are
+/// (its x and y never couple), and so is every GNSS-inflated one (§5.1).
+#[inline]
+pub(crate) fn axis_separable(c: &M4) -> bool {
+    // (row, col) pairs with one index in {0, 2} (x axis) and the other in
+    // {1, 3} (y axis), both triangles.
+    const CROSS: [usize; 8] = [1, 3, 4, 6, 9, 11, 12, 14];
+    CROSS.iter().all(|&k| c[k] == 0.0)
+}
+
+/// The x-axis and y-axis blocks of an axis-separable 4x4 (state order
+/// x, y, vx, vy): ((c00, c02, c22), (c11, c13, c33)).
+#[inline]
+fn split_axes(c: &M4) -> [Sym2; 2] {
+    [[c[0], c[2], c[10]], [c[5], c[7], c[15]]]
+}
+
+/// The 4x4 of two per-axis 2x2 blocks (inverse of [`split_axes`]).
+#[inline]
+fn join_axes(b: &[Sym2; 2]) -> M4 {
+    let mut m = ZERO;
+    let [x, y] = b;
+    m[0] = x[0];
+    m[2] = x[1];
+    m[8] = x[1];
+    m[10] = x[2];
+    m[5] = y[0];
+    m[7] = y[1];
+    m[13] = y[1];
+    m[15] = y[2];
+    m
+}
+
+/// The problem on axis-separable inputs: the 4x4 information sum is
+/// block-diagonal by axis, so P is two 2x2 inverses and every criterion
+/// splits into a sum over the axes (trace) or a product (determinant).
+/// Mathematically identical to [`Dense`] on such inputs, at a fraction of
+/// the cost (`optimised_path_equals_reference` checks the results agree).
+struct Separable<'a> {
+    infos: &'a [[Sym2; 2]],
+    crit: CiCriterion,
+}
+
+impl Problem for Separable<'_> {
+    type Cov = [Sym2; 2];
+    #[inline]
+    fn eval(&self, w: &[f64]) -> Option<(f64, [Sym2; 2])> {
+        let mut s = [[0.0; 3]; 2];
+        for (i, &wi) in self.infos.iter().zip(w) {
+            if wi != 0.0 {
+                for a in 0..2 {
+                    for k in 0..3 {
+                        s[a][k] += wi * i[a][k];
+                    }
+                }
+            }
+        }
+        let (px, dx) = inv2(s[0])?;
+        let (py, dy) = inv2(s[1])?;
+        let f = match self.crit {
+            CiCriterion::TracePosition => px[0] + py[0],
+            CiCriterion::TraceFull => px[0] + px[2] + py[0] + py[2],
+            CiCriterion::Determinant => -(dx.ln() + dy.ln()),
+        };
+        f.is_finite().then_some((f, [px, py]))
+    }
+    #[inline]
+    fn gradient(&self, p: &[Sym2; 2], g: &mut [f64]) {
+        // Per axis M with d f / d w_i = -<I_i, M>, as (m00, m01, m11):
+        // position trace: M = u u^T, u = P e_pos = (a, b); full trace:
+        // M = P P; determinant: M = P.
+        let m = p.map(|[a, b, c]| match self.crit {
+            CiCriterion::TracePosition => [a * a, a * b, b * b],
+            CiCriterion::TraceFull => [a * a + b * b, b * (a + c), b * b + c * c],
+            CiCriterion::Determinant => [a, b, c],
+        });
+        for (gi, i) in g.iter_mut().zip(self.infos) {
+            let mut d = 0.0;
+            for a in 0..2 {
+                d += i[a][0] * m[a][0] + 2.0 * i[a][1] * m[a][1] + i[a][2] * m[a][2];
+            }
+            *gi = -d;
+        }
+    }
 }
 
 /// Optimal weight of the first of two tracks given their information
 /// matrices (inverse covariances); `None` on numerical breakdown.
 pub fn ci_weights_two(infos: &[M4; 2], crit: CiCriterion, tol: f64, max_iter: u32) -> Option<f64> {
-    weights_two(infos, crit, tol, max_iter, false).map(|r| r.0)
+    let prob = Dense {
+        infos,
+        crit,
+        reference: false,
+    };
+    weights_two(&prob, tol, max_iter).map(|r| r.0)
 }
 
-/// [`ci_weights_two`], also returning P at the returned weight (the
-/// weight returned is always the last one evaluated); `reference` takes
-/// the previous evaluation path.
-fn weights_two(
-    infos: &[M4; 2],
-    crit: CiCriterion,
-    tol: f64,
-    max_iter: u32,
-    reference: bool,
-) -> Option<(f64, Option<M4>)> {
+/// The two-track optimiser, also returning the covariance at the returned
+/// weight (the weight returned is always the last one evaluated).
+fn weights_two<P: Problem>(prob: &P, tol: f64, max_iter: u32) -> Option<(f64, Option<P::Cov>)> {
     // h(w) = (derivative, scale, P at w).
-    let h = |w: f64| -> Option<(f64, f64, M4)> {
-        let (_, p) = if reference {
-            eval_reference(infos, &[w, 1.0 - w], crit)?
-        } else {
-            eval(infos, &[w, 1.0 - w], crit)?
-        };
-        let m = grad_matrix(&p, crit);
-        let g = [-linalg::dot(&infos[0], &m), -linalg::dot(&infos[1], &m)];
+    let h = |w: f64| -> Option<(f64, f64, P::Cov)> {
+        let (_, p) = prob.eval(&[w, 1.0 - w])?;
+        let mut g = [0.0; 2];
+        prob.gradient(&p, &mut g);
         Some((g[0] - g[1], g[0].abs() + g[1].abs(), p))
     };
     let (hm, scale, pm) = h(0.5)?;
@@ -253,31 +380,35 @@ pub fn ci_weights_simplex(
     w: &mut Vec<f64>,
     s: &mut SimplexScratch,
 ) -> Option<()> {
-    weights_simplex(infos, crit, tol, max_iter, w, s, false).map(|_| ())
+    let prob = Dense {
+        infos,
+        crit,
+        reference: false,
+    };
+    weights_simplex(&prob, infos.len(), crit, tol, max_iter, w, s).map(|_| ())
 }
 
-/// [`ci_weights_simplex`], also returning P at the final weights (`None`
-/// for fewer than two tracks); `reference` takes the previous evaluation
-/// path.
-fn weights_simplex(
-    infos: &[M4],
+/// The n-track optimiser, also returning the covariance at the final
+/// weights (`None` for fewer than two tracks).
+fn weights_simplex<P: Problem>(
+    prob: &P,
+    n: usize,
     crit: CiCriterion,
     tol: f64,
     max_iter: u32,
     w: &mut Vec<f64>,
     s: &mut SimplexScratch,
-    reference: bool,
-) -> Option<Option<M4>> {
-    let eval = if reference { eval_reference } else { eval };
-    let n = infos.len();
+) -> Option<Option<P::Cov>> {
     w.clear();
     w.resize(n, 1.0 / n as f64);
     if n < 2 {
         return Some(None);
     }
-    let (mut f, p) = eval(infos, w, crit)?;
+    let (mut f, p) = prob.eval(w)?;
     let mut p_cur = p;
-    gradient(infos, &p, crit, &mut s.g);
+    s.g.resize(n, 0.0);
+    s.gn.resize(n, 0.0);
+    prob.gradient(&p, &mut s.g);
     let spread = |g: &[f64]| {
         let (lo, hi) = g
             .iter()
@@ -310,7 +441,7 @@ fn weights_simplex(
             if dmax < tol {
                 return Some(Some(p_cur));
             }
-            if let Some((fnew, pnew)) = eval(infos, &s.wn, crit)
+            if let Some((fnew, pnew)) = prob.eval(&s.wn)
                 && fnew <= f + 1e-4 * gd
             {
                 accepted = Some((fnew, pnew, dmax));
@@ -319,7 +450,7 @@ fn weights_simplex(
             t *= 0.5;
         }
         let (fnew, pnew, dmax) = accepted?;
-        gradient(infos, &pnew, crit, &mut s.gn);
+        prob.gradient(&pnew, &mut s.gn);
         let (mut ss, mut sy) = (0.0, 0.0);
         for i in 0..n {
             let si = s.wn[i] - w[i];
@@ -363,6 +494,10 @@ pub fn ci_combine(tracks: &[FuseInput], w: &[f64]) -> Option<(V4, M4)> {
 }
 
 /// Covariance intersection (registry names `ci`, `ci-full-trace`, `ci-det`).
+///
+/// Clusters whose covariances are all axis-separable (every track of the
+/// per-axis Kalman filter, MODEL.md §3) take the separable form of the same
+/// problem (two 2x2 blocks instead of a 4x4); others the dense form.
 #[derive(Debug, Clone)]
 pub struct Ci {
     crit: CiCriterion,
@@ -370,9 +505,11 @@ pub struct Ci {
     max_iter: u32,
     infos: Vec<M4>,
     info_x: Vec<V4>,
+    sep: Vec<[Sym2; 2]>,
     w: Vec<f64>,
     scratch: SimplexScratch,
     reference: bool,
+    dense_only: bool,
 }
 
 impl Ci {
@@ -384,9 +521,11 @@ impl Ci {
             max_iter,
             infos: Vec::new(),
             info_x: Vec::new(),
+            sep: Vec::new(),
             w: Vec::new(),
             scratch: SimplexScratch::default(),
             reference: false,
+            dense_only: false,
         }
     }
 
@@ -396,6 +535,16 @@ impl Ci {
     pub fn new_reference(crit: CiCriterion, tol: f64, max_iter: u32) -> Ci {
         Ci {
             reference: true,
+            dense_only: true,
+            ..Ci::new(crit, tol, max_iter)
+        }
+    }
+
+    /// CI that never takes the separable form (for tests comparing the two).
+    #[doc(hidden)]
+    pub fn new_dense(crit: CiCriterion, tol: f64, max_iter: u32) -> Ci {
+        Ci {
+            dense_only: true,
             ..Ci::new(crit, tol, max_iter)
         }
     }
@@ -408,7 +557,22 @@ impl Ci {
     /// Fuses with the n-track optimiser even for two tracks (for the
     /// equivalence test and comparisons).
     pub fn fuse_general(&mut self, tracks: &[FuseInput]) -> Option<(V4, M4)> {
-        self.prepare(tracks)?;
+        if self.prepare(tracks)? {
+            let prob = Separable {
+                infos: &self.sep,
+                crit: self.crit,
+            };
+            let p = weights_simplex(
+                &prob,
+                tracks.len(),
+                self.crit,
+                self.tol,
+                self.max_iter,
+                &mut self.w,
+                &mut self.scratch,
+            )?;
+            return self.finish_separable(p);
+        }
         ci_weights_simplex(
             &self.infos,
             self.crit,
@@ -420,15 +584,35 @@ impl Ci {
         self.combine()
     }
 
-    fn prepare(&mut self, tracks: &[FuseInput]) -> Option<()> {
+    /// Information matrices and vectors of the tracks; `Some(true)` when
+    /// the separable form applies (then only `sep` and `info_x` are
+    /// filled; `info_x` in state order either way).
+    fn prepare(&mut self, tracks: &[FuseInput]) -> Option<bool> {
         self.infos.clear();
         self.info_x.clear();
+        self.sep.clear();
+        if !self.dense_only && tracks.iter().all(|t| axis_separable(&t.cov)) {
+            for t in tracks {
+                let [cx, cy] = split_axes(&t.cov);
+                let (ix, _) = inv2(cx)?;
+                let (iy, _) = inv2(cy)?;
+                let [x, y, vx, vy] = t.state;
+                self.info_x.push([
+                    ix[0] * x + ix[1] * vx,
+                    iy[0] * y + iy[1] * vy,
+                    ix[1] * x + ix[2] * vx,
+                    iy[1] * y + iy[2] * vy,
+                ]);
+                self.sep.push([ix, iy]);
+            }
+            return Some(true);
+        }
         for t in tracks {
             let inv = linalg::spd_inverse(&t.cov)?;
             self.info_x.push(linalg::mul_v(&inv, &t.state));
             self.infos.push(inv);
         }
-        Some(())
+        Some(false)
     }
 
     /// sum_i w_i P_i^-1 x_i, accumulated as in [`Ci::combine`].
@@ -460,6 +644,30 @@ impl Ci {
         let p = linalg::spd_inverse(&linalg::symmetrise(&info))?;
         Some((linalg::mul_v(&p, &ix), p))
     }
+
+    /// The fused state and 4x4 covariance of the separable form at the
+    /// final weights (`p`: the optimiser's last evaluation, if at them).
+    fn finish_separable(&self, p: Option<[Sym2; 2]>) -> Option<(V4, M4)> {
+        let p = match p {
+            Some(p) => p,
+            None => {
+                let prob = Separable {
+                    infos: &self.sep,
+                    crit: self.crit,
+                };
+                prob.eval(&self.w)?.1
+            }
+        };
+        let ix = self.info_x_sum();
+        let [px, py] = p;
+        let x = [
+            px[0] * ix[0] + px[1] * ix[2],
+            py[0] * ix[1] + py[1] * ix[3],
+            px[1] * ix[0] + px[2] * ix[2],
+            py[1] * ix[1] + py[2] * ix[3],
+        ];
+        Some((x, join_axes(&p)))
+    }
 }
 
 impl Fuser for Ci {
@@ -472,27 +680,48 @@ impl Fuser for Ci {
     }
 
     fn fuse(&mut self, tracks: &[FuseInput]) -> Option<(V4, M4)> {
-        self.prepare(tracks)?;
+        if self.prepare(tracks)? {
+            let prob = Separable {
+                infos: &self.sep,
+                crit: self.crit,
+            };
+            let p = if tracks.len() == 2 {
+                let (w0, p) = weights_two(&prob, self.tol, self.max_iter)?;
+                self.w.clear();
+                self.w.extend([w0, 1.0 - w0]);
+                p
+            } else {
+                weights_simplex(
+                    &prob,
+                    tracks.len(),
+                    self.crit,
+                    self.tol,
+                    self.max_iter,
+                    &mut self.w,
+                    &mut self.scratch,
+                )?
+            };
+            return self.finish_separable(p);
+        }
+        let prob = Dense {
+            infos: &self.infos,
+            crit: self.crit,
+            reference: self.reference,
+        };
         let p = if tracks.len() == 2 {
-            let (w0, p) = weights_two(
-                &[self.infos[0], self.infos[1]],
-                self.crit,
-                self.tol,
-                self.max_iter,
-                self.reference,
-            )?;
+            let (w0, p) = weights_two(&prob, self.tol, self.max_iter)?;
             self.w.clear();
             self.w.extend([w0, 1.0 - w0]);
             p
         } else {
             weights_simplex(
-                &self.infos,
+                &prob,
+                tracks.len(),
                 self.crit,
                 self.tol,
                 self.max_iter,
                 &mut self.w,
                 &mut self.scratch,
-                self.reference,
             )?
         };
         match p {

@@ -200,3 +200,113 @@ fn determinant_criterion_not_above_inputs() {
         assert!(ld(&p) <= min_in + 1e-9);
     }
 }
+
+/// A random axis-separable SPD covariance (two random 2x2 blocks), as the
+/// per-axis Kalman filter produces.
+fn random_separable(s: &mut u64) -> M4 {
+    let mut block = || {
+        let (a, b, c) = (lcg(s) * 2.0 - 1.0, lcg(s) * 2.0 - 1.0, lcg(s) * 2.0 - 1.0);
+        let scale = 0.01 + 20.0 * lcg(s);
+        // [[a, b], [0, c]] [[a, 0], [b, c]] + 0.05 I, scaled.
+        [
+            (a * a + b * b + 0.05) * scale,
+            b * c * scale,
+            (c * c + 0.05) * scale,
+        ]
+    };
+    let (x, y) = (block(), block());
+    let mut m = [0.0; 16];
+    m[0] = x[0];
+    m[2] = x[1];
+    m[8] = x[1];
+    m[10] = x[2];
+    m[5] = y[0];
+    m[7] = y[1];
+    m[13] = y[1];
+    m[15] = y[2];
+    m
+}
+
+#[test]
+fn separable_form_equals_dense_form() {
+    // The separable form solves the same problem as the dense 4x4 form:
+    // equal criterion value at the optimum (to the optimiser's tolerance),
+    // equal fused state and covariance, for all criteria and sizes.
+    let mut s = 23u64;
+    for crit in [
+        CiCriterion::TracePosition,
+        CiCriterion::TraceFull,
+        CiCriterion::Determinant,
+    ] {
+        for trial in 0..200 {
+            let n = 2 + trial % 7;
+            let tracks: Vec<_> = (0..n)
+                .map(|_| {
+                    let cov = random_separable(&mut s);
+                    assert!(axis_separable(&cov));
+                    inp(
+                        [
+                            100.0 * lcg(&mut s),
+                            10.0 * lcg(&mut s),
+                            30.0 * lcg(&mut s),
+                            lcg(&mut s),
+                        ],
+                        cov,
+                    )
+                })
+                .collect();
+            let mut fast = Ci::new(crit, 1e-10, 200);
+            let mut dense = Ci::new_dense(crit, 1e-10, 200);
+            let (xf, pf) = fast.fuse(&tracks).unwrap();
+            let (xd, pd) = dense.fuse(&tracks).unwrap();
+            let crit_of = |p: &M4| match crit {
+                CiCriterion::TracePosition => p[0] + p[5],
+                CiCriterion::TraceFull => p[0] + p[5] + p[10] + p[15],
+                CiCriterion::Determinant => {
+                    // det of the two 2x2 blocks (p is separable).
+                    (p[0] * p[10] - p[2] * p[2]) * (p[5] * p[15] - p[7] * p[7])
+                }
+            };
+            let (ff, fd) = (crit_of(&pf), crit_of(&pd));
+            assert!(
+                (ff - fd).abs() <= 1e-8 * fd.abs(),
+                "{crit:?} n={n} trial {trial}: criterion {ff} vs {fd}"
+            );
+            assert!(cholesky(&pf).is_some());
+            for k in 0..16 {
+                assert!(
+                    (pf[k] - pd[k]).abs() <= 1e-5 * pd[k].abs().max(pd[0]),
+                    "{crit:?} n={n}: cov[{k}] {} vs {}",
+                    pf[k],
+                    pd[k]
+                );
+            }
+            for k in 0..4 {
+                assert!(
+                    (xf[k] - xd[k]).abs() <= 1e-5 * (1.0 + xd[k].abs()),
+                    "{crit:?} n={n}: x[{k}] {} vs {}",
+                    xf[k],
+                    xd[k]
+                );
+            }
+            // Cross-axis entries are exactly zero in the separable result.
+            assert!(axis_separable(&pf));
+        }
+    }
+}
+
+#[test]
+fn separable_form_taken_only_when_every_track_is_separable() {
+    let mut s = 5u64;
+    let a = inp([0.0; 4], random_separable(&mut s));
+    let mut b = inp([1.0, 0.0, 0.0, 0.0], random_separable(&mut s));
+    let mut c = ci();
+    let (_, p) = c.fuse(&[a, b]).unwrap();
+    assert!(axis_separable(&p));
+    // One x-y coupling in one track: the dense form, whose result couples.
+    b.cov[1] = 0.1 * b.cov[0].min(b.cov[5]);
+    b.cov[4] = b.cov[1];
+    let (_, p) = c.fuse(&[a, b]).unwrap();
+    assert!(!axis_separable(&p));
+    assert!(cholesky(&p).is_some());
+}
