@@ -324,6 +324,99 @@ fn before_after(frames: &[Frame], out: &mut FusedList) {
     row("fuse_own_sensors_with_members", &hb, &ha);
 }
 
+/// CPU time this thread has run, ns (Linux `/proc/thread-self/schedstat`;
+/// 0 elsewhere): the mean per call from it is not inflated by preemption,
+/// unlike the wall-clock percentiles, so it compares runs on a loaded
+/// machine.
+fn thread_cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
+}
+
+fn only_is(v: Option<&str>) -> bool {
+    std::env::var("FUSION_BENCH_ONLY").ok().as_deref() == v
+}
+
+/// The target case: one ego frame of ~700 tracks (the synthetic
+/// frame whose track count is nearest 700), greedy + ci, timed over many
+/// calls on that frame: p50 and p99 per call against the 200 us target.
+/// The load average is printed with it (p99 on a shared machine is
+/// preemption as much as code).
+fn target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
+    const CALLS: usize = 3000;
+    let k = (0..frames.len())
+        .min_by_key(|&k| tracks[k].abs_diff(700))
+        .unwrap_or(0);
+    let f = &frames[k];
+    let onboard: Vec<&TrackList> = f.onboard.iter().map(|b| &**b).collect();
+    let cpms: Vec<&Cpm> = f.cpms.iter().map(|b| &**b).collect();
+    let input = EgoInput {
+        tick: 10,
+        sim_time_s: 1.0,
+        ego_id: 0,
+        ego_fix: f.ego_fix,
+        ego_velocity: f.ego_vel,
+        gnss_sigma_m: 2.0,
+        onboard: &onboard,
+        cpms: &cpms,
+    };
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load = load.split_whitespace().next().unwrap_or("?").to_string();
+    println!(
+        "\ntarget: one ego frame, {} tracks (5 onboard lists + {} CPMs), greedy + ci, {CALLS} calls, load average {load}",
+        tracks[k],
+        f.cpms.len()
+    );
+    for (name, mut stage) in [
+        (
+            "reference",
+            Fusion::new_reference(&FusionConfig::default()).expect("valid"),
+        ),
+        (
+            "current",
+            Fusion::new(&FusionConfig::default()).expect("valid"),
+        ),
+    ] {
+        // FUSION_BENCH_ONLY=target-current: the current path only (perf).
+        if name == "reference" && only_is(Some("target-current")) {
+            continue;
+        }
+        let mut h = Histogram::<u64>::new(3).expect("histogram");
+        let mut cpu0 = 0;
+        for it in 0..(WARMUP + CALLS) {
+            if it == WARMUP {
+                cpu0 = thread_cpu_ns();
+            }
+            let t0 = Instant::now();
+            stage.fuse_ego(&input, out);
+            let ns = t0.elapsed().as_nanos() as u64;
+            if it >= WARMUP {
+                h.record(ns.max(1)).expect("record");
+            }
+        }
+        let cpu_us = (thread_cpu_ns() - cpu0) as f64 / CALLS as f64 / 1000.0;
+        println!(
+            "  {name:<9} CPU mean {cpu_us:>6.1} us  p50 {:>7.1} us  p90 {:>7.1} us  p99 {:>7.1} us  max {:>7.1} us  clusters {}  {}",
+            pct(&h, 0.5),
+            pct(&h, 0.9),
+            pct(&h, 0.99),
+            h.max() as f64 / 1000.0,
+            out.count,
+            if name == "current" {
+                if pct(&h, 0.99) < 200.0 {
+                    "p99 < 200 us: target met"
+                } else {
+                    "p99 >= 200 us: target NOT met"
+                }
+            } else {
+                ""
+            }
+        );
+    }
+}
+
 fn main() {
     let high = std::env::args().any(|a| a == "high");
     let frames: Vec<Frame> = (0..FRAMES as u64).map(|k| synth(k, high)).collect();
@@ -365,6 +458,12 @@ fn main() {
         tracks.iter().max().unwrap_or(&0)
     );
     let mut out = bytemuck::zeroed_box::<FusedList>();
+    if only_is(None) || only_is(Some("target")) || only_is(Some("target-current")) {
+        target(&frames, &tracks, &mut out);
+        if only_is(Some("target")) || only_is(Some("target-current")) {
+            return;
+        }
+    }
     // FUSION_BENCH_ONLY=before-after or =ASSOC/FUSION (for profiling).
     let only = std::env::var("FUSION_BENCH_ONLY").ok();
     if only.is_none() || only.as_deref() == Some("before-after") {

@@ -168,7 +168,7 @@ pub fn bucket_sort_keys(
         keys.sort_unstable();
         return;
     }
-    let nb = 2 * n;
+    let nb = n;
     // (v - lo) * scale is monotone non-decreasing in v (rounding is
     // monotone), so bucket order never contradicts value order.
     let scale = nb as f64 / span;

@@ -97,6 +97,38 @@ pub fn cholesky(m: &M4) -> Option<M4> {
     Some(l)
 }
 
+/// Is a covariance separable by axis: no entry couples (x, vx) with
+/// (y, vy) (state order x, y, vx, vy)? Tracks of the per-axis Kalman filter
+/// of MODEL.md §3 always are (its x and y never couple), and so is every
+/// GNSS-inflated one (§5.1).
+#[inline]
+pub fn axis_separable(c: &M4) -> bool {
+    // Entries with one index in {0, 2} (x axis) and the other in {1, 3}
+    // (y axis), both triangles.
+    const CROSS: [usize; 8] = [1, 3, 4, 6, 9, 11, 12, 14];
+    CROSS.iter().all(|&k| c[k] == 0.0)
+}
+
+/// Does [`cholesky`] succeed on `m`? The same pivots, computed the same
+/// way, but for an axis-separable `m` only the four non-trivial ones (the
+/// skipped terms are products with exact zeros), so the answer is the same
+/// bit for bit.
+#[inline]
+pub fn is_pd(m: &M4) -> bool {
+    if !axis_separable(m) {
+        return cholesky(m).is_some();
+    }
+    let ok = |d: f64| !(d.is_nan() || d <= 0.0 || !d.is_finite());
+    // Pivots 0 and 1: m00, m11 (l10 = m10 / l00 = 0).
+    if !(ok(m[0]) && ok(m[5])) {
+        return false;
+    }
+    // Pivot 2: m22 - l20^2 (l21 = 0); pivot 3: m33 - l31^2 (l30 = l32 = 0).
+    let l20 = m[8] * (1.0 / m[0].sqrt());
+    let l31 = m[13] * (1.0 / m[5].sqrt());
+    ok(m[10] - l20 * l20) && ok(m[15] - l31 * l31)
+}
+
 /// Inverse of a symmetric positive-definite matrix through its Cholesky
 /// factor, together with ln det(m); `None` if `m` is not positive definite.
 #[inline]
@@ -273,5 +305,54 @@ mod tests {
         let r = clamp_eigenvalues(&m, 1e-6).unwrap();
         assert!(cholesky(&r).is_some());
         assert!((r[5] - 1e-6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn is_pd_agrees_with_cholesky() {
+        // Separable matrices from PD through the boundary (det -> 0) to
+        // indefinite, zero, negative, NaN and infinite entries; and a
+        // coupled one (the Cholesky path).
+        let mut cases = Vec::new();
+        for &(a, b, c) in &[
+            (1.0, 0.0, 1.0),
+            (1.0, 0.999_999_999, 1.0),
+            (1.0, 1.0, 1.0),
+            (1.0, 1.000_000_001, 1.0),
+            (4.0, 2.0, 1.0),
+            (4.0, 2.0, 1.0 + 1e-15),
+            (0.0, 0.0, 1.0),
+            (-1.0, 0.0, 1.0),
+            (1.0, 0.0, 0.0),
+            (f64::NAN, 0.0, 1.0),
+            (1.0, f64::INFINITY, 1.0),
+            (1e-300, 1e-160, 1e-20),
+        ] {
+            for &(d, e, f) in &[(2.0, 0.5, 1.0), (a, b, c), (1.0, 0.3, 0.09 + 1e-17)] {
+                let mut m = ZERO;
+                m[0] = a;
+                m[2] = b;
+                m[8] = b;
+                m[10] = c;
+                m[5] = d;
+                m[7] = e;
+                m[13] = e;
+                m[15] = f;
+                cases.push(m);
+            }
+        }
+        let mut coupled = diag([2.0, 2.0, 1.0, 1.0]);
+        coupled[1] = 1.9;
+        coupled[4] = 1.9;
+        cases.push(coupled);
+        coupled[1] = 2.1;
+        coupled[4] = 2.1;
+        cases.push(coupled);
+        let mut seen = [false; 2];
+        for m in &cases {
+            let want = cholesky(m).is_some();
+            seen[want as usize] = true;
+            assert_eq!(is_pd(m), want, "{m:?}");
+        }
+        assert!(seen[0] && seen[1]);
     }
 }

@@ -424,7 +424,12 @@ impl Fusion {
         state[1] += place.offset[1];
         cov[0] += place.extra_var;
         cov[5] += place.extra_var;
-        if linalg::cholesky(&cov).is_none() {
+        let pd = if self.reference {
+            linalg::cholesky(&cov).is_some()
+        } else {
+            linalg::is_pd(&cov)
+        };
+        if !pd {
             match self.non_pd {
                 NonPdPolicy::Reject => {
                     self.reasons.not_pd_rejected += 1;
@@ -600,10 +605,8 @@ impl Fusion {
                 }
                 let fused = self.fuser.fuse(&self.fuse_buf).and_then(|(x, p)| {
                     let p = linalg::symmetrise(&p);
-                    (linalg::all_finite(&x)
-                        && linalg::all_finite(&p)
-                        && linalg::cholesky(&p).is_some())
-                    .then_some((x, p))
+                    (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
+                        .then_some((x, p))
                 });
                 match fused {
                     Some(v) => v,

@@ -401,13 +401,25 @@ fn random_frame(seed: u64) -> RandomFrame {
 
 const MAX_TRACKS_TEST: usize = 256;
 
-fn close(a: &[f64], b: &[f64]) -> bool {
+fn close_to(a: &[f64], b: &[f64], tol: f64) -> bool {
     a.iter()
         .zip(b)
-        .all(|(x, y)| (x - y).abs() <= 1e-9 * x.abs().max(y.abs()).max(1.0))
+        .all(|(x, y)| (x - y).abs() <= tol * x.abs().max(y.abs()).max(1.0))
 }
 
-fn assert_same_fused(a: &FusedList, b: &FusedList, what: &str) {
+/// Tolerance of the optimised-vs-reference comparison: 1e-9 where both
+/// compute the same closed form; for the CI family 1e-6, because both run
+/// the weight optimiser to its stopping rule (relative change of the
+/// criterion below `ci_tolerance` = 1e-9) along paths that differ in
+/// round-off (separable 2x2 form, sort-free projection), and at a flat
+/// minimum a criterion tolerance of 1e-9 leaves the weights, hence the
+/// fused state, free at the order of its square root times the spread of
+/// the inputs (observed: 2e-7 m). The criterion itself is checked to 1e-9.
+fn tolerance_for(fusion: &str) -> f64 {
+    if fusion.starts_with("ci") { 1e-6 } else { 1e-9 }
+}
+
+fn assert_same_fused_to(a: &FusedList, b: &FusedList, what: &str, tol: f64) {
     assert_eq!(a.count, b.count, "{what}: cluster count");
     assert_eq!(a.member_count, b.member_count, "{what}: member count");
     assert_eq!(a.counters, b.counters, "{what}: counters");
@@ -418,15 +430,24 @@ fn assert_same_fused(a: &FusedList, b: &FusedList, what: &str) {
             (y.member_offset, y.member_count),
             "{what}: cluster {k}"
         );
-        assert!(close(&x.state, &y.state), "{what}: cluster {k} state");
-        assert!(close(&x.cov, &y.cov), "{what}: cluster {k} cov");
+        assert!(
+            close_to(&x.state, &y.state, tol),
+            "{what}: cluster {k} state"
+        );
+        assert!(close_to(&x.cov, &y.cov, tol), "{what}: cluster {k} cov");
+        let (ta, tb) = (x.cov[0] + x.cov[5], y.cov[0] + y.cov[5]);
+        assert!(
+            (ta - tb).abs() <= 1e-9 * tb.abs().max(1.0),
+            "{what}: cluster {k} position trace {ta} vs {tb}"
+        );
     }
 }
 
 /// The optimised stage equals the reference (previous) implementation on
 /// random realistic frames, for every association x fusion pair and both
 /// gates: identical clusters and members, states and covariances within
-/// 1e-9 (relative; in practice bit-identical).
+/// [`tolerance_for`] (1e-9 relative; 1e-6 for the CI family, whose
+/// position trace must still agree to 1e-9).
 #[test]
 fn optimised_path_equals_reference() {
     let frames: Vec<RandomFrame> = (0..3).map(|k| random_frame(77 + k)).collect();
@@ -475,7 +496,8 @@ fn optimised_path_equals_reference() {
             a.fuse_ego(&inp, &mut out_a);
             b.fuse_ego(&inp, &mut out_b);
             assert!(out_a.count > 20, "{what}: realistic frame");
-            assert_same_fused(&out_a, &out_b, &what);
+            let tol = tolerance_for(&cfg.fusion);
+            assert_same_fused_to(&out_a, &out_b, &what, tol);
             assert_eq!(a.last_reasons(), b.last_reasons(), "{what}: reasons");
             a.fuse_own_sensors_with_members(0, 10, 1.0, &onboard, &mut own_a, &mut mem_a);
             b.fuse_own_sensors_with_members(0, 10, 1.0, &onboard, &mut own_b, &mut mem_b);
@@ -483,7 +505,7 @@ fn optimised_path_equals_reference() {
             assert_eq!(mem_a, mem_b, "{what}: own members");
             for (x, y) in own_a.tracks().iter().zip(own_b.tracks()) {
                 assert!(
-                    close(&x.state, &y.state) && close(&x.cov, &y.cov),
+                    close_to(&x.state, &y.state, tol) && close_to(&x.cov, &y.cov, tol),
                     "{what}: own"
                 );
             }

@@ -4,14 +4,16 @@
 //! smaller canonical index, then the larger one, so the result is a function
 //! of the canonical track list alone.
 //!
-//! Implementation: the pairs are sorted as packed `u128` keys (cost bits,
-//! a, b), the same order as the tuple; a cluster's source set is a `u128`
+//! Implementation: the pairs are grouped by connected component of the
+//! pair graph and each group sorted as packed `u128` keys (cost bits, a,
+//! b), the same order as the tuple (exactly the global order's result, see
+//! `associate`); a cluster's source set is a `u128`
 //! bit mask when there are at most 128 sources (the common case), else a
 //! sorted list. [`super::GreedyReference`] is the previous implementation,
 //! kept as the test oracle and benchmark baseline.
 
 use super::{AssocContext, Associator};
-use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, bucket_sort_keys, candidate_pairs};
+use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs};
 
 const NONE: u32 = u32::MAX;
 
@@ -68,6 +70,17 @@ impl Cluster {
     }
 }
 
+/// Root of `x` in the union-find forest `parent` (path halving).
+#[inline]
+fn find(parent: &mut [u32], mut x: u32) -> u32 {
+    while parent[x as usize] != x {
+        let gp = parent[parent[x as usize] as usize];
+        parent[x as usize] = gp;
+        x = gp;
+    }
+    x
+}
+
 fn disjoint(a: &[u32], b: &[u32]) -> bool {
     let (mut i, mut j) = (0, 0);
     while i < a.len() && j < b.len() {
@@ -85,9 +98,9 @@ fn disjoint(a: &[u32], b: &[u32]) -> bool {
 pub struct Greedy {
     pairs: Vec<Pair>,
     keys: Vec<u128>,
-    vals: Vec<f64>,
     counts: Vec<u32>,
-    tmp: Vec<u128>,
+    fill: Vec<u32>,
+    comp: Vec<u32>,
     scratch: PairScratch,
     cluster_of: Vec<u32>,
     clusters: Vec<Cluster>,
@@ -177,24 +190,52 @@ impl Associator for Greedy {
         // Costs are >= 0, so their bit patterns order like the values
         // (+ 0.0 turns a -0.0 into +0.0); the packed key orders exactly like
         // the tuple (cost bits, a, b).
+        //
+        // The pairs are visited one connected component of the pair graph
+        // at a time, each component's pairs in that order. This is the
+        // global order's result exactly: a cluster only ever grows along
+        // pairs, so it lies inside one component, and every decision reads
+        // only the clusters of the pair's two tracks. Sorting many small
+        // groups is cheaper than one big sort and keeps each group in cache.
+        let n = items.len();
+        let comp = &mut self.comp;
+        comp.clear();
+        comp.extend(0..n as u32);
+        for p in &self.pairs {
+            let (ra, rb) = (find(comp, p.a), find(comp, p.b));
+            if ra != rb {
+                // Smaller root index wins: deterministic, no size array.
+                let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+                comp[hi as usize] = lo;
+            }
+        }
+        // Counting sort of the pairs by component root.
+        self.counts.clear();
+        self.counts.resize(n + 1, 0);
+        for p in &self.pairs {
+            let r = find(comp, p.a);
+            self.counts[r as usize + 1] += 1;
+        }
+        for k in 0..n {
+            self.counts[k + 1] += self.counts[k];
+        }
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.counts[..n]);
         self.keys.clear();
-        self.keys.extend(self.pairs.iter().map(|p| {
-            (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128
-        }));
-        // Costs lie in [0, limit) (strictly inside the gate); keys are
-        // unique (one per pair), so the bucket sort gives the sorted order.
-        // Buckets on sqrt(cost) (monotone) spread the many small costs.
-        self.vals.clear();
-        self.vals
-            .extend(self.pairs.iter().map(|p| (p.cost + 0.0).sqrt()));
-        bucket_sort_keys(
-            &mut self.keys,
-            &self.vals,
-            0.0,
-            ctx.gate.limit().sqrt(),
-            &mut self.counts,
-            &mut self.tmp,
-        );
+        self.keys.resize(self.pairs.len(), 0);
+        for p in &self.pairs {
+            let r = find(comp, p.a) as usize;
+            let slot = &mut self.fill[r];
+            self.keys[*slot as usize] =
+                (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128;
+            *slot += 1;
+        }
+        for r in 0..n {
+            let (s, e) = (self.counts[r] as usize, self.counts[r + 1] as usize);
+            if e - s > 1 {
+                self.keys[s..e].sort_unstable();
+            }
+        }
         let wide = items.iter().any(|it| it.source >= 128);
         self.cluster_of.clear();
         self.cluster_of.resize(items.len(), NONE);

@@ -17,7 +17,7 @@
 //! plain average; otherwise the minimiser is unique in practice.
 
 use super::{FuseInput, Fuser};
-use crate::linalg::{self, M4, V4, ZERO};
+use crate::linalg::{self, M4, V4, ZERO, axis_separable};
 
 /// What CI minimises.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -120,6 +120,10 @@ trait Problem {
     /// d f / d w_i at the covariance of an [`Problem::eval`], into `g`
     /// (one entry per track).
     fn gradient(&self, p: &Self::Cov, g: &mut [f64]);
+    /// Take the previous (reference) code paths.
+    fn reference(&self) -> bool {
+        false
+    }
 }
 
 /// The general problem on 4x4 information matrices.
@@ -131,6 +135,9 @@ struct Dense<'a> {
 
 impl Problem for Dense<'_> {
     type Cov = M4;
+    fn reference(&self) -> bool {
+        self.reference
+    }
     fn eval(&self, w: &[f64]) -> Option<(f64, M4)> {
         if self.reference {
             eval_reference(self.infos, w, self.crit)
@@ -159,17 +166,6 @@ fn inv2(m: Sym2) -> Option<(Sym2, f64)> {
         return None;
     }
     Some(([m[2] / det, -m[1] / det, m[0] / det], det))
-}
-
-/// Is a covariance separable by axis: no entry couples (x, vx) with
-/// (y, vy)? Tracks of the per-axis Kalman filter of MODEL.md §3 always are
-/// (its x and y never couple), and so is every GNSS-inflated one (§5.1).
-#[inline]
-pub(crate) fn axis_separable(c: &M4) -> bool {
-    // (row, col) pairs with one index in {0, 2} (x axis) and the other in
-    // {1, 3} (y axis), both triangles.
-    const CROSS: [usize; 8] = [1, 3, 4, 6, 9, 11, 12, 14];
-    CROSS.iter().all(|&k| c[k] == 0.0)
 }
 
 /// The x-axis and y-axis blocks of an axis-separable 4x4 (state order
@@ -327,6 +323,45 @@ fn weights_two<P: Problem>(prob: &P, tol: f64, max_iter: u32) -> Option<(f64, Op
     Some((w_out, p_at_w.filter(|_| w_out.to_bits() == w.to_bits())))
 }
 
+/// Euclidean projection of `v` onto the probability simplex without a
+/// sort (Michelot's algorithm): theta starts at (sum v - 1) / n and is
+/// recomputed over the entries still above it until none drops out; theta
+/// only grows, so it stops after at most n rounds, at the same theta as the
+/// sorting method ([`project_simplex`]; `projections_agree`). Usually one
+/// or two rounds (weights inside the simplex stay there).
+fn project_simplex_fast(v: &[f64], out: &mut [f64], buf: &mut Vec<f64>) {
+    if v.len() > 64 {
+        return project_simplex(v, out, buf);
+    }
+    let mut active = if v.len() == 64 {
+        u64::MAX
+    } else {
+        (1u64 << v.len()) - 1
+    };
+    let mut theta = (v.iter().sum::<f64>() - 1.0) / v.len() as f64;
+    loop {
+        let (mut sum, mut cnt, mut keep) = (0.0, 0u32, 0u64);
+        let mut m = active;
+        while m != 0 {
+            let i = m.trailing_zeros() as usize;
+            m &= m - 1;
+            if v[i] > theta {
+                sum += v[i];
+                cnt += 1;
+                keep |= 1 << i;
+            }
+        }
+        if keep == active || cnt == 0 {
+            break;
+        }
+        active = keep;
+        theta = (sum - 1.0) / cnt as f64;
+    }
+    for (o, &x) in out.iter_mut().zip(v) {
+        *o = (x - theta).max(0.0);
+    }
+}
+
 /// Euclidean projection of `v` onto the probability simplex (Duchi et al.).
 fn project_simplex(v: &[f64], out: &mut [f64], buf: &mut Vec<f64>) {
     buf.clear();
@@ -430,7 +465,11 @@ fn weights_simplex<P: Problem>(
             for i in 0..n {
                 s.trial[i] = w[i] - t * s.g[i];
             }
-            project_simplex(&s.trial, &mut s.wn, &mut s.buf);
+            if prob.reference() {
+                project_simplex(&s.trial, &mut s.wn, &mut s.buf);
+            } else {
+                project_simplex_fast(&s.trial, &mut s.wn, &mut s.buf);
+            }
             let mut gd = 0.0;
             let mut dmax = 0.0f64;
             for i in 0..n {

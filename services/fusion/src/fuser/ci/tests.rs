@@ -310,3 +310,25 @@ fn separable_form_taken_only_when_every_track_is_separable() {
     assert!(!axis_separable(&p));
     assert!(cholesky(&p).is_some());
 }
+
+#[test]
+fn projections_agree() {
+    // The sort-free projection lands on the same point of the simplex as
+    // the sorting one, inside, on faces and at vertices.
+    let mut s = 41u64;
+    let mut buf = Vec::new();
+    for trial in 0..2000 {
+        let n = 1 + trial % 12;
+        let spread = [0.01, 0.3, 3.0, 50.0][trial % 4];
+        let v: Vec<f64> = (0..n).map(|_| (lcg(&mut s) - 0.3) * spread).collect();
+        let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+        project_simplex(&v, &mut a, &mut buf);
+        project_simplex_fast(&v, &mut b, &mut buf);
+        let sum: f64 = b.iter().sum();
+        assert!((sum - 1.0).abs() < 1e-12, "trial {trial}: sum {sum}");
+        assert!(b.iter().all(|&x| x >= 0.0));
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-12, "trial {trial}: {a:?} vs {b:?}");
+        }
+    }
+}
