@@ -464,6 +464,16 @@ fn main() {
             return;
         }
     }
+    // FUSION_BENCH_ONLY=own: the current own-sensor path only (perf).
+    if only_is(Some("own")) {
+        let mut h = Histogram::<u64>::new(3).expect("histogram");
+        for _ in 0..20 {
+            let stage = Fusion::new(&FusionConfig::default()).expect("valid");
+            h.add(time_own(stage, &frames)).expect("add");
+        }
+        println!("fuse_own_sensors_with_members p50 {:.1} us", pct(&h, 0.5));
+        return;
+    }
     // FUSION_BENCH_ONLY=before-after or =ASSOC/FUSION (for profiling).
     let only = std::env::var("FUSION_BENCH_ONLY").ok();
     if only.is_none() || only.as_deref() == Some("before-after") {

@@ -209,12 +209,16 @@ impl Associator for Greedy {
                 comp[hi as usize] = lo;
             }
         }
-        // Counting sort of the pairs by component root.
+        // Every item straight to its root, then a counting sort of the
+        // pairs by the root of their first track.
+        for i in 0..n as u32 {
+            let r = find(comp, i);
+            comp[i as usize] = r;
+        }
         self.counts.clear();
         self.counts.resize(n + 1, 0);
         for p in &self.pairs {
-            let r = find(comp, p.a);
-            self.counts[r as usize + 1] += 1;
+            self.counts[comp[p.a as usize] as usize + 1] += 1;
         }
         for k in 0..n {
             self.counts[k + 1] += self.counts[k];
@@ -224,8 +228,7 @@ impl Associator for Greedy {
         self.keys.clear();
         self.keys.resize(self.pairs.len(), 0);
         for p in &self.pairs {
-            let r = find(comp, p.a) as usize;
-            let slot = &mut self.fill[r];
+            let slot = &mut self.fill[comp[p.a as usize] as usize];
             self.keys[*slot as usize] =
                 (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128;
             *slot += 1;
