@@ -147,6 +147,7 @@ pub struct PairScratch {
     vals: Vec<f64>,
     counts: Vec<u32>,
     tmp: Vec<u128>,
+    groups: Vec<u32>,
 }
 
 /// Sorts unique `u128` keys by a counting pass on buckets of `vals` in
@@ -227,10 +228,34 @@ pub fn candidate_pairs(
     scratch: &mut PairScratch,
     out: &mut Vec<Pair>,
 ) {
+    let mut groups = std::mem::take(&mut scratch.groups);
+    candidate_pairs_grouped(items, gate, search, scratch, out, &mut groups);
+    scratch.groups = groups;
+}
+
+/// [`candidate_pairs`], also splitting `out` into independent groups:
+/// `groups` (cleared first) holds increasing offsets into `out`, from 0 to
+/// `out.len()`, such that no two pairs of different groups share a track.
+/// The sweep finds them for free: it emits pairs by the first track's
+/// position along x, and a group ends where no pair emitted so far reaches
+/// the next track. The all-pairs search gives one group.
+pub fn candidate_pairs_grouped(
+    items: &[AssocItem],
+    gate: &Gate,
+    search: CandidateSearch,
+    scratch: &mut PairScratch,
+    out: &mut Vec<Pair>,
+    groups: &mut Vec<u32>,
+) {
     out.clear();
+    groups.clear();
+    groups.push(0);
     match search {
         CandidateSearch::AllPairs => all_pairs(items, gate, out),
-        CandidateSearch::Sweep => sweep_pairs(items, gate, scratch, out),
+        CandidateSearch::Sweep => sweep_pairs(items, gate, scratch, out, groups),
+    }
+    if *groups.last().unwrap_or(&0) != out.len() as u32 {
+        groups.push(out.len() as u32);
     }
 }
 
@@ -279,7 +304,13 @@ pub fn all_pairs(items: &[AssocItem], gate: &Gate, out: &mut Vec<Pair>) {
 /// keys and copied in that order (contiguous scans); each item is compared
 /// with the items ahead of it within the gate's x reach. Same pair set as
 /// the all-pairs search (`sweep_equals_all_pairs`).
-fn sweep_pairs(items: &[AssocItem], gate: &Gate, scratch: &mut PairScratch, out: &mut Vec<Pair>) {
+fn sweep_pairs(
+    items: &[AssocItem],
+    gate: &Gate,
+    scratch: &mut PairScratch,
+    out: &mut Vec<Pair>,
+    groups: &mut Vec<u32>,
+) {
     let keys = &mut scratch.keys;
     keys.clear();
     keys.extend(
@@ -315,7 +346,13 @@ fn sweep_pairs(items: &[AssocItem], gate: &Gate, scratch: &mut PairScratch, out:
     }
     let max_pxx = items.iter().fold(0.0f64, |m, it| m.max(it.pos_cov[0]));
     let n = sorted.len();
+    // Largest sorted position reached by a pair so far: a track beyond it
+    // shares no pair with any earlier track, so a new group starts there.
+    let mut max_q = 0usize;
     for p in 0..n {
+        if p > max_q && *groups.last().unwrap_or(&0) != out.len() as u32 {
+            groups.push(out.len() as u32);
+        }
         let a = &sorted[p];
         let xi = a.pos[0];
         let reach = gate.x_reach(a.pos_cov[0], max_pxx);
@@ -331,6 +368,7 @@ fn sweep_pairs(items: &[AssocItem], gate: &Gate, scratch: &mut PairScratch, out:
                 let (i, j) = (ids[p], ids[q]);
                 let (lo, hi) = if i < j { (i, j) } else { (j, i) };
                 out.push(Pair { cost, a: lo, b: hi });
+                max_q = max_q.max(q);
             }
         }
     }
@@ -414,6 +452,58 @@ mod tests {
             candidate_pairs(&items, &gate, CandidateSearch::AllPairs, &mut sc, &mut b);
             assert!(!a.is_empty());
             assert_eq!(sorted(a), sorted(b));
+        }
+    }
+
+    #[test]
+    fn groups_share_no_track() {
+        // Random items along 2 km: every pair lies inside one group, groups
+        // are increasing offsets covering all pairs, and no track has pairs
+        // in two groups; several groups exist (the road has gaps).
+        let mut s = 777u64;
+        let mut items = Vec::new();
+        for k in 0..400 {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let x = (s >> 11) as f64 / (1u64 << 53) as f64 * 2000.0;
+            items.push(item(x, (k % 4) as f64 * 3.5 - 5.25, k % 9));
+        }
+        let (mut pairs, mut groups) = (Vec::new(), Vec::new());
+        let mut sc = PairScratch::default();
+        for gate in [
+            Gate::euclidean(5.0),
+            Gate {
+                kind: GateKind::Mahalanobis,
+                gate_m: 5.0,
+                threshold: 9.21,
+            },
+        ] {
+            candidate_pairs_grouped(
+                &items,
+                &gate,
+                CandidateSearch::Sweep,
+                &mut sc,
+                &mut pairs,
+                &mut groups,
+            );
+            assert_eq!(groups[0], 0);
+            assert_eq!(*groups.last().unwrap() as usize, pairs.len());
+            assert!(groups.windows(2).all(|w| w[0] < w[1]));
+            assert!(groups.len() > 10, "{} groups", groups.len());
+            let mut group_of = vec![usize::MAX; items.len()];
+            for (g, w) in groups.windows(2).enumerate() {
+                for p in &pairs[w[0] as usize..w[1] as usize] {
+                    for t in [p.a, p.b] {
+                        let e = &mut group_of[t as usize];
+                        assert!(*e == usize::MAX || *e == g, "track {t} in two groups");
+                        *e = g;
+                    }
+                }
+            }
+            let mut all = Vec::new();
+            candidate_pairs(&items, &gate, CandidateSearch::AllPairs, &mut sc, &mut all);
+            assert_eq!(sorted(pairs.clone()), sorted(all));
         }
     }
 

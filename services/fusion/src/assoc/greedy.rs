@@ -4,16 +4,16 @@
 //! smaller canonical index, then the larger one, so the result is a function
 //! of the canonical track list alone.
 //!
-//! Implementation: the pairs are grouped by connected component of the
-//! pair graph and each group sorted as packed `u128` keys (cost bits, a,
-//! b), the same order as the tuple (exactly the global order's result, see
-//! `associate`); a cluster's source set is a `u128`
+//! Implementation: the pairs come in groups that share no track (from the
+//! sweep along x) and each group is sorted as packed `u128` keys (cost
+//! bits, a, b), the same order as the tuple (exactly the global order's
+//! result, see `associate`); a cluster's source set is a `u128`
 //! bit mask when there are at most 128 sources (the common case), else a
 //! sorted list. [`super::GreedyReference`] is the previous implementation,
 //! kept as the test oracle and benchmark baseline.
 
 use super::{AssocContext, Associator};
-use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs};
+use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs_grouped};
 
 const NONE: u32 = u32::MAX;
 
@@ -70,17 +70,6 @@ impl Cluster {
     }
 }
 
-/// Root of `x` in the union-find forest `parent` (path halving).
-#[inline]
-fn find(parent: &mut [u32], mut x: u32) -> u32 {
-    while parent[x as usize] != x {
-        let gp = parent[parent[x as usize] as usize];
-        parent[x as usize] = gp;
-        x = gp;
-    }
-    x
-}
-
 fn disjoint(a: &[u32], b: &[u32]) -> bool {
     let (mut i, mut j) = (0, 0);
     while i < a.len() && j < b.len() {
@@ -98,9 +87,7 @@ fn disjoint(a: &[u32], b: &[u32]) -> bool {
 pub struct Greedy {
     pairs: Vec<Pair>,
     keys: Vec<u128>,
-    counts: Vec<u32>,
-    fill: Vec<u32>,
-    comp: Vec<u32>,
+    groups: Vec<u32>,
     scratch: PairScratch,
     cluster_of: Vec<u32>,
     clusters: Vec<Cluster>,
@@ -178,63 +165,32 @@ impl Associator for Greedy {
         ctx: &AssocContext,
         labels: &mut Vec<u32>,
     ) -> usize {
-        // Step 1: pairs under the gate.
-        candidate_pairs(
+        // Step 1: pairs under the gate, in groups that share no track.
+        candidate_pairs_grouped(
             items,
             &ctx.gate,
             ctx.search,
             &mut self.scratch,
             &mut self.pairs,
+            &mut self.groups,
         );
         // Step 2: increasing distance; tie rule (a, b) canonical indices.
         // Costs are >= 0, so their bit patterns order like the values
         // (+ 0.0 turns a -0.0 into +0.0); the packed key orders exactly like
         // the tuple (cost bits, a, b).
         //
-        // The pairs are visited one connected component of the pair graph
-        // at a time, each component's pairs in that order. This is the
-        // global order's result exactly: a cluster only ever grows along
-        // pairs, so it lies inside one component, and every decision reads
-        // only the clusters of the pair's two tracks. Sorting many small
-        // groups is cheaper than one big sort and keeps each group in cache.
-        let n = items.len();
-        let comp = &mut self.comp;
-        comp.clear();
-        comp.extend(0..n as u32);
-        for p in &self.pairs {
-            let (ra, rb) = (find(comp, p.a), find(comp, p.b));
-            if ra != rb {
-                // Smaller root index wins: deterministic, no size array.
-                let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
-                comp[hi as usize] = lo;
-            }
-        }
-        // Every item straight to its root, then a counting sort of the
-        // pairs by the root of their first track.
-        for i in 0..n as u32 {
-            let r = find(comp, i);
-            comp[i as usize] = r;
-        }
-        self.counts.clear();
-        self.counts.resize(n + 1, 0);
-        for p in &self.pairs {
-            self.counts[comp[p.a as usize] as usize + 1] += 1;
-        }
-        for k in 0..n {
-            self.counts[k + 1] += self.counts[k];
-        }
-        self.fill.clear();
-        self.fill.extend_from_slice(&self.counts[..n]);
+        // The pairs are visited one group at a time (groups of the sweep:
+        // no two groups share a track), each group's pairs in that order.
+        // This is the global order's result exactly: a cluster only ever
+        // grows along pairs, so it lies inside one group, and every decision
+        // reads only the clusters of the pair's two tracks. Sorting many
+        // small groups is cheaper than one big sort and keeps each in cache.
         self.keys.clear();
-        self.keys.resize(self.pairs.len(), 0);
-        for p in &self.pairs {
-            let slot = &mut self.fill[comp[p.a as usize] as usize];
-            self.keys[*slot as usize] =
-                (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128;
-            *slot += 1;
-        }
-        for r in 0..n {
-            let (s, e) = (self.counts[r] as usize, self.counts[r + 1] as usize);
+        self.keys.extend(self.pairs.iter().map(|p| {
+            (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128
+        }));
+        for w in self.groups.windows(2) {
+            let (s, e) = (w[0] as usize, w[1] as usize);
             if e - s > 1 {
                 self.keys[s..e].sort_unstable();
             }
