@@ -16,6 +16,7 @@ use anyhow::{Context, Result, bail};
 use ipc_types::{FusedList, TrackList, TruthLabels};
 
 use channel::ChannelModel;
+use sensing::noise::TickDraws;
 use sensing::{ShardSpec, Visibility};
 
 use crate::config::Config;
@@ -290,6 +291,12 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         .map(|i| EvalStage::new(plan.v2x.iter().any(|&(_, k)| k == i)))
         .collect();
     let mut fused: Box<FusedList> = bytemuck::zeroed_box();
+    let mut draws = TickDraws::new();
+    let noisy_levels = plan
+        .levels
+        .iter()
+        .filter(|&&l| l != NoiseLevel::None)
+        .count();
 
     while let Some(mut gt) = world.next_frame() {
         gt.header.run = run;
@@ -297,9 +304,17 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         let t = gt.header.sim_time_s;
         let perceivers = perceivers_near_ego(&gt, cfg.study.perceiver_radius_m);
         let vis = Visibility::compute(&cfg.sensing, &gt, &perceivers).context("visibility")?;
+        // One set of noise draws for every noisy level (common random
+        // numbers, MODEL.md §6); `none` draws nothing.
+        let shared = if noisy_levels > 1 {
+            draws.fill(seed, &vis);
+            Some(&draws)
+        } else {
+            None
+        };
         let outs: Vec<(NoiseLevel, &SensingOut)> = sensing
             .iter_mut()
-            .map(|(l, s)| (*l, s.step_ref(&gt, &vis)))
+            .map(|(l, s)| (*l, s.step_ref_with(&gt, &vis, shared)))
             .collect();
         let exact = exact_fixes(&gt);
         // Per level: the CAV views as the channel takes them.

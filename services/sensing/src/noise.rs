@@ -93,6 +93,83 @@ impl NoiseStream {
     }
 }
 
+/// The normals of every (perceiver, sensor, detected object) of one tick,
+/// drawn once and shared by the noise levels of a run (MODEL.md §6: the
+/// levels use the same draws, scaled by their own sigmas), so a study with
+/// `low` and `high` pays for one set of draws instead of two. Aligned with
+/// each sensor's detections in ascending id order (the order
+/// [`crate::SensingShard`] measures them in); the numbers are exactly those
+/// of [`NoiseStream::fill_normals`] on the same ids.
+#[derive(Debug, Clone, Default)]
+pub struct TickDraws {
+    run_seed: u64,
+    tick: u64,
+    filled: bool,
+    /// Per perceiver (ascending host id): (host id, first entry of `ranges`,
+    /// number of sensors).
+    hosts: Vec<(u32, u32, u32)>,
+    /// Per (perceiver, sensor): (first entry of `normals`, count).
+    ranges: Vec<(u32, u32)>,
+    normals: Vec<[f64; 4]>,
+    scratch: Vec<[f64; 4]>,
+    ids: Vec<u32>,
+}
+
+impl TickDraws {
+    /// No draws yet.
+    pub fn new() -> TickDraws {
+        TickDraws::default()
+    }
+
+    /// Draws the normals of every sensor of every perceiver in `vis` for
+    /// run `run_seed` at tick `vis.tick`, replacing the previous tick's
+    /// (buffers are reused).
+    pub fn fill(&mut self, run_seed: u64, vis: &crate::Visibility) {
+        self.run_seed = run_seed;
+        self.tick = vis.tick;
+        self.filled = true;
+        self.hosts.clear();
+        self.ranges.clear();
+        self.normals.clear();
+        for p in &vis.perceivers {
+            let mut rng = NoiseStream::new(run_seed, p.host_id, vis.tick);
+            self.hosts
+                .push((p.host_id, self.ranges.len() as u32, p.sensors.len() as u32));
+            for (s, view) in p.sensors.iter().enumerate() {
+                let mut ids: &[u32] = &view.visible;
+                if !ids.windows(2).all(|w| w[0] < w[1]) {
+                    // the shard measures sorted, de-duplicated ids
+                    self.ids.clear();
+                    self.ids.extend_from_slice(ids);
+                    self.ids.sort_unstable();
+                    self.ids.dedup();
+                    ids = &self.ids;
+                }
+                rng.fill_normals(s as u32, ids, &mut self.scratch);
+                self.ranges
+                    .push((self.normals.len() as u32, self.scratch.len() as u32));
+                self.normals.extend_from_slice(&self.scratch);
+            }
+        }
+    }
+
+    /// The normals of `sensor` of `host` (aligned with its sorted detected
+    /// ids), if these draws are of run `run_seed` at `tick` and hold that
+    /// sensor.
+    pub fn get(&self, run_seed: u64, tick: u64, host: u32, sensor: u32) -> Option<&[[f64; 4]]> {
+        if !self.filled || self.run_seed != run_seed || self.tick != tick {
+            return None;
+        }
+        let k = self.hosts.binary_search_by_key(&host, |h| h.0).ok()?;
+        let (_, first, n) = self.hosts[k];
+        if sensor >= n {
+            return None;
+        }
+        let (start, len) = self.ranges[(first + sensor) as usize];
+        self.normals.get(start as usize..(start + len) as usize)
+    }
+}
+
 /// Two independent standard normals from two uniform 64-bit words.
 fn box_muller(w1: u64, w2: u64) -> (f64, f64) {
     const SCALE: f64 = 1.0 / (1u64 << 53) as f64;

@@ -8,6 +8,7 @@
 use fusion::Fusion;
 use ipc_types::{GroundTruthFrame, TrackList, TruthLabels};
 
+use crate::noise::TickDraws;
 use crate::{SensingConfig, SensingError, SensingShard, SensorOutput, ShardSpec, Visibility};
 
 /// The perceivers a tick simulates: the ego and every CAV within `radius_m`
@@ -62,6 +63,8 @@ pub struct SensingStage {
     buf: Vec<SensorOutput>,
     /// CAV views kept for reuse.
     pool: Vec<CavView>,
+    /// The current host's sensor outputs.
+    host_out: Vec<SensorOutput>,
 }
 
 impl SensingStage {
@@ -84,6 +87,7 @@ impl SensingStage {
             out: SensingOut::default(),
             buf: Vec::new(),
             pool: Vec::new(),
+            host_out: Vec::new(),
         })
     }
 
@@ -98,28 +102,42 @@ impl SensingStage {
     /// this: ~750 lists of 45 KiB a tick are then written in place instead of
     /// being allocated and zeroed.
     pub fn step_ref(&mut self, gt: &GroundTruthFrame, vis: &Visibility) -> &SensingOut {
-        let mut outputs = std::mem::take(&mut self.buf);
-        outputs.append(&mut self.out.ego);
+        self.step_ref_with(gt, vis, None)
+    }
+
+    /// [`SensingStage::step_ref`] with the tick's noise draws made in
+    /// advance (`TickDraws::fill` on the same `vis`), shared by the stages
+    /// of the other noise levels of the run; same outputs
+    /// ([`SensingShard::step_into_with`]).
+    pub fn step_ref_with(
+        &mut self,
+        gt: &GroundTruthFrame,
+        vis: &Visibility,
+        draws: Option<&TickDraws>,
+    ) -> &SensingOut {
+        // Last tick's buffers go back to the pools.
+        self.buf.append(&mut self.out.ego);
         self.pool.append(&mut self.out.cavs);
-        self.shard.step_into(gt, vis, &mut outputs);
         let ego_id = gt.vehicles().iter().find(|v| v.is_ego()).map(|v| v.id);
-        // Outputs are sorted by (host, sensor): the ego's are one run.
-        let mut k = 0;
-        while k < outputs.len() {
-            if Some(outputs[k].host_id) == ego_id {
-                self.out.ego.push(outputs.remove(k));
-            } else {
-                k += 1;
+        // Host by host: a CAV's sensor lists are fused (or copied) as soon
+        // as they are computed and their buffers go straight back to
+        // `buf` for the next CAV, so a handful of lists stay hot in cache
+        // instead of hundreds being written and read back a tick later.
+        // Same outputs as sensing every host first (hosts are independent).
+        let mut sensors = std::mem::take(&mut self.host_out);
+        let n = self.shard.begin_tick(gt, vis);
+        for k in 0..n {
+            let host_id = self.shard.tick_host(k);
+            self.buf.append(&mut sensors);
+            self.shard
+                .step_host(gt, vis, draws, host_id, &mut self.buf, &mut sensors);
+            if Some(host_id) == ego_id {
+                self.out.ego.append(&mut sensors);
+                continue;
             }
-        }
-        let mut start = 0;
-        while start < outputs.len() {
-            let host_id = outputs[start].host_id;
-            let mut end = start;
-            while end < outputs.len() && outputs[end].host_id == host_id {
-                end += 1;
+            if sensors.is_empty() {
+                continue;
             }
-            let sensors = &outputs[start..end];
             if self.raw {
                 self.out.cavs.push(CavView {
                     host_id,
@@ -150,9 +168,9 @@ impl SensingStage {
                 self.members.majority_labels(&labels, &mut view.labels[0]);
                 self.out.cavs.push(view);
             }
-            start = end;
         }
-        self.buf = outputs;
+        self.buf.append(&mut sensors);
+        self.host_out = sensors;
         &self.out
     }
 }
@@ -177,6 +195,97 @@ mod tests {
             && a.count == b.count
             && a.overflow == b.overflow
             && a.tracks() == b.tracks()
+    }
+
+    /// The host-by-host stage with shared draws equals the plain
+    /// composition it replaced: every host's lists from
+    /// [`SensingShard::step`] first, then each CAV's own fusion on its
+    /// group (fused content) or a copy of its lists (raw content), for the
+    /// three noise levels, with the perceiver set changing between ticks.
+    #[test]
+    fn host_by_host_equals_sense_all_then_fuse() {
+        let wcfg = world::WorldConfig {
+            record_s: 2.0,
+            ..Default::default()
+        };
+        let fcfg = fusion::FusionConfig::default();
+        let mut checked = 0usize;
+        for (noise, raw) in [
+            ("none", false),
+            ("low", false),
+            ("high", false),
+            ("high", true),
+        ] {
+            let mut w = world::World::new(&wcfg, 5).unwrap();
+            let cfg = SensingConfig {
+                noise: noise.into(),
+                ..Default::default()
+            };
+            let mut shard = SensingShard::new(&cfg, 5, ShardSpec::ALL).unwrap();
+            let mut fu = Fusion::new(&fcfg).unwrap();
+            let mut members = fusion::ClusterMembers::default();
+            let mut stage = SensingStage::new(&cfg, &fcfg, raw, 5, ShardSpec::ALL).unwrap();
+            let mut draws = TickDraws::new();
+            while let Some(gt) = w.next_frame() {
+                let radius = if gt.header.tick % 3 == 0 {
+                    400.0
+                } else {
+                    700.0
+                };
+                let ids = perceivers_near_ego(&gt, radius);
+                let vis = Visibility::compute(&cfg, &gt, &ids).unwrap();
+                draws.fill(5, &vis);
+                let all = shard.step(&gt, &vis);
+                let got = stage.step_ref_with(&gt, &vis, Some(&draws));
+                let ego_id = gt.vehicles().iter().find(|v| v.is_ego()).map(|v| v.id);
+                let ego: Vec<&SensorOutput> =
+                    all.iter().filter(|o| Some(o.host_id) == ego_id).collect();
+                assert_eq!(ego.len(), got.ego.len());
+                for (x, y) in ego.iter().zip(&got.ego) {
+                    assert_eq!((x.host_id, x.sensor), (y.host_id, y.sensor));
+                    assert!(same_lists(&x.list, &y.list));
+                    assert_eq!(x.labels.labels(), y.labels.labels());
+                }
+                let mut hosts: Vec<u32> = all
+                    .iter()
+                    .map(|o| o.host_id)
+                    .filter(|&h| Some(h) != ego_id)
+                    .collect();
+                hosts.dedup();
+                assert_eq!(hosts.len(), got.cavs.len());
+                for (&h, view) in hosts.iter().zip(&got.cavs) {
+                    assert_eq!(h, view.host_id);
+                    let group: Vec<&SensorOutput> = all.iter().filter(|o| o.host_id == h).collect();
+                    if raw {
+                        assert_eq!(view.lists.len(), group.len());
+                        for (o, (l, lab)) in group.iter().zip(view.lists.iter().zip(&view.labels)) {
+                            assert!(same_lists(&o.list, l));
+                            assert_eq!(o.labels.labels(), lab.labels());
+                        }
+                    } else {
+                        let lists: Vec<&TrackList> = group.iter().map(|o| &*o.list).collect();
+                        let labels: Vec<&TruthLabels> = group.iter().map(|o| &*o.labels).collect();
+                        let mut fused: Box<TrackList> = bytemuck::zeroed_box();
+                        let mut lab: Box<TruthLabels> = bytemuck::zeroed_box();
+                        fu.fuse_own_sensors_with_members(
+                            h,
+                            gt.header.tick,
+                            gt.header.sim_time_s,
+                            &lists,
+                            &mut fused,
+                            &mut members,
+                        );
+                        lab.header = fused.header;
+                        members.majority_labels(&labels, &mut lab);
+                        assert!(same_lists(&fused, &view.lists[0]));
+                        assert_eq!(lab.header, view.labels[0].header);
+                        assert_eq!(lab.labels(), view.labels[0].labels());
+                    }
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 500, "{checked} CAV views checked");
     }
 
     /// Reusing buffers gives exactly the outputs of fresh allocation.

@@ -20,7 +20,7 @@ use ipc_types::{
 
 use crate::config::{NoiseModel, SensingConfig};
 use crate::error::SensingError;
-use crate::noise::NoiseStream;
+use crate::noise::{NoiseStream, TickDraws};
 use crate::tracking::{CvFilter, FilterParams};
 use crate::visibility::Visibility;
 
@@ -80,9 +80,13 @@ struct Scratch {
     /// Frame index fallback for sparse ids: (id, position), sorted.
     sparse: Vec<(u32, u32)>,
     filters: Vec<(u32, CvFilter)>,
-    emitted: Vec<(Track, u32)>,
+    /// Tracks output this tick: (track id, index of its filter in the
+    /// new filter list, truth id).
+    emitted: Vec<(u32, u32, u32)>,
     normals: Vec<[f64; 4]>,
     visible: Vec<u32>,
+    /// This tick's perceivers ([`SensingShard::begin_tick`]).
+    hosts: Vec<u32>,
 }
 
 const NO_INDEX: u32 = u32::MAX;
@@ -213,147 +217,214 @@ impl SensingShard {
         vis: &Visibility,
         out: &mut Vec<SensorOutput>,
     ) {
+        self.step_into_with(gt, vis, None, out);
+    }
+
+    /// [`SensingShard::step_into`] with the tick's normals drawn in advance
+    /// ([`TickDraws::fill`] on the same `vis`), so that several shards of
+    /// one run with different noise levels share one set of draws. Draws of
+    /// another run or tick, or that do not cover a sensor, are ignored for
+    /// it (the shard draws its own); the outputs are the same as
+    /// [`SensingShard::step_into`]'s either way. With noise `none` no
+    /// normals are drawn at all (they would be scaled by zero).
+    pub fn step_into_with(
+        &mut self,
+        gt: &GroundTruthFrame,
+        vis: &Visibility,
+        draws: Option<&TickDraws>,
+        out: &mut Vec<SensorOutput>,
+    ) {
         let mut spare: Vec<SensorOutput> = std::mem::take(out);
+        let n = self.begin_tick(gt, vis);
+        for k in 0..n {
+            let host = self.scratch.hosts[k];
+            self.step_host(gt, vis, draws, host, &mut spare, out);
+        }
+    }
+
+    /// Starts a tick: indexes the frame, lists this tick's perceivers of
+    /// the shard (ascending, in `scratch.hosts`) and drops the filters of
+    /// absent ones. Returns the number of perceivers; then
+    /// [`SensingShard::step_host`] runs each of them, in that order (the
+    /// in-crate pipeline consumes one host's lists before the next is
+    /// computed, so they stay in cache and their buffers are reused).
+    pub(crate) fn begin_tick(&mut self, gt: &GroundTruthFrame, vis: &Visibility) -> usize {
+        let vs = gt.vehicles();
+        self.scratch.index(vs);
+        let mut hosts = std::mem::take(&mut self.scratch.hosts);
+        hosts.clear();
+        hosts.extend(
+            vs.iter()
+                .filter(|v| (v.is_cav() || v.is_ego()) && self.shard.contains(v.id))
+                .map(|v| v.id)
+                .filter(|&h| vis.perceiver(h).is_some()),
+        );
+        hosts.sort_unstable();
+        self.hosts.retain(|h, _| hosts.binary_search(h).is_ok());
+        self.scratch.hosts = hosts;
+        self.scratch.hosts.len()
+    }
+
+    /// Perceiver `k` of the tick started by [`SensingShard::begin_tick`].
+    pub(crate) fn tick_host(&self, k: usize) -> u32 {
+        self.scratch.hosts[k]
+    }
+
+    /// One perceiver of the tick started by [`SensingShard::begin_tick`]
+    /// (same `gt` and `vis`): appends its sensors' outputs to `out`, taking
+    /// message buffers from `spare` when it has any.
+    pub(crate) fn step_host(
+        &mut self,
+        gt: &GroundTruthFrame,
+        vis: &Visibility,
+        draws: Option<&TickDraws>,
+        host: u32,
+        spare: &mut Vec<SensorOutput>,
+        out: &mut Vec<SensorOutput>,
+    ) {
         let vs = gt.vehicles();
         let sc = &mut self.scratch;
-        sc.index(vs);
         let tick = gt.header.tick;
         let t = gt.header.sim_time_s;
         let nsens = self.cfg.sensors as usize;
         let limit = self.cfg.coast_limit_s;
-        let mut hosts: Vec<u32> = vs
-            .iter()
-            .filter(|v| (v.is_cav() || v.is_ego()) && self.shard.contains(v.id))
-            .map(|v| v.id)
-            .filter(|&h| vis.perceiver(h).is_some())
-            .collect();
-        hosts.sort_unstable();
-        self.hosts.retain(|h, _| hosts.binary_search(h).is_ok());
-        for &host in &hosts {
-            let (Some(hv), Some(view)) = (sc.find(vs, host), vis.perceiver(host)) else {
-                continue;
+        let (Some(hv), Some(view)) = (sc.find(vs, host), vis.perceiver(host)) else {
+            return;
+        };
+        let st = self.hosts.entry(host).or_insert_with(|| HostState {
+            prev_time_s: t,
+            prev_v: [hv.vx, hv.vy],
+            sensors: vec![SensorState::default(); nsens],
+        });
+        let dt = t - st.prev_time_s;
+        let prev_v = st.prev_v;
+        let mut rng: Option<NoiseStream> = None;
+        for (s, sstate) in st.sensors.iter_mut().enumerate() {
+            let sensor_view = view.sensors.get(s);
+            let mut visible = sensor_view.map(|v| v.visible.as_slice()).unwrap_or(&[]);
+            let spos = sensor_view.map(|v| v.position).unwrap_or([hv.x, hv.y]);
+            if !visible.windows(2).all(|w| w[0] < w[1]) {
+                // Visibility::compute sorts; guard hand-built views
+                sc.visible.clear();
+                sc.visible.extend_from_slice(visible);
+                sc.visible.sort_unstable();
+                sc.visible.dedup();
+                visible = &sc.visible;
+            }
+            let shared = draws
+                .and_then(|d| d.get(self.run_seed, tick, host, s as u32))
+                .filter(|n| n.len() == visible.len());
+            let normals: &[[f64; 4]] = if self.noise == NoiseModel::None {
+                // sigma 0: every draw is scaled by zero (exactly)
+                sc.normals.clear();
+                sc.normals.resize(visible.len(), [0.0; 4]);
+                &sc.normals
+            } else if let Some(n) = shared {
+                n
+            } else {
+                rng.get_or_insert_with(|| NoiseStream::new(self.run_seed, host, tick))
+                    .fill_normals(s as u32, visible, &mut sc.normals);
+                &sc.normals
             };
-            let st = self.hosts.entry(host).or_insert_with(|| HostState {
-                prev_time_s: t,
-                prev_v: [hv.vx, hv.vy],
-                sensors: vec![SensorState::default(); nsens],
-            });
-            let dt = t - st.prev_time_s;
-            let prev_v = st.prev_v;
-            let mut rng = NoiseStream::new(self.run_seed, host, tick);
-            for (s, sstate) in st.sensors.iter_mut().enumerate() {
-                let sensor_view = view.sensors.get(s);
-                let mut visible = sensor_view.map(|v| v.visible.as_slice()).unwrap_or(&[]);
-                let spos = sensor_view.map(|v| v.position).unwrap_or([hv.x, hv.y]);
-                if !visible.windows(2).all(|w| w[0] < w[1]) {
-                    // Visibility::compute sorts; guard hand-built views
-                    sc.visible.clear();
-                    sc.visible.extend_from_slice(visible);
-                    sc.visible.sort_unstable();
-                    sc.visible.dedup();
-                    visible = &sc.visible;
-                }
-                rng.fill_normals(s as u32, visible, &mut sc.normals);
-                let mut header = FrameHeader::new(SourceKind::OnboardSensor, host, tick, t);
-                header.sensor_index = s as u32;
-                header.run = gt.header.run;
-                let (mut list, mut labels) = match spare.pop() {
-                    Some(o) => (o.list, o.labels),
-                    None => (
-                        bytemuck::zeroed_box::<TrackList>(),
-                        bytemuck::zeroed_box::<TruthLabels>(),
-                    ),
-                };
-                list.header = header;
-                list.host_id = host;
-                list.frame = PositionFrame::HostRelative as u32;
-                labels.header = header;
-                // Merge the live filters (sorted by truth id) with the
-                // visible ids (sorted): predict all, update the detected
-                // ones, start new ones, drop the expired (MODEL.md §3).
-                let alive = |f: &CvFilter| t - f.last_detection_s <= limit + 1e-9;
-                sc.emitted.clear();
-                sc.filters.clear();
-                let mut old = sstate.filters.drain(..).peekable();
-                for (k, &oid) in visible.iter().enumerate() {
-                    while let Some(&(id, mut f)) = old.peek() {
-                        if id >= oid {
-                            break;
-                        }
-                        old.next();
-                        f.predict(dt, prev_v, self.prm.q);
-                        if alive(&f) {
-                            sc.filters.push((id, f));
-                        }
+            let mut header = FrameHeader::new(SourceKind::OnboardSensor, host, tick, t);
+            header.sensor_index = s as u32;
+            header.run = gt.header.run;
+            let (mut list, mut labels) = match spare.pop() {
+                Some(o) => (o.list, o.labels),
+                None => (
+                    bytemuck::zeroed_box::<TrackList>(),
+                    bytemuck::zeroed_box::<TruthLabels>(),
+                ),
+            };
+            list.header = header;
+            list.host_id = host;
+            list.frame = PositionFrame::HostRelative as u32;
+            labels.header = header;
+            // Merge the live filters (sorted by truth id) with the
+            // visible ids (sorted): predict all, update the detected
+            // ones, start new ones, drop the expired (MODEL.md §3).
+            let alive = |f: &CvFilter| t - f.last_detection_s <= limit + 1e-9;
+            sc.emitted.clear();
+            sc.filters.clear();
+            let mut old = sstate.filters.drain(..).peekable();
+            for (k, &oid) in visible.iter().enumerate() {
+                while let Some(&(id, mut f)) = old.peek() {
+                    if id >= oid {
+                        break;
                     }
-                    let existing = match old.peek() {
-                        Some(&(id, mut f)) if id == oid => {
-                            old.next();
-                            f.predict(dt, prev_v, self.prm.q);
-                            Some(f)
-                        }
-                        _ => None,
-                    };
-                    let Some(ov) = sc.find(vs, oid) else {
-                        if let Some(f) = existing.filter(|f| alive(f)) {
-                            sc.filters.push((oid, f));
-                        }
-                        continue;
-                    };
-                    let (z, sp, sv) = measure_with(self.noise, sc.normals[k], spos, hv, ov);
-                    match existing {
-                        Some(mut f) => {
-                            f.update(z, sp, sv, &self.prm);
-                            f.last_detection_s = t;
-                            sc.emitted.push((
-                                Track {
-                                    track_id: f.track_id,
-                                    sub_source: 0,
-                                    state: f.state(),
-                                    cov: f.cov(),
-                                    time_s: t,
-                                },
-                                oid,
-                            ));
-                            sc.filters.push((oid, f));
-                        }
-                        None => {
-                            let id = sstate.next_track_id;
-                            sstate.next_track_id = sstate.next_track_id.wrapping_add(1);
-                            let f = CvFilter::init(z, sp, sv, &self.prm, t, id);
-                            if alive(&f) {
-                                sc.filters.push((oid, f));
-                            }
-                        }
-                    }
-                }
-                for (id, mut f) in old {
+                    old.next();
                     f.predict(dt, prev_v, self.prm.q);
                     if alive(&f) {
                         sc.filters.push((id, f));
                     }
                 }
-                std::mem::swap(&mut sstate.filters, &mut sc.filters);
-                // Opaque order: by sensor-local track id, never by truth id.
-                sc.emitted.sort_unstable_by_key(|e| e.0.track_id);
-                let kept = sc.emitted.len().min(MAX_TRACKS);
-                for (i, (tr, oid)) in sc.emitted.iter().take(kept).enumerate() {
-                    list.tracks[i] = *tr;
-                    labels.truth_ids[i] = *oid;
+                let existing = match old.peek() {
+                    Some(&(id, mut f)) if id == oid => {
+                        old.next();
+                        f.predict(dt, prev_v, self.prm.q);
+                        Some(f)
+                    }
+                    _ => None,
+                };
+                let Some(ov) = sc.find(vs, oid) else {
+                    if let Some(f) = existing.filter(|f| alive(f)) {
+                        sc.filters.push((oid, f));
+                    }
+                    continue;
+                };
+                let (z, sp, sv) = measure_with(self.noise, normals[k], spos, hv, ov);
+                match existing {
+                    Some(mut f) => {
+                        f.update(z, sp, sv, &self.prm);
+                        f.last_detection_s = t;
+                        // emitted: written to the list from the kept
+                        // filter once the order is known
+                        sc.emitted.push((f.track_id, sc.filters.len() as u32, oid));
+                        sc.filters.push((oid, f));
+                    }
+                    None => {
+                        let id = sstate.next_track_id;
+                        sstate.next_track_id = sstate.next_track_id.wrapping_add(1);
+                        let f = CvFilter::init(z, sp, sv, &self.prm, t, id);
+                        if alive(&f) {
+                            sc.filters.push((oid, f));
+                        }
+                    }
                 }
-                list.count = kept as u32;
-                list.overflow = (sc.emitted.len() - kept) as u32;
-                labels.count = kept as u32;
-                out.push(SensorOutput {
-                    host_id: host,
-                    sensor: s as u32,
-                    list,
-                    labels,
-                });
             }
-            st.prev_time_s = t;
-            st.prev_v = [hv.vx, hv.vy];
+            for (id, mut f) in old {
+                f.predict(dt, prev_v, self.prm.q);
+                if alive(&f) {
+                    sc.filters.push((id, f));
+                }
+            }
+            std::mem::swap(&mut sstate.filters, &mut sc.filters);
+            // Opaque order: by sensor-local track id, never by truth id.
+            sc.emitted.sort_unstable_by_key(|e| e.0);
+            let kept = sc.emitted.len().min(MAX_TRACKS);
+            for (i, &(_, fi, oid)) in sc.emitted.iter().take(kept).enumerate() {
+                let f = &sstate.filters[fi as usize].1;
+                list.tracks[i] = Track {
+                    track_id: f.track_id,
+                    sub_source: 0,
+                    state: f.state(),
+                    cov: f.cov(),
+                    time_s: t,
+                };
+                labels.truth_ids[i] = oid;
+            }
+            list.count = kept as u32;
+            list.overflow = (sc.emitted.len() - kept) as u32;
+            labels.count = kept as u32;
+            out.push(SensorOutput {
+                host_id: host,
+                sensor: s as u32,
+                list,
+                labels,
+            });
         }
+        st.prev_time_s = t;
+        st.prev_v = [hv.vx, hv.vy];
     }
 }
 
@@ -703,6 +774,111 @@ mod tests {
                 crate::synth::frame(&vs, tick, ids[0])
             })
             .collect()
+    }
+
+    /// Shared draws change nothing: shards of the three noise levels fed
+    /// one `TickDraws` per tick give bit-identical outputs to shards that
+    /// draw their own, including ticks where the draws are stale (another
+    /// tick or run seed: ignored) and hand-built unsorted visible lists.
+    #[test]
+    fn shared_draws_are_bit_identical() {
+        let fr = frames(30);
+        let bits = |o: &SensorOutput| {
+            let tr: Vec<(u32, [u64; 4], Vec<u64>)> = o
+                .list
+                .tracks()
+                .iter()
+                .map(|t| {
+                    (
+                        t.track_id,
+                        t.state.map(f64::to_bits),
+                        t.cov.iter().map(|c| c.to_bits()).collect(),
+                    )
+                })
+                .collect();
+            (
+                o.host_id,
+                o.sensor,
+                o.list.count,
+                tr,
+                o.labels.labels().to_vec(),
+            )
+        };
+        let mk = |noise: &str| {
+            let cfg = SensingConfig {
+                noise: noise.into(),
+                ..SensingConfig::default()
+            };
+            (
+                SensingShard::new(&cfg, 11, ShardSpec::ALL).unwrap(),
+                SensingShard::new(&cfg, 11, ShardSpec::ALL).unwrap(),
+            )
+        };
+        let mut pairs = [mk("none"), mk("low"), mk("high")];
+        let mut draws = TickDraws::new();
+        let (mut shared_used, mut tracks) = (0usize, 0usize);
+        for gt in &fr {
+            let cfg = SensingConfig::default();
+            let mut vis = Visibility::compute(&cfg, gt, &all_perceivers(gt)).unwrap();
+            if gt.header.tick == 7 {
+                // a hand-built, unsorted view (the shard sorts it)
+                if let Some(v) = vis.perceivers[0].sensors[1].visible.get_mut(..2) {
+                    v.reverse();
+                }
+            }
+            match gt.header.tick {
+                12 => draws.fill(12, &vis), // another run: ignored
+                13 => {}                    // last tick's draws: ignored
+                _ => draws.fill(11, &vis),
+            }
+            if !matches!(gt.header.tick, 12 | 13) {
+                shared_used += 1;
+            }
+            for (own, with) in pairs.iter_mut() {
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                own.step_into(gt, &vis, &mut a);
+                with.step_into_with(gt, &vis, Some(&draws), &mut b);
+                assert_eq!(a.len(), b.len());
+                for (x, y) in a.iter().zip(&b) {
+                    assert_eq!(bits(x), bits(y));
+                    tracks += x.list.count as usize;
+                }
+            }
+        }
+        assert!(shared_used > 20 && tracks > 10_000, "{tracks} tracks");
+    }
+
+    /// The shared draws are the shard's own draws: `TickDraws::get` returns
+    /// exactly `NoiseStream::fill_normals` of the sorted detected ids, and
+    /// nothing for another run, tick, host or sensor.
+    #[test]
+    fn tick_draws_match_noise_stream() {
+        let fr = frames(2);
+        let cfg = SensingConfig::default();
+        let gt = &fr[1];
+        let vis = Visibility::compute(&cfg, gt, &all_perceivers(gt)).unwrap();
+        let mut draws = TickDraws::new();
+        assert!(draws.get(4, 1, vis.perceivers[0].host_id, 0).is_none());
+        draws.fill(4, &vis);
+        let mut n = Vec::new();
+        let mut seen = 0;
+        for p in &vis.perceivers {
+            let mut rng = NoiseStream::new(4, p.host_id, 1);
+            for (s, v) in p.sensors.iter().enumerate() {
+                rng.fill_normals(s as u32, &v.visible, &mut n);
+                let got = draws.get(4, 1, p.host_id, s as u32).unwrap();
+                assert_eq!(got.len(), n.len());
+                for (a, b) in got.iter().zip(&n) {
+                    assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
+                }
+                seen += got.len();
+            }
+            assert!(draws.get(4, 1, p.host_id, p.sensors.len() as u32).is_none());
+            assert!(draws.get(5, 1, p.host_id, 0).is_none());
+            assert!(draws.get(4, 2, p.host_id, 0).is_none());
+        }
+        assert!(draws.get(4, 1, u32::MAX, 0).is_none());
+        assert!(seen > 1000, "{seen} draws");
     }
 
     /// The optimised shard against the original implementation: same
