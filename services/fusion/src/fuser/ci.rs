@@ -333,12 +333,24 @@ fn project_simplex_fast(v: &[f64], out: &mut [f64], buf: &mut Vec<f64>) {
     if v.len() > 64 {
         return project_simplex(v, out, buf);
     }
+    // The common case first: every entry stays above the first theta (the
+    // first round of the loop below keeps them all).
+    let (sum, min) = v
+        .iter()
+        .fold((0.0, f64::INFINITY), |(s, m), &x| (s + x, m.min(x)));
+    let theta0 = (sum - 1.0) / v.len() as f64;
+    if min > theta0 {
+        for (o, &x) in out.iter_mut().zip(v) {
+            *o = x - theta0;
+        }
+        return;
+    }
     let mut active = if v.len() == 64 {
         u64::MAX
     } else {
         (1u64 << v.len()) - 1
     };
-    let mut theta = (v.iter().sum::<f64>() - 1.0) / v.len() as f64;
+    let mut theta = theta0;
     loop {
         let (mut sum, mut cnt, mut keep) = (0.0, 0u32, 0u64);
         let mut m = active;
