@@ -70,6 +70,52 @@ impl Cluster {
     }
 }
 
+/// Low key bits that carry a pair's index within its group.
+const LOCAL_BITS: u32 = 12;
+const LOCAL_MASK: u64 = (1 << LOCAL_BITS) - 1;
+
+/// The exact visiting key of a pair: (cost bits, a, b) packed (costs are
+/// >= 0, so their bit patterns order like the values; + 0.0 turns -0.0
+/// into +0.0).
+#[inline]
+fn exact_key(p: &Pair) -> u128 {
+    (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128
+}
+
+/// Appends the indices of `pairs[s..e]` to `order` in exact key order.
+fn sort_group(pairs: &[Pair], s: usize, e: usize, keys: &mut Vec<u64>, order: &mut Vec<u32>) {
+    let len = e - s;
+    if len <= 1 || len > LOCAL_MASK as usize + 1 {
+        let start = order.len();
+        order.extend(s as u32..e as u32);
+        order[start..].sort_unstable_by_key(|&k| exact_key(&pairs[k as usize]));
+        return;
+    }
+    keys.clear();
+    keys.extend(
+        pairs[s..e]
+            .iter()
+            .enumerate()
+            .map(|(j, p)| ((p.cost + 0.0).to_bits() & !LOCAL_MASK) | j as u64),
+    );
+    keys.sort_unstable();
+    let start = order.len();
+    order.extend(keys.iter().map(|&k| s as u32 + (k & LOCAL_MASK) as u32));
+    // Runs whose costs agree above the local bits: exact order.
+    let mut i = 0;
+    while i < len {
+        let hi = keys[i] >> LOCAL_BITS;
+        let mut j = i + 1;
+        while j < len && keys[j] >> LOCAL_BITS == hi {
+            j += 1;
+        }
+        if j - i > 1 {
+            order[start + i..start + j].sort_unstable_by_key(|&k| exact_key(&pairs[k as usize]));
+        }
+        i = j;
+    }
+}
+
 fn disjoint(a: &[u32], b: &[u32]) -> bool {
     let (mut i, mut j) = (0, 0);
     while i < a.len() && j < b.len() {
@@ -86,7 +132,8 @@ fn disjoint(a: &[u32], b: &[u32]) -> bool {
 #[derive(Debug, Default, Clone)]
 pub struct Greedy {
     pairs: Vec<Pair>,
-    keys: Vec<u128>,
+    keys64: Vec<u64>,
+    order: Vec<u32>,
     groups: Vec<u32>,
     scratch: PairScratch,
     cluster_of: Vec<u32>,
@@ -185,23 +232,25 @@ impl Associator for Greedy {
         // grows along pairs, so it lies inside one group, and every decision
         // reads only the clusters of the pair's two tracks. Sorting many
         // small groups is cheaper than one big sort and keeps each in cache.
-        self.keys.clear();
-        self.keys.extend(self.pairs.iter().map(|p| {
-            (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128
-        }));
+        //
+        // Within a group, the pairs are sorted on 64-bit keys: the cost bits
+        // with their lowest LOCAL_BITS replaced by the pair's index in the
+        // group. That orders by cost except among costs equal in all higher
+        // bits (relative difference below 2^-40); each such run is then
+        // re-sorted by the exact (cost bits, a, b), so the final order is
+        // exactly the tuple order.
+        self.order.clear();
         for w in self.groups.windows(2) {
             let (s, e) = (w[0] as usize, w[1] as usize);
-            if e - s > 1 {
-                self.keys[s..e].sort_unstable();
-            }
+            sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
         }
         let wide = items.iter().any(|it| it.source >= 128);
         self.cluster_of.clear();
         self.cluster_of.resize(items.len(), NONE);
         self.used = 0;
-        let keys = std::mem::take(&mut self.keys);
-        for &k in &keys {
-            let (a, b) = ((k >> 32) as u32, k as u32);
+        let order = std::mem::take(&mut self.order);
+        for &k in &order {
+            let Pair { a, b, .. } = self.pairs[k as usize];
             let (ca, cb) = (self.cluster_of[a as usize], self.cluster_of[b as usize]);
             match (ca, cb) {
                 (NONE, NONE) => {
@@ -224,7 +273,7 @@ impl Associator for Greedy {
                 _ => {}
             }
         }
-        self.keys = keys;
+        self.order = order;
         // Step 3: dense labels; leftovers become singletons.
         labels.clear();
         labels.resize(items.len(), NONE);
@@ -333,6 +382,51 @@ mod tests {
             it(104.999, 0.0, 1),
         ];
         assert_eq!(run(&items), vec![vec![0], vec![1], vec![2, 3]]);
+    }
+
+    #[test]
+    fn group_sort_is_the_exact_tuple_order() {
+        // Costs with exact ties (0 and 1.0), ties in all but the lowest
+        // mantissa bits, -0.0, and distinct costs; indices in scrambled
+        // order. The order must equal sorting the exact (cost, a, b) keys.
+        let one = 1.0f64.to_bits();
+        let costs = [
+            0.0,
+            -0.0,
+            1.0,
+            f64::from_bits(one + 1),
+            f64::from_bits(one + 7),
+            f64::from_bits(one + 4095),
+            f64::from_bits(one + 4096),
+            1.0,
+            0.25,
+            3.5,
+            0.0,
+        ];
+        let mut pairs = Vec::new();
+        let mut s = 3u32;
+        for (k, &cost) in costs.iter().cycle().take(60).enumerate() {
+            s = s.wrapping_mul(1103515245).wrapping_add(12345);
+            let a = (s >> 8) % 50;
+            pairs.push(Pair {
+                cost,
+                a,
+                b: a + 1 + (k as u32 % 7),
+            });
+        }
+        let (mut keys, mut order) = (Vec::new(), Vec::new());
+        sort_group(&pairs, 0, pairs.len(), &mut keys, &mut order);
+        let mut want: Vec<u32> = (0..pairs.len() as u32).collect();
+        want.sort_by_key(|&k| exact_key(&pairs[k as usize]));
+        let got: Vec<u128> = order
+            .iter()
+            .map(|&k| exact_key(&pairs[k as usize]))
+            .collect();
+        let exp: Vec<u128> = want
+            .iter()
+            .map(|&k| exact_key(&pairs[k as usize]))
+            .collect();
+        assert_eq!(got, exp);
     }
 
     #[test]
