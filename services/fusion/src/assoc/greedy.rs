@@ -74,9 +74,9 @@ impl Cluster {
 const LOCAL_BITS: u32 = 12;
 const LOCAL_MASK: u64 = (1 << LOCAL_BITS) - 1;
 
-/// The exact visiting key of a pair: (cost bits, a, b) packed (costs are
-/// >= 0, so their bit patterns order like the values; + 0.0 turns -0.0
-/// into +0.0).
+/// The exact visiting key of a pair: (cost bits, a, b) packed. Costs are
+/// never negative, so their bit patterns order like the values (adding 0.0
+/// turns -0.0 into +0.0).
 #[inline]
 fn exact_key(p: &Pair) -> u128 {
     (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128
