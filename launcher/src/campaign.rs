@@ -291,6 +291,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         .map(|i| EvalStage::new(plan.v2x.iter().any(|&(_, k)| k == i)))
         .collect();
     let mut fused: Box<FusedList> = bytemuck::zeroed_box();
+    let memoryless_channels = channels.iter().flatten().all(|c| c.is_memoryless());
     let mut draws = TickDraws::new();
     let noisy_levels = plan
         .levels
@@ -304,6 +305,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         let t = gt.header.sim_time_s;
         let perceivers = perceivers_near_ego(&gt, cfg.study.perceiver_radius_m);
         let vis = Visibility::compute(&cfg.sensing, &gt, &perceivers).context("visibility")?;
+        let warm_up = tick < first;
         // One set of noise draws for every noisy level (common random
         // numbers, MODEL.md §6); `none` draws nothing.
         let shared = if noisy_levels > 1 {
@@ -312,6 +314,15 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         } else {
             None
         };
+        if warm_up && memoryless_channels {
+            // Warm-up (MODEL.md §1): only the filters' state carries over;
+            // fusion is memoryless (§5) and so are these channels, so
+            // nothing else of this tick can reach a recorded tick.
+            for (_, s) in sensing.iter_mut() {
+                s.advance(&gt, &vis, shared);
+            }
+            continue;
+        }
         let outs: Vec<(NoiseLevel, &SensingOut)> = sensing
             .iter_mut()
             .map(|(l, s)| (*l, s.step_ref_with(&gt, &vis, shared)))
@@ -347,10 +358,11 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             let cpms: Vec<&ipc_types::Cpm> = ch
                 .map(|o| o.delivered.iter().map(|d| &*d.cpm).collect())
                 .unwrap_or_default();
-            fusion.step(tick, t, ego_id, &ego_fix, &onboard, &cpms, &mut fused);
-            if tick < first {
+            if warm_up {
+                // the channel ran for its state; fusion is memoryless
                 continue;
             }
+            fusion.step(tick, t, ego_id, &ego_fix, &onboard, &cpms, &mut fused);
             let onboard_l: Vec<(&TrackList, &TruthLabels)> =
                 s.ego.iter().map(|o| (&*o.list, &*o.labels)).collect();
             let cpms_l: Vec<(&ipc_types::Cpm, &TruthLabels)> = ch

@@ -37,6 +37,13 @@ pub struct GnssModel {
 }
 
 impl GnssModel {
+    /// True if a fix depends only on (run seed, vehicle, tick), not on
+    /// earlier ticks (every model but `gauss-markov`), so ticks whose fixes
+    /// nobody reads may be skipped.
+    pub fn is_memoryless(&self) -> bool {
+        self.cfg.model != GnssKind::GaussMarkov
+    }
+
     /// A model for the run with `run_seed`.
     pub fn new(cfg: &GnssConfig, run_seed: u64) -> Result<Self, ChannelError> {
         cfg.validate()?;

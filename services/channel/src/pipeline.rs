@@ -88,6 +88,14 @@ impl ChannelStage {
         })
     }
 
+    /// True if this stage keeps no state from tick to tick (the stateless
+    /// `all` inclusion rule and a memoryless GNSS model; the link draws are
+    /// keyed by tick): a tick whose output nobody reads may then be skipped
+    /// without changing later ticks.
+    pub fn is_memoryless(&self) -> bool {
+        !self.stateful_inclusion && self.gnss.as_ref().is_none_or(GnssModel::is_memoryless)
+    }
+
     /// One tick: fixes for everyone, then the CPM of every CAV view towards
     /// the ego (`receiver`), as an owned output.
     pub fn step(&mut self, gt: &GroundTruthFrame, receiver: u32, views: &[ViewRef]) -> ChannelOut {
@@ -217,4 +225,37 @@ pub fn exact_fixes(gt: &GroundTruthFrame) -> Box<GnssFixes> {
 /// The fix of `id`, if any.
 pub fn fix_of(fixes: &GnssFixes, id: u32) -> Option<&GnssFix> {
     fixes.fixes().iter().find(|f| f.vehicle_id == id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::GnssKind;
+
+    /// Only the stateless inclusion rule with a memoryless GNSS model may
+    /// have ticks skipped.
+    #[test]
+    fn memoryless_only_without_etsi_memory_or_gauss_markov() {
+        let link: Arc<dyn ChannelModel> = Arc::new(crate::link::Ideal);
+        let all = CpmConfig::default();
+        let etsi = CpmConfig {
+            inclusion: Inclusion::Etsi,
+            ..CpmConfig::default()
+        };
+        let iid = GnssConfig::default();
+        let gm = GnssConfig {
+            model: GnssKind::GaussMarkov,
+            ..GnssConfig::default()
+        };
+        let stage = |g: Option<&GnssConfig>, c: &CpmConfig| {
+            ChannelStage::new(1, g, link.clone(), c)
+                .unwrap()
+                .is_memoryless()
+        };
+        assert!(stage(None, &all));
+        assert!(stage(Some(&iid), &all));
+        assert!(!stage(Some(&gm), &all));
+        assert!(!stage(None, &etsi));
+        assert!(!stage(Some(&iid), &etsi));
+    }
 }

@@ -130,7 +130,7 @@ impl SensingStage {
             let host_id = self.shard.tick_host(k);
             self.buf.append(&mut sensors);
             self.shard
-                .step_host(gt, vis, draws, host_id, &mut self.buf, &mut sensors);
+                .step_host(gt, vis, draws, host_id, &mut self.buf, Some(&mut sensors));
             if Some(host_id) == ego_id {
                 self.out.ego.append(&mut sensors);
                 continue;
@@ -172,6 +172,22 @@ impl SensingStage {
         self.buf.append(&mut sensors);
         self.host_out = sensors;
         &self.out
+    }
+
+    /// A tick whose outputs nobody reads (the campaign's warm-up when the
+    /// channel keeps no state between ticks): every filter advances exactly
+    /// as in [`SensingStage::step_ref_with`], but no list is written and
+    /// the CAVs' own fusion (memoryless, MODEL.md §5) is not run. The next
+    /// step's outputs are the same as if this tick had been a full step.
+    pub fn advance(&mut self, gt: &GroundTruthFrame, vis: &Visibility, draws: Option<&TickDraws>) {
+        self.buf.append(&mut self.out.ego);
+        self.pool.append(&mut self.out.cavs);
+        let n = self.shard.begin_tick(gt, vis);
+        for k in 0..n {
+            let host_id = self.shard.tick_host(k);
+            self.shard
+                .step_host(gt, vis, draws, host_id, &mut self.buf, None);
+        }
     }
 }
 
@@ -286,6 +302,53 @@ mod tests {
             }
         }
         assert!(checked > 500, "{checked} CAV views checked");
+    }
+
+    /// Ticks skipped with `advance` (the warm-up) leave the filters exactly
+    /// as full steps do: every later output is the same.
+    #[test]
+    fn advance_then_step_equals_stepping_throughout() {
+        let wcfg = world::WorldConfig {
+            record_s: 2.0,
+            ..Default::default()
+        };
+        let mut w = world::World::new(&wcfg, 8).unwrap();
+        let cfg = SensingConfig {
+            noise: "high".into(),
+            ..Default::default()
+        };
+        let fcfg = fusion::FusionConfig::default();
+        let mut a = SensingStage::new(&cfg, &fcfg, false, 8, ShardSpec::ALL).unwrap();
+        let mut b = SensingStage::new(&cfg, &fcfg, false, 8, ShardSpec::ALL).unwrap();
+        let (mut ticks, mut tracks) = (0, 0usize);
+        while let Some(gt) = w.next_frame() {
+            let ids = perceivers_near_ego(&gt, 600.0);
+            let vis = Visibility::compute(&cfg, &gt, &ids).unwrap();
+            let rb = b.step_ref(&gt, &vis);
+            if ticks < 12 {
+                a.advance(&gt, &vis, None);
+            } else {
+                let ra = a.step_ref(&gt, &vis);
+                assert_eq!(ra.ego.len(), rb.ego.len());
+                for (x, y) in ra.ego.iter().zip(&rb.ego) {
+                    assert!(same_lists(&x.list, &y.list));
+                    assert_eq!(x.labels.labels(), y.labels.labels());
+                    tracks += x.list.count as usize;
+                }
+                assert_eq!(ra.cavs.len(), rb.cavs.len());
+                for (x, y) in ra.cavs.iter().zip(&rb.cavs) {
+                    assert_eq!(x.host_id, y.host_id);
+                    assert!(same_lists(&x.lists[0], &y.lists[0]));
+                    assert_eq!(x.labels[0].labels(), y.labels[0].labels());
+                    tracks += x.lists[0].count as usize;
+                }
+            }
+            ticks += 1;
+        }
+        assert!(
+            ticks > 20 && tracks > 1000,
+            "{ticks} ticks, {tracks} tracks"
+        );
     }
 
     /// Reusing buffers gives exactly the outputs of fresh allocation.

@@ -238,7 +238,7 @@ impl SensingShard {
         let n = self.begin_tick(gt, vis);
         for k in 0..n {
             let host = self.scratch.hosts[k];
-            self.step_host(gt, vis, draws, host, &mut spare, out);
+            self.step_host(gt, vis, draws, host, &mut spare, Some(out));
         }
     }
 
@@ -272,7 +272,9 @@ impl SensingShard {
 
     /// One perceiver of the tick started by [`SensingShard::begin_tick`]
     /// (same `gt` and `vis`): appends its sensors' outputs to `out`, taking
-    /// message buffers from `spare` when it has any.
+    /// message buffers from `spare` when it has any. With `out` `None` the
+    /// filters advance exactly the same but no list is written (a warm-up
+    /// tick nobody reads).
     pub(crate) fn step_host(
         &mut self,
         gt: &GroundTruthFrame,
@@ -280,7 +282,7 @@ impl SensingShard {
         draws: Option<&TickDraws>,
         host: u32,
         spare: &mut Vec<SensorOutput>,
-        out: &mut Vec<SensorOutput>,
+        mut out: Option<&mut Vec<SensorOutput>>,
     ) {
         let vs = gt.vehicles();
         let sc = &mut self.scratch;
@@ -326,20 +328,6 @@ impl SensingShard {
                     .fill_normals(s as u32, visible, &mut sc.normals);
                 &sc.normals
             };
-            let mut header = FrameHeader::new(SourceKind::OnboardSensor, host, tick, t);
-            header.sensor_index = s as u32;
-            header.run = gt.header.run;
-            let (mut list, mut labels) = match spare.pop() {
-                Some(o) => (o.list, o.labels),
-                None => (
-                    bytemuck::zeroed_box::<TrackList>(),
-                    bytemuck::zeroed_box::<TruthLabels>(),
-                ),
-            };
-            list.header = header;
-            list.host_id = host;
-            list.frame = PositionFrame::HostRelative as u32;
-            labels.header = header;
             // Merge the live filters (sorted by truth id) with the
             // visible ids (sorted): predict all, update the detected
             // ones, start new ones, drop the expired (MODEL.md §3).
@@ -399,6 +387,23 @@ impl SensingShard {
                 }
             }
             std::mem::swap(&mut sstate.filters, &mut sc.filters);
+            let Some(out) = out.as_deref_mut() else {
+                continue;
+            };
+            let mut header = FrameHeader::new(SourceKind::OnboardSensor, host, tick, t);
+            header.sensor_index = s as u32;
+            header.run = gt.header.run;
+            let (mut list, mut labels) = match spare.pop() {
+                Some(o) => (o.list, o.labels),
+                None => (
+                    bytemuck::zeroed_box::<TrackList>(),
+                    bytemuck::zeroed_box::<TruthLabels>(),
+                ),
+            };
+            list.header = header;
+            list.host_id = host;
+            list.frame = PositionFrame::HostRelative as u32;
+            labels.header = header;
             // Opaque order: by sensor-local track id, never by truth id.
             sc.emitted.sort_unstable_by_key(|e| e.0);
             let kept = sc.emitted.len().min(MAX_TRACKS);
