@@ -25,7 +25,7 @@ use crate::summary::{
     ClustersBin, Gospa, OarBin, PdrBin, Percentiles, SUMMARY_SCHEMA, ScenarioResult, Summary,
     V2xResult,
 };
-use channel::pipeline::{ChannelStage, ViewRef, exact_fixes, fix_of};
+use channel::pipeline::{ChannelStage, ViewRef, exact_fixes_into, fix_of};
 use eval::pipeline::{EvalStage, EvalTick, union_labels};
 use fusion::pipeline::FusionStage;
 use sensing::pipeline::{SensingOut, SensingStage, perceivers_near_ego};
@@ -293,6 +293,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
     let mut fused: Box<FusedList> = bytemuck::zeroed_box();
     let memoryless_channels = channels.iter().flatten().all(|c| c.is_memoryless());
     let mut draws = TickDraws::new();
+    let mut exact: Box<ipc_types::GnssFixes> = bytemuck::zeroed_box();
     let noisy_levels = plan
         .levels
         .iter()
@@ -327,7 +328,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             .iter_mut()
             .map(|(l, s)| (*l, s.step_ref_with(&gt, &vis, shared)))
             .collect();
-        let exact = exact_fixes(&gt);
+        exact_fixes_into(&gt, &mut exact);
         // Per level: the CAV views as the channel takes them.
         let views: Vec<Vec<ViewRef>> = outs
             .iter()

@@ -130,13 +130,24 @@ struct LastIncluded {
     seen_tick: u64,
 }
 
-/// One candidate object during generation.
+/// One candidate object during generation: where its track is (no copy of
+/// the 176-byte track until it is written into the CPM).
 #[derive(Debug, Clone, Copy)]
 struct Candidate {
-    track: Track,
+    /// Index of its view.
+    view: u32,
+    /// Index of the track in that view.
+    index: u32,
     label: u32,
     key: (u32, u32),
+    /// Distance from the transmitter, filled only when the CPM overflows.
     range: f64,
+}
+
+impl Candidate {
+    fn track<'a>(&self, views: &[&'a TrackList]) -> &'a Track {
+        &views[self.view as usize].tracks()[self.index as usize]
+    }
 }
 
 /// The CPM generator of one transmitter.
@@ -145,6 +156,8 @@ pub struct CpmGenerator {
     cfg: CpmConfig,
     transmitter_id: u32,
     memory: HashMap<(u32, u32), LastIncluded>,
+    /// Candidates of the current CPM (kept to avoid reallocation).
+    cands: Vec<Candidate>,
 }
 
 impl CpmGenerator {
@@ -155,6 +168,7 @@ impl CpmGenerator {
             cfg: cfg.clone(),
             transmitter_id,
             memory: HashMap::new(),
+            cands: Vec::new(),
         }
     }
 
@@ -220,7 +234,8 @@ impl CpmGenerator {
             ..Default::default()
         };
         let raw = self.cfg.content == Content::Raw;
-        let mut cands: Vec<Candidate> = Vec::new();
+        let mut cands = std::mem::take(&mut self.cands);
+        cands.clear();
         for (vi, view) in views.iter().enumerate() {
             let tracks = view.tracks();
             stats.offered += tracks.len() as u64;
@@ -236,13 +251,12 @@ impl CpmGenerator {
                     stats.self_removed += 1;
                     continue;
                 }
-                let mut track = *t;
-                track.sub_source = sub;
                 cands.push(Candidate {
-                    track,
+                    view: vi as u32,
+                    index: ti as u32,
                     label,
                     key: (sub, t.track_id),
-                    range: t.state[0].hypot(t.state[1]),
+                    range: 0.0,
                 });
             }
         }
@@ -250,7 +264,7 @@ impl CpmGenerator {
         // Inclusion rules.
         if self.cfg.inclusion == Inclusion::Etsi {
             let before = cands.len();
-            cands.retain(|c| self.etsi_wants(c, reference_fix, sim_time_s));
+            cands.retain(|c| self.etsi_wants(c.key, c.track(views), reference_fix, sim_time_s));
             stats.excluded_by_rule = (before - cands.len()) as u64;
         }
 
@@ -260,6 +274,10 @@ impl CpmGenerator {
         if cands.len() > cap {
             match self.cfg.overflow {
                 OverflowRule::NearestFirst => {
+                    for c in cands.iter_mut() {
+                        let st = c.track(views).state;
+                        c.range = st[0].hypot(st[1]);
+                    }
                     cands.sort_by(|a, b| a.range.total_cmp(&b.range));
                 }
             }
@@ -273,7 +291,7 @@ impl CpmGenerator {
         // ones no longer offered.
         if self.cfg.inclusion == Inclusion::Etsi {
             for c in &cands {
-                let s = c.track.state;
+                let s = c.track(views).state;
                 self.memory.insert(
                     c.key,
                     LastIncluded {
@@ -311,18 +329,28 @@ impl CpmGenerator {
         out_labels.header = cpm.header;
         out_labels.count = cpm.count;
         for (i, c) in cands.iter().enumerate() {
-            cpm.objects[i] = c.track;
+            cpm.objects[i] = Track {
+                sub_source: c.key.0,
+                ..*c.track(views)
+            };
             out_labels.truth_ids[i] = c.label;
         }
+        self.cands = cands;
         stats
     }
 
     /// Whether the ETSI dynamic rules include `c` now.
-    fn etsi_wants(&self, c: &Candidate, reference_fix: [f64; 2], now_s: f64) -> bool {
-        let Some(m) = self.memory.get(&c.key) else {
+    fn etsi_wants(
+        &self,
+        key: (u32, u32),
+        track: &Track,
+        reference_fix: [f64; 2],
+        now_s: f64,
+    ) -> bool {
+        let Some(m) = self.memory.get(&key) else {
             return true;
         };
-        let s = c.track.state;
+        let s = track.state;
         let pos = [reference_fix[0] + s[0], reference_fix[1] + s[1]];
         let moved = (pos[0] - m.pos[0]).hypot(pos[1] - m.pos[1]);
         let speed = s[2].hypot(s[3]);

@@ -92,8 +92,15 @@ impl GnssModel {
     /// `sigma` the configured per-axis sigma (0 for `none`). Vehicles that
     /// left the frame are forgotten (their Gauss-Markov state too).
     pub fn fixes(&mut self, gt: &GroundTruthFrame) -> Box<GnssFixes> {
-        let tick = gt.header.tick;
         let mut out: Box<GnssFixes> = bytemuck::zeroed_box();
+        self.fixes_into(gt, &mut out);
+        out
+    }
+
+    /// [`GnssModel::fixes`] into a caller-owned buffer (reused from tick to
+    /// tick; entries past `count` keep stale data, which no reader looks at).
+    pub fn fixes_into(&mut self, gt: &GroundTruthFrame, out: &mut GnssFixes) {
+        let tick = gt.header.tick;
         out.header = FrameHeader::new(SourceKind::Gnss, 0, tick, gt.header.sim_time_s);
         out.header.run = gt.header.run;
         let sigma = match self.cfg.model {
@@ -115,7 +122,6 @@ impl GnssModel {
         if self.cfg.model == GnssKind::GaussMarkov && self.state.len() > vehicles.len() {
             self.state.retain(|_, st| st.tick == tick);
         }
-        out
     }
 }
 

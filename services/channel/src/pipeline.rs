@@ -62,6 +62,8 @@ pub struct ChannelStage {
     out: Option<ChannelOut>,
     /// CPM buffers kept for reuse.
     pool: Vec<DeliveredCpm>,
+    /// This tick's frame index: vehicle id -> position (dense ids only).
+    index: Vec<u32>,
 }
 
 impl ChannelStage {
@@ -85,6 +87,7 @@ impl ChannelStage {
             stateful_inclusion: cpm_cfg.inclusion != Inclusion::All,
             out: None,
             pool: Vec::new(),
+            index: Vec::new(),
         })
     }
 
@@ -118,16 +121,41 @@ impl ChannelStage {
         let t = gt.header.sim_time_s;
         let mut out = self.out.take().unwrap_or_else(|| ChannelOut::empty(gt));
         self.pool.append(&mut out.delivered);
-        out.fixes = match &mut self.gnss {
-            Some(g) => g.fixes(gt),
-            None => exact_fixes(gt),
+        match &mut self.gnss {
+            Some(g) => g.fixes_into(gt, &mut out.fixes),
+            None => exact_fixes_into(gt, &mut out.fixes),
+        }
+        // Frame index by id (first occurrence, as a linear search finds):
+        // the views are looked up in the frame and in the fixes, which are
+        // built in frame order.
+        let vs = gt.vehicles();
+        self.index.clear();
+        let max = vs.iter().map(|v| v.id).max().unwrap_or(0) as usize;
+        let dense = max < 4 * vs.len() + 1024;
+        if dense {
+            self.index.resize(max + 1, u32::MAX);
+            for (i, v) in vs.iter().enumerate() {
+                if self.index[v.id as usize] == u32::MAX {
+                    self.index[v.id as usize] = i as u32;
+                }
+            }
+        }
+        let index = &self.index;
+        let find = |id: u32| -> Option<&ipc_types::VehicleState> {
+            if !dense {
+                return find(gt, id);
+            }
+            let i = *index.get(id as usize)?;
+            vs.get(i as usize)
         };
         let fixes = &out.fixes;
         let fix_of = |id: u32| -> [f64; 2] {
-            fixes
-                .fixes()
-                .iter()
-                .find(|f| f.vehicle_id == id)
+            let hinted = index
+                .get(id as usize)
+                .and_then(|&i| fixes.fixes().get(i as usize))
+                .filter(|f| dense && f.vehicle_id == id);
+            hinted
+                .or_else(|| fixes.fixes().iter().find(|f| f.vehicle_id == id))
                 .map(|f| [f.x, f.y])
                 .unwrap_or([0.0, 0.0])
         };
@@ -136,10 +164,10 @@ impl ChannelStage {
         links.receiver_id = receiver;
         links.count = 0;
         let mut delivered = Vec::new();
-        let rx = find(gt, receiver).copied();
+        let rx = find(receiver).copied();
         for view in views {
             let Some(rx) = rx else { break };
-            let Some(tx) = find(gt, view.host_id) else {
+            let Some(tx) = find(view.host_id) else {
                 continue;
             };
             if tx.id == rx.id {
@@ -208,6 +236,13 @@ impl ChannelOut {
 /// Exact fixes (GNSS error off, MODEL.md §4.2).
 pub fn exact_fixes(gt: &GroundTruthFrame) -> Box<GnssFixes> {
     let mut f: Box<GnssFixes> = bytemuck::zeroed_box();
+    exact_fixes_into(gt, &mut f);
+    f
+}
+
+/// [`exact_fixes`] into a caller-owned buffer (reused from tick to tick;
+/// entries past `count` keep stale data, which no reader looks at).
+pub fn exact_fixes_into(gt: &GroundTruthFrame, f: &mut GnssFixes) {
     f.header = FrameHeader::new(SourceKind::Gnss, 0, gt.header.tick, gt.header.sim_time_s);
     for (i, v) in gt.vehicles().iter().enumerate() {
         f.fixes[i] = GnssFix {
@@ -219,7 +254,6 @@ pub fn exact_fixes(gt: &GroundTruthFrame) -> Box<GnssFixes> {
         };
     }
     f.count = gt.count.min(MAX_VEHICLES as u32);
-    f
 }
 
 /// The fix of `id`, if any.
