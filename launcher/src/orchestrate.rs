@@ -219,10 +219,11 @@ fn run_with(
     }
     let waiter = Waiter::new(false)?;
     let mut ready = vec![false; watch.len()];
+    let mut last: Vec<Option<u64>> = vec![None; watch.len()];
     let mut last_eval: Option<u64> = None;
     let started = Instant::now();
     while !ready.iter().all(|r| *r) {
-        poll(&mut g, &waiter, &mut ready, &mut last_eval)?;
+        poll(&mut g, &waiter, &mut ready, &mut last, &mut last_eval)?;
         if started.elapsed() > timeout {
             let missing: Vec<&str> = watch
                 .iter()
@@ -238,14 +239,26 @@ fn run_with(
     let mut last_progress = Instant::now();
     let mut seen = None;
     while last_eval.map(|k| k + 1) != Some(total) {
-        poll(&mut g, &waiter, &mut ready, &mut last_eval)?;
+        poll(&mut g, &waiter, &mut ready, &mut last, &mut last_eval)?;
         if last_eval != seen {
             seen = last_eval;
             last_progress = Instant::now();
         }
         if last_progress.elapsed() > timeout {
+            // Which stage stalled: the last tick each one finished (a hung
+            // stage and everything downstream of it stop at the same tick;
+            // the logs say which one stopped first).
+            let per_stage: Vec<String> = watch
+                .iter()
+                .zip(&last)
+                .map(|(w, t)| match t {
+                    Some(t) => format!("{} {t}", w.0),
+                    None => format!("{} none", w.0),
+                })
+                .collect();
             bail!(
-                "no progress for {timeout:?}: eval finished tick {last_eval:?} of {total}; see the logs in {}",
+                "no progress for {timeout:?}: eval finished tick {last_eval:?} of {total}; last tick finished per stage: {}; see the logs in {}",
+                per_stage.join(", "),
                 out.join("logs").display()
             );
         }
@@ -286,12 +299,14 @@ struct EvalOutput {
     v2x_acc: Option<eval::V2xAccumulator>,
 }
 
-/// Waits up to 200 ms for markers, records readiness and the last tick
-/// eval finished, and fails if a child exited.
+/// Waits up to 200 ms for markers, records readiness, the last tick each
+/// watched stage finished and the last one eval finished, and fails if a
+/// child exited.
 fn poll(
     g: &mut RunGuard,
     waiter: &Waiter,
     ready: &mut [bool],
+    last: &mut [Option<u64>],
     last_eval: &mut Option<u64>,
 ) -> Result<()> {
     {
@@ -303,8 +318,11 @@ fn poll(
         while let Some(m) = sub.receive()? {
             if m.flags & DONE_READY != 0 {
                 ready[i] = true;
-            } else if i == n - 1 {
-                *last_eval = Some(m.header.tick);
+            } else {
+                last[i] = Some(m.header.tick);
+                if i == n - 1 {
+                    *last_eval = Some(m.header.tick);
+                }
             }
         }
     }

@@ -61,6 +61,57 @@ pub struct StageArgs {
     /// Run number within a campaign (header.run).
     #[arg(long, default_value_t = 0)]
     pub run: u64,
+    /// Fault injection, for supervision tests (off by default):
+    /// `crash@T` aborts the process when it finishes tick T, `hang@T` stops
+    /// responding there (sleeps until killed), `garbage@T` also publishes an
+    /// invalid completion marker (unknown layout version) just before the
+    /// valid one of tick T.
+    #[arg(long, value_parser = parse_fault)]
+    pub fault: Option<Fault>,
+}
+
+/// What an injected fault does (see [`StageArgs::fault`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultKind {
+    /// Abort (SIGABRT, no clean-up: like a crash).
+    Crash,
+    /// Stop responding, without exiting.
+    Hang,
+    /// Publish one invalid message before the valid marker.
+    Garbage,
+}
+
+/// An injected fault: what, and at which tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fault {
+    /// What happens.
+    pub kind: FaultKind,
+    /// When: as the stage finishes this tick.
+    pub tick: u64,
+}
+
+/// Parses `crash@T`, `hang@T` or `garbage@T`.
+pub fn parse_fault(s: &str) -> Result<Fault, String> {
+    let Some((kind, tick)) = s.split_once('@') else {
+        return Err(format!(
+            "--fault {s:?}: expected KIND@TICK with KIND crash, hang or garbage (e.g. crash@20)"
+        ));
+    };
+    let kind = match kind.trim() {
+        "crash" => FaultKind::Crash,
+        "hang" => FaultKind::Hang,
+        "garbage" => FaultKind::Garbage,
+        other => {
+            return Err(format!(
+                "--fault {s:?}: unknown kind {other:?}; valid: crash, hang, garbage"
+            ));
+        }
+    };
+    let tick = tick
+        .trim()
+        .parse::<u64>()
+        .map_err(|_| format!("--fault {s:?}: tick {tick:?} is not a non-negative integer"))?;
+    Ok(Fault { kind, tick })
 }
 
 impl StageArgs {
@@ -100,6 +151,28 @@ pub fn parse_shard(s: &str) -> Result<(u32, u32)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn faults_parse_and_reject() {
+        assert_eq!(
+            parse_fault("crash@20").unwrap(),
+            Fault {
+                kind: FaultKind::Crash,
+                tick: 20
+            }
+        );
+        assert_eq!(parse_fault("hang@0").unwrap().kind, FaultKind::Hang);
+        assert_eq!(parse_fault("garbage@7").unwrap().tick, 7);
+        for bad in ["crash", "boom@3", "hang@-1", "garbage@x", ""] {
+            let e = parse_fault(bad).unwrap_err();
+            assert!(e.contains("--fault"), "{bad}: {e}");
+        }
+        assert!(
+            parse_fault("boom@3")
+                .unwrap_err()
+                .contains("crash, hang, garbage")
+        );
+    }
 
     #[test]
     fn shards_parse_and_reject() {

@@ -28,7 +28,7 @@ pub mod latency;
 pub mod stage;
 pub mod topics;
 
-pub use args::{Clock, StageArgs};
+pub use args::{Clock, Fault, FaultKind, StageArgs};
 pub use config::{FullConfig, ScenarioFlags};
 pub use inbox::{DoneInbox, Inbox, Item};
 pub use latency::{LatencyRecorder, Metric};

@@ -10,7 +10,7 @@ use ipc_types::{
 use serde::{Deserialize, Serialize};
 use transport::{Endpoint, Message, Publisher, Subscriber, WaitOutcome, Waitable, Waiter, now_ns};
 
-use crate::args::{Clock, StageArgs};
+use crate::args::{Clock, FaultKind, StageArgs};
 use crate::config::FullConfig;
 use crate::inbox::DoneInbox;
 use crate::latency::{LatencyRecorder, Metric};
@@ -222,6 +222,47 @@ impl StageRuntime {
         Ok(!self.stop)
     }
 
+    /// The injected fault of `--fault`, if it is due at `tick` (supervision
+    /// tests; see docs/pipeline.md, "fault injection").
+    fn inject_fault(
+        &mut self,
+        tick: u64,
+        reference: &FrameHeader,
+        kind: SourceKind,
+        ego_id: u32,
+    ) -> Result<()> {
+        let Some(f) = self.args.fault.filter(|f| f.tick == tick) else {
+            return Ok(());
+        };
+        let name = self.stats.name.clone();
+        match f.kind {
+            FaultKind::Crash => {
+                eprintln!("{name}: injected fault: crash at tick {tick}");
+                std::process::abort();
+            }
+            FaultKind::Hang => {
+                eprintln!("{name}: injected fault: hang at tick {tick}");
+                loop {
+                    std::thread::sleep(std::time::Duration::from_secs(3600));
+                }
+            }
+            FaultKind::Garbage => {
+                eprintln!("{name}: injected fault: garbage marker at tick {tick}");
+                let (stage, shard) = (self.stage, self.shard);
+                if let Some(p) = &mut self.done {
+                    p.publish_with(|m| {
+                        m.header = FrameHeader::new(kind, ego_id, tick, reference.sim_time_s);
+                        m.header.version = ipc_types::PROTOCOL_VERSION + 1000;
+                        m.stage = stage as u32;
+                        m.shard = shard;
+                        m.ego_id = ego_id;
+                    })?;
+                }
+                Ok(())
+            }
+        }
+    }
+
     /// Publishes the completion marker of `tick` and records the latency
     /// of the tick. `reference` is a header of the tick carrying the
     /// scheduled time and the world's publish stamp (copied into the
@@ -241,6 +282,7 @@ impl StageRuntime {
         end_ns: u64,
         published: &[u32],
     ) -> Result<()> {
+        self.inject_fault(tick, reference, kind, ego_id)?;
         let scheduled = reference.scheduled_ns;
         let world_pub = reference.stamp(Stage::World).publish_ns;
         let (stage, shard) = (self.stage, self.shard);

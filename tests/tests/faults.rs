@@ -1,0 +1,163 @@
+//! Fault injection across processes (`--fault` of every stage process,
+//! docs/pipeline.md "fault injection"): a stage that crashes or hangs mid-run
+//! fails the run with an error naming it, and the launcher leaves no stage
+//! process and no shared-memory file behind; a garbage message is rejected
+//! at the receiving boundary, counted, and changes no result. Each run has
+//! its own prefix, so these tests run in parallel with the others.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use e2e_tests::{read_json, v2xfuse, v2xfuse_ok};
+
+/// The run's iceoryx2 prefix, from the launcher's output.
+fn prefix_in(text: &str) -> String {
+    text.lines()
+        .find_map(|l| l.split("prefix ").nth(1))
+        .and_then(|p| p.split_whitespace().next())
+        .map(|p| p.trim_end_matches([',', ';', ')']).to_string())
+        .unwrap_or_else(|| panic!("no prefix in {text}"))
+}
+
+/// Pids of live processes whose command line mentions `prefix` (the stage
+/// processes get `--prefix <prefix>`).
+fn processes_with(prefix: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return pids;
+    };
+    for e in dir.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        // Zombies have an empty command line; a live stage has its args.
+        if String::from_utf8_lossy(&cmd).contains(prefix) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// No process of the run is left (allowing the kernel a moment to finish
+/// killed ones), and no file of the run remains.
+fn assert_nothing_left(prefix: &str) {
+    let t0 = Instant::now();
+    let mut left = processes_with(prefix);
+    while !left.is_empty() && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(50));
+        left = processes_with(prefix);
+    }
+    assert!(
+        left.is_empty(),
+        "processes of {prefix} still running: {left:?}"
+    );
+    let run = transport::RunConfig::new(prefix.to_string()).unwrap();
+    let files = transport::remaining_files(&run).unwrap();
+    assert!(files.is_empty(), "files of {prefix} remain: {files:?}");
+}
+
+fn fleet(dir: &Path, name: &str, body: &str) -> String {
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(&p, body).unwrap();
+    p.to_string_lossy().into_owned()
+}
+
+/// Runs `v2xfuse run` expecting failure; returns stderr.
+fn run_failing(out: &Path, fleet: &str) -> String {
+    let res = v2xfuse(&[
+        "run",
+        "--ticks",
+        "60",
+        "--seed",
+        "4",
+        "--fleet",
+        fleet,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(!res.status.success(), "the run should fail: {err}");
+    err
+}
+
+#[test]
+fn crash_mid_run_fails_naming_the_stage_and_leaves_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    for stage in ["fusion", "sensing"] {
+        let f = fleet(
+            d.path(),
+            stage,
+            &format!("[stages.{stage}]\nargs = [\"--fault\", \"crash@30\"]\n"),
+        );
+        let err = run_failing(&d.path().join(stage), &f);
+        let name = if stage == "sensing" {
+            "sensing-0"
+        } else {
+            stage
+        };
+        assert!(
+            err.contains(&format!("stage {name} exited early")),
+            "{stage}: {err}"
+        );
+        // The stage's own log says why (the injected crash at tick 30).
+        assert!(err.contains("injected fault: crash at tick 30"), "{err}");
+        assert_nothing_left(&prefix_in(&err));
+    }
+}
+
+#[test]
+fn hung_stage_is_detected_killed_and_named() {
+    let d = tempfile::tempdir().unwrap();
+    let f = fleet(
+        d.path(),
+        "hang",
+        "timeout_ms = 3000\ngrace_ms = 500\n[stages.channel]\nargs = [\"--fault\", \"hang@30\"]\n",
+    );
+    let t0 = Instant::now();
+    let err = run_failing(&d.path().join("hang"), &f);
+    assert!(err.contains("no progress for 3s"), "{err}");
+    // The channel finished tick 29 and never 30; what waits on it (fusion,
+    // eval) stops at 29 too, while sensing got to 30.
+    assert!(err.contains("channel 29"), "{err}");
+    assert!(err.contains("sensing-0 30"), "{err}");
+    // Detected by the timeout, not after the whole run's worth of waiting.
+    assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", t0.elapsed());
+    assert_nothing_left(&prefix_in(&err));
+}
+
+#[test]
+fn garbage_marker_is_rejected_counted_and_changes_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let f = fleet(
+        d.path(),
+        "garbage",
+        "[stages.sensing]\nargs = [\"--fault\", \"garbage@30\"]\n",
+    );
+    let common = ["run", "--ticks", "60", "--seed", "4"];
+    let bad = d.path().join("bad");
+    let mut a = common.to_vec();
+    a.extend(["--fleet", &f, "--out", bad.to_str().unwrap()]);
+    let res = v2xfuse_ok(&a);
+    let stdout = String::from_utf8_lossy(&res.stdout).into_owned();
+    let clean = d.path().join("clean");
+    let mut b = common.to_vec();
+    b.extend(["--in-process", "--out", clean.to_str().unwrap()]);
+    v2xfuse_ok(&b);
+    let (x, y) = (
+        read_json(&bad.join("summary.json")),
+        read_json(&clean.join("summary.json")),
+    );
+    assert_eq!(x["results"], y["results"]);
+    assert_eq!(x["v2x"], y["v2x"]);
+    // Every subscriber of sensing's markers (channel, fusion, eval)
+    // rejected the one bad sample; nothing else was rejected.
+    let lat = read_json(&bad.join("latency.json"));
+    for p in ["channel", "fusion", "eval"] {
+        assert_eq!(lat["processes"][p]["rejected"], 1, "{p}: {lat}");
+    }
+    assert_eq!(lat["processes"]["sensing-0"]["rejected"], 0, "{lat}");
+    assert_nothing_left(&prefix_in(&stdout));
+}
