@@ -161,3 +161,73 @@ fn garbage_marker_is_rejected_counted_and_changes_nothing() {
     assert_eq!(lat["processes"]["sensing-0"]["rejected"], 0, "{lat}");
     assert_nothing_left(&prefix_in(&stdout));
 }
+
+/// The pid of a live child of `parent` whose executable name is `name`.
+fn child_named(parent: u32, name: &str) -> Option<u32> {
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        // "pid (comm) state ppid ..."; comm may hold spaces, so split after ')'.
+        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
+        let comm = &stat[open + 1..close];
+        let mut rest = stat[close + 1..].split_whitespace();
+        let (_state, ppid) = (rest.next(), rest.next().and_then(|p| p.parse::<u32>().ok()));
+        // comm is cut at 15 bytes.
+        if ppid == Some(parent) && name.starts_with(comm) && !comm.is_empty() {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[test]
+fn stage_killed_with_sigkill_fails_the_run_and_its_files_are_removed() {
+    // A real-time run (10 s of ticks) whose fusion process is killed with
+    // SIGKILL from outside once it runs: no clean-up in the victim, so its
+    // node and shared memory stay behind until the launcher's dead-node
+    // clean-up removes them.
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("killed");
+    let child = std::process::Command::new(e2e_tests::bin("v2xfuse"))
+        .args([
+            "run", "--clock", "realtime", "--ticks", "100", "--seed", "6",
+        ])
+        .args(["--out", out.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let launcher = child.id();
+    let mut guard = e2e_tests::ChildGuard::new(child);
+    let t0 = Instant::now();
+    let victim = loop {
+        if let Some(p) = child_named(launcher, "v2xfuse-fusion") {
+            // Let it get going (the world starts after every stage is ready).
+            std::thread::sleep(Duration::from_millis(1500));
+            break p;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "fusion never started"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    // The shell's built-in kill (no procps needed).
+    let status = std::process::Command::new("sh")
+        .args(["-c", &format!("kill -9 {victim}")])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let res = guard.0.take().unwrap().wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(!res.status.success(), "the run should fail: {err}");
+    assert!(err.contains("stage fusion exited early"), "{err}");
+    assert!(err.contains("SIGKILL"), "{err}");
+    assert_nothing_left(&prefix_in(&err));
+}
