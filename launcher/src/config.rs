@@ -60,6 +60,11 @@ pub struct StudyConfig {
     /// 200 m, so a CAV beyond 1200 m contributes only objects that no metric
     /// looks at. 0 = simulate every CAV on the road.
     pub perceiver_radius_m: f64,
+    /// Seconds between checkpoints of a running study (the runs merged so
+    /// far, `<out>/checkpoint.json`, written atomically), from which
+    /// `v2xfuse study --resume` continues an interrupted study; 0 = after
+    /// every run.
+    pub checkpoint_s: f64,
 }
 
 impl Default for StudyConfig {
@@ -72,6 +77,7 @@ impl Default for StudyConfig {
             jobs: 0,
             out: PathBuf::from("results"),
             perceiver_radius_m: 1200.0,
+            checkpoint_s: 10.0,
         }
     }
 }
@@ -124,6 +130,10 @@ impl Config {
         let r = self.study.perceiver_radius_m;
         if !(r.is_finite() && r >= 0.0) {
             bail!("study.perceiver_radius_m = {r}: expected a finite value >= 0");
+        }
+        let c = self.study.checkpoint_s;
+        if !(c.is_finite() && c >= 0.0) {
+            bail!("study.checkpoint_s = {c}: expected a finite number of seconds >= 0");
         }
         Ok(())
     }

@@ -157,3 +157,108 @@ fn bad_command_line_values_are_errors_naming_them() {
     }
     assert!(!d.path().join("summary.json").exists());
 }
+
+#[test]
+fn interrupted_study_resumes_to_the_same_numbers() {
+    // A study killed with SIGKILL mid-way (checkpoint after every run),
+    // resumed with --resume, gives exactly the numbers of an uninterrupted
+    // study; a resume with another configuration is refused naming the key.
+    let d = tempfile::tempdir().unwrap();
+    let args = [
+        "--runs",
+        "10",
+        "--seed",
+        "11",
+        "--scenarios",
+        "O2,V4",
+        "--noise",
+        "high",
+        "--jobs",
+        "2",
+    ];
+    let whole = study(&d.path().join("whole"), &args);
+    let out = d.path().join("resumed");
+    let cp_path = out.join("checkpoint.json");
+    let mut first: Vec<&str> = vec!["study", "--quiet", "--out", out.to_str().unwrap()];
+    first.extend_from_slice(&args);
+    first.extend(["--set", "study.checkpoint_s=0"]);
+    let child = std::process::Command::new(e2e_tests::bin("v2xfuse"))
+        .args(&first)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let mut guard = e2e_tests::ChildGuard::new(child);
+    let t0 = std::time::Instant::now();
+    let merged_at_kill = loop {
+        let merged = std::fs::read_to_string(&cp_path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .and_then(|v| v["merged"].as_u64());
+        if let Some(m) = merged.filter(|&m| m >= 2) {
+            let st = std::process::Command::new("sh")
+                .args(["-c", &format!("kill -9 {pid}")])
+                .status()
+                .unwrap();
+            assert!(st.success());
+            break m;
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(120),
+            "no checkpoint with 2 runs appeared"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    let status = guard.0.take().unwrap().wait().unwrap();
+    assert!(!status.success(), "the study should have been killed");
+    assert!(merged_at_kill < 10, "killed after the end");
+    assert!(
+        !out.join("summary.json").exists(),
+        "a killed study wrote a summary"
+    );
+    // Another seed: refused, naming the key; the checkpoint stays.
+    let o = out.to_str().unwrap();
+    let mut wrong = vec!["study", "--quiet", "--resume", "--out", o];
+    wrong.extend_from_slice(&args);
+    assert_eq!(wrong[8], "11");
+    wrong[8] = "12";
+    let res = e2e_tests::v2xfuse(&wrong);
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success());
+    assert!(err.contains("study.seed"), "{err}");
+    assert!(cp_path.exists());
+    // A copy whose accumulators are kept but whose run count says 0: if
+    // resuming really starts from the stored accumulators, those runs are
+    // then counted twice and the numbers differ (so the test below can
+    // fail).
+    let tampered = d.path().join("tampered");
+    std::fs::create_dir_all(&tampered).unwrap();
+    let mut cp: Value = read_json(&cp_path);
+    cp["merged"] = Value::from(0u64);
+    std::fs::write(tampered.join("checkpoint.json"), cp.to_string()).unwrap();
+    // The same configuration: resumed, the same numbers as the whole run.
+    let mut again = vec!["study", "--quiet", "--resume", "--out", o];
+    again.extend_from_slice(&args);
+    let res = e2e_tests::v2xfuse_ok(&again);
+    let err = String::from_utf8_lossy(&res.stderr);
+    let merged: u64 = err
+        .split("resuming from ")
+        .nth(1)
+        .and_then(|r| r.split(": ").nth(1))
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no resume line in {err}"));
+    assert!(merged >= merged_at_kill && merged < 10, "{err}");
+    let resumed = read_json(&out.join("summary.json"));
+    assert_eq!(resumed["runs"], 10);
+    assert_eq!(resumed["results"], whole["results"]);
+    assert_eq!(resumed["v2x"], whole["v2x"]);
+    assert!(!cp_path.exists(), "checkpoint left after a finished study");
+    let t = tampered.to_str().unwrap();
+    let mut tam = vec!["study", "--quiet", "--resume", "--out", t];
+    tam.extend_from_slice(&args);
+    e2e_tests::v2xfuse_ok(&tam);
+    let doubled = read_json(&tampered.join("summary.json"));
+    assert_ne!(doubled["results"], whole["results"]);
+}

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::config::Config;
@@ -40,6 +40,11 @@ pub struct Args {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Continue an interrupted study from `<out>/checkpoint.json` (same
+    /// configuration; the runs merged there are not run again). Without it
+    /// a study starts afresh and replaces an old checkpoint.
+    #[arg(long)]
+    pub resume: bool,
 }
 
 /// Runs `v2xfuse study`.
@@ -85,9 +90,46 @@ pub fn run(args: Args) -> Result<()> {
         b
     };
     let progress = |done: u64, _total: u64| bar.set_position(done);
-    let summary = crate::study::run_study(&cfg, &progress)?;
+    std::fs::create_dir_all(&cfg.study.out)
+        .with_context(|| format!("creating {}", cfg.study.out.display()))?;
+    let checkpoint = crate::study::checkpoint_path(&cfg.study.out);
+    let resume = if args.resume {
+        let cp = crate::study::load_checkpoint(&cfg, &checkpoint)?;
+        match &cp {
+            Some(c) => eprintln!(
+                "resuming from {}: {} of {} runs merged",
+                checkpoint.display(),
+                c.merged,
+                runs
+            ),
+            None => eprintln!(
+                "no checkpoint in {}: starting from run 0",
+                cfg.study.out.display()
+            ),
+        }
+        cp
+    } else {
+        if checkpoint.exists() {
+            eprintln!(
+                "note: replacing {} of an earlier study (use --resume to continue it)",
+                checkpoint.display()
+            );
+        }
+        None
+    };
+    let opts = crate::study::StudyOptions {
+        checkpoint: Some(checkpoint.clone()),
+        resume,
+    };
+    let summary = crate::study::run_study_with(&cfg, &progress, opts)?;
     bar.finish_and_clear();
     let files = crate::outputs::write_outputs(&summary, &cfg.study.out)?;
+    // The outputs are complete: the checkpoint has served its purpose.
+    if let Err(e) = std::fs::remove_file(&checkpoint)
+        && e.kind() != std::io::ErrorKind::NotFound
+    {
+        eprintln!("warning: removing {}: {e}", checkpoint.display());
+    }
     let p = &summary.provenance;
     eprintln!(
         "{} runs x {} rows in {:.1} s on {} threads ({:.2} runs/s); wrote {} files to {}",
