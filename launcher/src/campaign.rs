@@ -26,7 +26,7 @@ use crate::summary::{
     V2xResult,
 };
 use channel::pipeline::{ChannelStage, ViewRef, exact_fixes_into, fix_of};
-use eval::pipeline::{EvalStage, EvalTick, union_labels};
+use eval::pipeline::{EvalStage, EvalTick, union_labels_into};
 use fusion::pipeline::FusionStage;
 use sensing::pipeline::{SensingOut, SensingStage, perceivers_near_ego};
 
@@ -294,6 +294,8 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
     let memoryless_channels = channels.iter().flatten().all(|c| c.is_memoryless());
     let mut draws = TickDraws::new();
     let mut exact: Box<ipc_types::GnssFixes> = bytemuck::zeroed_box();
+    let mut unions: Vec<Box<TruthLabels>> = Vec::new();
+    let mut union_ids: Vec<u32> = Vec::new();
     let noisy_levels = plan
         .levels
         .iter()
@@ -369,12 +371,18 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             let cpms_l: Vec<(&ipc_types::Cpm, &TruthLabels)> = ch
                 .map(|o| o.delivered.iter().map(|d| (&*d.cpm, &*d.labels)).collect())
                 .unwrap_or_default();
-            let unions: Vec<Box<TruthLabels>> = if evals[i].v2x.is_some() {
-                views[li].iter().map(|v| union_labels(&v.labels)).collect()
+            let n_unions = if evals[i].v2x.is_some() {
+                views[li].len()
             } else {
-                Vec::new()
+                0
             };
-            let union_refs: Vec<&TruthLabels> = unions.iter().map(|l| &**l).collect();
+            while unions.len() < n_unions {
+                unions.push(bytemuck::zeroed_box());
+            }
+            for (v, u) in views[li].iter().zip(unions.iter_mut()).take(n_unions) {
+                union_labels_into(&v.labels, u, &mut union_ids);
+            }
+            let union_refs: Vec<&TruthLabels> = unions[..n_unions].iter().map(|l| &**l).collect();
             evals[i].step(
                 &cfg.eval,
                 &EvalTick {

@@ -137,19 +137,57 @@ impl EvalStage {
 /// One label list per CAV: the distinct truth ids of all its lists (so a
 /// raw-content CAV counts once per object, like a fused one).
 pub fn union_labels(labels: &[&TruthLabels]) -> Box<TruthLabels> {
-    let mut ids: Vec<u32> = labels
-        .iter()
-        .flat_map(|l| l.labels().iter().copied())
-        .collect();
+    let mut out: Box<TruthLabels> = bytemuck::zeroed_box();
+    union_labels_into(labels, &mut out, &mut Vec::new());
+    out
+}
+
+/// [`union_labels`] into caller-owned buffers (reused from tick to tick by
+/// the campaign): the same header, count and ids; entries past `count`
+/// keep stale data, which no reader looks at.
+pub fn union_labels_into(labels: &[&TruthLabels], out: &mut TruthLabels, ids: &mut Vec<u32>) {
+    ids.clear();
+    ids.extend(labels.iter().flat_map(|l| l.labels().iter().copied()));
     ids.sort_unstable();
     ids.dedup();
     ids.retain(|&i| i != NO_TRUTH);
-    let mut out: Box<TruthLabels> = bytemuck::zeroed_box();
-    if let Some(first) = labels.first() {
-        out.header = first.header;
-    }
+    out.header = match labels.first() {
+        Some(first) => first.header,
+        None => bytemuck::Zeroable::zeroed(),
+    };
     let n = ids.len().min(MAX_TRACKS);
     out.truth_ids[..n].copy_from_slice(&ids[..n]);
     out.count = n as u32;
-    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn labels(ids: &[u32], tick: u64) -> Box<TruthLabels> {
+        let mut l: Box<TruthLabels> = bytemuck::zeroed_box();
+        l.header.tick = tick;
+        l.truth_ids[..ids.len()].copy_from_slice(ids);
+        l.count = ids.len() as u32;
+        l
+    }
+
+    /// The union: distinct ids, ascending, `NO_TRUTH` dropped, the first
+    /// list's header; a reused (dirty) buffer gives the same as a fresh one.
+    #[test]
+    fn union_of_lists_and_buffer_reuse() {
+        let a = labels(&[7, 3, NO_TRUTH, 9], 4);
+        let b = labels(&[3, 12, 7], 5);
+        let fresh = union_labels(&[&a, &b]);
+        assert_eq!(fresh.labels(), &[3, 7, 9, 12]);
+        assert_eq!(fresh.header.tick, 4);
+        let mut reused = labels(&[1, 2, 3, 4, 5, 6, 7, 8], 99);
+        let mut ids = vec![42; 10];
+        union_labels_into(&[&a, &b], &mut reused, &mut ids);
+        assert_eq!(reused.labels(), fresh.labels());
+        assert_eq!(reused.header, fresh.header);
+        union_labels_into(&[], &mut reused, &mut ids);
+        assert!(reused.labels().is_empty());
+        assert_eq!(reused.header, union_labels(&[]).header);
+    }
 }

@@ -281,7 +281,8 @@ impl Traffic {
             LeaderSearch::Sorted => {
                 let lane = &self.order[q];
                 let others: usize =
-                    lane.len() - usize::from(lane.contains(&skip) && self.lane_of(skip) == q);
+                    // the cheap lane test first: the scan only when it passes
+                    lane.len() - usize::from(self.lane_of(skip) == q && lane.contains(&skip));
                 if others == 0 {
                     return (None, None);
                 }
