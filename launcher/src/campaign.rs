@@ -292,6 +292,18 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         .collect();
     let mut fused: Box<FusedList> = bytemuck::zeroed_box();
     let memoryless_channels = channels.iter().flatten().all(|c| c.is_memoryless());
+    // A level none of whose combos uses V2X needs no CAV: only the ego's
+    // own sensors reach its metrics (onboard-only scenarios, MODEL.md §6).
+    let ego_only: Vec<bool> = sensing
+        .iter()
+        .map(|(l, _)| {
+            !plan
+                .combos
+                .iter()
+                .any(|c| c.level == *l && c.scenario.uses_v2x())
+        })
+        .collect();
+    let all_v2x = !ego_only.iter().any(|&e| e);
     let mut draws = TickDraws::new();
     let mut exact: Box<ipc_types::GnssFixes> = bytemuck::zeroed_box();
     let mut unions: Vec<Box<TruthLabels>> = Vec::new();
@@ -308,6 +320,18 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         let t = gt.header.sim_time_s;
         let perceivers = perceivers_near_ego(&gt, cfg.study.perceiver_radius_m);
         let vis = Visibility::compute(&cfg.sensing, &gt, &perceivers).context("visibility")?;
+        let ego_vis = if all_v2x {
+            None
+        } else {
+            Some(Visibility {
+                tick: vis.tick,
+                perceivers: vis.perceiver(ego_id).cloned().into_iter().collect(),
+            })
+        };
+        let vis_of = |k: usize| match &ego_vis {
+            Some(e) if ego_only[k] => e,
+            _ => &vis,
+        };
         let warm_up = tick < first;
         // One set of noise draws for every noisy level (common random
         // numbers, MODEL.md §6); `none` draws nothing.
@@ -321,14 +345,15 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             // Warm-up (MODEL.md §1): only the filters' state carries over;
             // fusion is memoryless (§5) and so are these channels, so
             // nothing else of this tick can reach a recorded tick.
-            for (_, s) in sensing.iter_mut() {
-                s.advance(&gt, &vis, shared);
+            for (k, (_, s)) in sensing.iter_mut().enumerate() {
+                s.advance(&gt, vis_of(k), shared);
             }
             continue;
         }
         let outs: Vec<(NoiseLevel, &SensingOut)> = sensing
             .iter_mut()
-            .map(|(l, s)| (*l, s.step_ref_with(&gt, &vis, shared)))
+            .enumerate()
+            .map(|(k, (l, s))| (*l, s.step_ref_with(&gt, vis_of(k), shared)))
             .collect();
         exact_fixes_into(&gt, &mut exact);
         // Per level: the CAV views as the channel takes them.
@@ -409,4 +434,31 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         result.stages[i] = std::mem::take(&mut e.scenario);
     }
     Ok(result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Onboard-only levels sense only the ego (exact): O1/O2 computed in a
+    /// study of only onboard scenarios equal the same combos in the full
+    /// study, accumulator for accumulator.
+    #[test]
+    fn onboard_only_study_equals_its_rows_of_the_full_study() {
+        let mut cfg = Config::default();
+        cfg.world.record_s = 1.0;
+        let full = Plan::new(&cfg).unwrap();
+        cfg.study.scenarios = vec!["O1".into(), "O2".into()];
+        let onboard = Plan::new(&cfg).unwrap();
+        let a = run_one(&full, 0, 11).unwrap();
+        let b = run_one(&onboard, 0, 11).unwrap();
+        let mut compared = 0;
+        for (k, c) in onboard.combos.iter().enumerate() {
+            let j = full.combos.iter().position(|d| d == c).unwrap();
+            assert_eq!(a.stages[j], b.stages[k], "{c:?}");
+            assert_ne!(b.stages[k], eval::ScenarioAccumulator::default());
+            compared += 1;
+        }
+        assert_eq!(compared, 3, "O1 once, O2 at low and high");
+    }
 }
