@@ -31,6 +31,13 @@ fn index(v: u64) -> usize {
 }
 
 /// `(lower edge, width)` of bucket `idx`, µm.
+/// Bucket of a (non-NaN) distance in metres: micrometres, rounded, clamped
+/// to [0, MAX_UM]. At most `index(MAX_UM)` (~84k: fits a u32).
+fn bucket_of(d_m: f64) -> usize {
+    let um = (d_m * 1e6).round().clamp(0.0, MAX_UM as f64) as u64;
+    index(um)
+}
+
 fn bucket(idx: usize) -> (u64, u64) {
     let idx = idx as u64;
     if idx < SUB {
@@ -121,14 +128,37 @@ impl DistanceHistogram {
         if d_m.is_nan() {
             return false;
         }
-        let um = (d_m * 1e6).round().clamp(0.0, MAX_UM as f64) as u64;
-        let i = index(um);
+        let i = bucket_of(d_m);
         if self.counts.len() <= i {
             self.counts.resize(i + 1, 0);
         }
         self.counts[i] += 1;
         self.total += 1;
         true
+    }
+
+    /// [`DistanceHistogram::record`] of every value (NaN ignored), the same
+    /// counts, but the buckets are sorted first so the counts are touched
+    /// in order: the histogram spans tens of thousands of buckets, and one
+    /// tick's few hundred values in random order miss the cache. Returns
+    /// the number recorded.
+    pub fn record_all(&mut self, values: &[f64]) -> u64 {
+        let mut idx: Vec<u32> = values
+            .iter()
+            .filter(|d| !d.is_nan())
+            .map(|&d| bucket_of(d) as u32)
+            .collect();
+        idx.sort_unstable();
+        if let Some(&last) = idx.last()
+            && self.counts.len() <= last as usize
+        {
+            self.counts.resize(last as usize + 1, 0);
+        }
+        for &i in &idx {
+            self.counts[i as usize] += 1;
+        }
+        self.total += idx.len() as u64;
+        idx.len() as u64
     }
 
     /// Adds every count of `other`.
@@ -182,6 +212,28 @@ impl DistanceHistogram {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Recording a batch equals recording one by one (NaN, negatives, huge
+    /// values and repeats included).
+    #[test]
+    fn record_all_equals_one_by_one() {
+        let mut vals: Vec<f64> = (0..3000u64)
+            .map(|k| {
+                let x = (k.wrapping_mul(2_654_435_761) % 1_000_003) as f64;
+                x * x * 1e-7 - 5.0
+            })
+            .collect();
+        vals.extend([f64::NAN, -1.0, 0.0, 1e30, f64::INFINITY, 2.5, 2.5]);
+        let (mut a, mut b) = (DistanceHistogram::default(), DistanceHistogram::default());
+        let mut n = 0;
+        for &v in &vals {
+            n += u64::from(a.record(v));
+        }
+        assert_eq!(b.record_all(&vals[..1000]) + b.record_all(&vals[1000..]), n);
+        assert_eq!(a, b);
+        assert_eq!(a.counts, b.counts);
+        assert_eq!(a.count(), vals.len() as u64 - 1);
+    }
 
     #[test]
     fn bucket_layout_is_consistent() {

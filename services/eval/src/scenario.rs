@@ -353,9 +353,7 @@ impl ScenarioAccumulator {
             add_into(&mut self.clusters_onboard, clusters);
             self.ticks_onboard += 1;
         }
-        for &d in &e.loc_errors_m {
-            self.loc.record(d);
-        }
+        self.loc.record_all(&e.loc_errors_m);
         self.loc_unlabelled += u64::from(e.loc_unlabelled);
         self.ghosts += u64::from(e.ghosts);
         self.misses += u64::from(e.misses);
