@@ -70,7 +70,7 @@ pub struct StudyConfig {
 impl Default for StudyConfig {
     fn default() -> Self {
         StudyConfig {
-            runs: 200,
+            runs: 400,
             seed: 1,
             scenarios: Scenario::ALL.iter().map(|s| s.id().to_string()).collect(),
             noise: vec!["low".into(), "high".into()],
