@@ -43,6 +43,30 @@ struct Frame {
     ego_vel: [f64; 2],
 }
 
+impl Frame {
+    /// The frame's lists as the stage takes them.
+    fn refs(&self) -> (Vec<&TrackList>, Vec<&Cpm>) {
+        (
+            self.onboard.iter().map(|b| &**b).collect(),
+            self.cpms.iter().map(|b| &**b).collect(),
+        )
+    }
+
+    /// The ego's fusion input of this frame (tick 10, GNSS sigma 2 m).
+    fn input<'a>(&self, onboard: &'a [&'a TrackList], cpms: &'a [&'a Cpm]) -> EgoInput<'a> {
+        EgoInput {
+            tick: 10,
+            sim_time_s: 1.0,
+            ego_id: 0,
+            ego_fix: self.ego_fix,
+            ego_velocity: self.ego_vel,
+            gnss_sigma_m: 2.0,
+            onboard,
+            cpms,
+        }
+    }
+}
+
 fn normal(rng: &mut impl Rng) -> f64 {
     // Box-Muller (rand_distr is not a bench dependency).
     let u1: f64 = rng.random::<f64>().max(1e-300);
@@ -218,18 +242,8 @@ fn time_fusion_on(
     let mut clusters = 0u64;
     for it in 0..(WARMUP + ITERS) {
         let f = &frames[it % frames.len()];
-        let onboard: Vec<&TrackList> = f.onboard.iter().map(|b| &**b).collect();
-        let cpms: Vec<&Cpm> = f.cpms.iter().map(|b| &**b).collect();
-        let input = EgoInput {
-            tick: 10,
-            sim_time_s: 1.0,
-            ego_id: 0,
-            ego_fix: f.ego_fix,
-            ego_velocity: f.ego_vel,
-            gnss_sigma_m: 2.0,
-            onboard: &onboard,
-            cpms: &cpms,
-        };
+        let (onboard, cpms) = f.refs();
+        let input = f.input(&onboard, &cpms);
         let t0 = Instant::now();
         stage.fuse_ego(&input, out);
         let ns = t0.elapsed().as_nanos() as u64;
@@ -350,18 +364,8 @@ fn target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
         .min_by_key(|&k| tracks[k].abs_diff(700))
         .unwrap_or(0);
     let f = &frames[k];
-    let onboard: Vec<&TrackList> = f.onboard.iter().map(|b| &**b).collect();
-    let cpms: Vec<&Cpm> = f.cpms.iter().map(|b| &**b).collect();
-    let input = EgoInput {
-        tick: 10,
-        sim_time_s: 1.0,
-        ego_id: 0,
-        ego_fix: f.ego_fix,
-        ego_velocity: f.ego_vel,
-        gnss_sigma_m: 2.0,
-        onboard: &onboard,
-        cpms: &cpms,
-    };
+    let (onboard, cpms) = f.refs();
+    let input = f.input(&onboard, &cpms);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load = load.split_whitespace().next().unwrap_or("?").to_string();
     println!(

@@ -415,6 +415,14 @@ mod tests {
         }
     }
 
+    /// A uniform value in [0, 1) from a 64-bit LCG state.
+    fn unit(s: &mut u64) -> f64 {
+        *s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*s >> 11) as f64 / (1u64 << 53) as f64
+    }
+
     fn sorted(mut v: Vec<Pair>) -> Vec<(u32, u32)> {
         v.sort_by_key(|p| (p.a, p.b));
         v.into_iter().map(|p| (p.a, p.b)).collect()
@@ -425,14 +433,8 @@ mod tests {
         let mut items = Vec::new();
         let mut s = 12345u64;
         for k in 0..300 {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let x = (s >> 11) as f64 / (1u64 << 53) as f64 * 400.0;
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let y = (s >> 11) as f64 / (1u64 << 53) as f64 * 14.0 - 7.0;
+            let x = unit(&mut s) * 400.0;
+            let y = unit(&mut s) * 14.0 - 7.0;
             let mut it = item(x, y, k % 7);
             it.pos_cov = [0.5 + (k % 5) as f64, 0.1, 1.0];
             items.push(it);
@@ -463,10 +465,7 @@ mod tests {
         let mut s = 777u64;
         let mut items = Vec::new();
         for k in 0..400 {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let x = (s >> 11) as f64 / (1u64 << 53) as f64 * 2000.0;
+            let x = unit(&mut s) * 2000.0;
             items.push(item(x, (k % 4) as f64 * 3.5 - 5.25, k % 9));
         }
         let (mut pairs, mut groups) = (Vec::new(), Vec::new());

@@ -731,56 +731,65 @@ impl Fuser for Ci {
     }
 
     fn fuse(&mut self, tracks: &[FuseInput]) -> Option<(V4, M4)> {
+        let (n, crit, tol, max_iter) = (tracks.len(), self.crit, self.tol, self.max_iter);
         if self.prepare(tracks)? {
             let prob = Separable {
                 infos: &self.sep,
-                crit: self.crit,
+                crit,
             };
-            let p = if tracks.len() == 2 {
-                let (w0, p) = weights_two(&prob, self.tol, self.max_iter)?;
-                self.w.clear();
-                self.w.extend([w0, 1.0 - w0]);
-                p
-            } else {
-                weights_simplex(
-                    &prob,
-                    tracks.len(),
-                    self.crit,
-                    self.tol,
-                    self.max_iter,
-                    &mut self.w,
-                    &mut self.scratch,
-                )?
-            };
+            let p = solve(
+                &prob,
+                n,
+                crit,
+                tol,
+                max_iter,
+                &mut self.w,
+                &mut self.scratch,
+            )?;
             return self.finish_separable(p);
         }
         let prob = Dense {
             infos: &self.infos,
-            crit: self.crit,
+            crit,
             reference: self.reference,
         };
-        let p = if tracks.len() == 2 {
-            let (w0, p) = weights_two(&prob, self.tol, self.max_iter)?;
-            self.w.clear();
-            self.w.extend([w0, 1.0 - w0]);
-            p
-        } else {
-            weights_simplex(
-                &prob,
-                tracks.len(),
-                self.crit,
-                self.tol,
-                self.max_iter,
-                &mut self.w,
-                &mut self.scratch,
-            )?
-        };
+        let p = solve(
+            &prob,
+            n,
+            crit,
+            tol,
+            max_iter,
+            &mut self.w,
+            &mut self.scratch,
+        )?;
         match p {
             // P at the final weights is the optimiser's last evaluation:
             // the same sum and inverse as `combine` computes, bit for bit.
             Some(p) if !self.reference => Some((linalg::mul_v(&p, &self.info_x_sum()), p)),
             _ => self.combine(),
         }
+    }
+}
+
+/// The weights of `n` tracks of `prob` into `w`: two tracks by the root
+/// search, more by the simplex optimiser; also the covariance at them when
+/// the optimiser's last evaluation was there.
+fn solve<P: Problem>(
+    prob: &P,
+    n: usize,
+    crit: CiCriterion,
+    tol: f64,
+    max_iter: u32,
+    w: &mut Vec<f64>,
+    scratch: &mut SimplexScratch,
+) -> Option<Option<P::Cov>> {
+    if n == 2 {
+        let (w0, p) = weights_two(prob, tol, max_iter)?;
+        w.clear();
+        w.extend([w0, 1.0 - w0]);
+        Some(p)
+    } else {
+        weights_simplex(prob, n, crit, tol, max_iter, w, scratch)
     }
 }
 

@@ -215,16 +215,7 @@ fn random_separable(s: &mut u64) -> M4 {
         ]
     };
     let (x, y) = (block(), block());
-    let mut m = [0.0; 16];
-    m[0] = x[0];
-    m[2] = x[1];
-    m[8] = x[1];
-    m[10] = x[2];
-    m[5] = y[0];
-    m[7] = y[1];
-    m[13] = y[1];
-    m[15] = y[2];
-    m
+    join_axes(&[x, y])
 }
 
 #[test]
