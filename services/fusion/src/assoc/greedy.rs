@@ -8,7 +8,7 @@
 //! sweep along x) and each group is visited in the order of the exact key
 //! (cost bits, a, b), the order of the tuple (exactly the global order's
 //! result, see `associate`), sorted on 64-bit keys with an exact re-sort of
-//! near-tie runs ([`sort_group`]); a cluster's source set is a `u128`
+//! near-tie runs (`sort_group`); a cluster's source set is a `u128`
 //! bit mask when there are at most 128 sources (the common case), else a
 //! sorted list. [`super::GreedyReference`] is the previous implementation,
 //! kept as the test oracle and benchmark baseline.
