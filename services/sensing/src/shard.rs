@@ -34,6 +34,18 @@ pub struct ShardSpec {
 }
 
 impl ShardSpec {
+    /// The ego and the CAVs of `gt` that belong to this shard, ascending.
+    pub fn perceivers(&self, gt: &GroundTruthFrame) -> Vec<u32> {
+        let mut ids: Vec<u32> = gt
+            .vehicles()
+            .iter()
+            .filter(|v| (v.is_cav() || v.is_ego()) && self.contains(v.id))
+            .map(|v| v.id)
+            .collect();
+        ids.sort_unstable();
+        ids
+    }
+
     /// The single shard that holds every perceiver.
     pub const ALL: ShardSpec = ShardSpec { index: 0, count: 1 };
 
@@ -177,14 +189,7 @@ impl SensingShard {
 
     /// The ego and the CAVs of `gt` that belong to this shard, ascending.
     pub fn perceivers(&self, gt: &GroundTruthFrame) -> Vec<u32> {
-        let mut ids: Vec<u32> = gt
-            .vehicles()
-            .iter()
-            .filter(|v| (v.is_cav() || v.is_ego()) && self.shard.contains(v.id))
-            .map(|v| v.id)
-            .collect();
-        ids.sort_unstable();
-        ids
+        self.shard.perceivers(gt)
     }
 
     /// Number of live filters over all perceivers and sensors.
@@ -569,14 +574,7 @@ pub mod reference {
 
         /// The ego and the CAVs of `gt` that belong to this shard, ascending.
         pub fn perceivers(&self, gt: &GroundTruthFrame) -> Vec<u32> {
-            let mut ids: Vec<u32> = gt
-                .vehicles()
-                .iter()
-                .filter(|v| (v.is_cav() || v.is_ego()) && self.shard.contains(v.id))
-                .map(|v| v.id)
-                .collect();
-            ids.sort_unstable();
-            ids
+            self.shard.perceivers(gt)
         }
 
         /// Number of live filters over all perceivers and sensors.
