@@ -142,9 +142,45 @@ pub struct Greedy {
     used: usize,
     merge_buf: Vec<u32>,
     remap: Vec<u32>,
+    /// Per track / per source: the last group (+1) that saw it.
+    track_seen: Vec<u32>,
+    source_seen: Vec<u32>,
 }
 
 impl Greedy {
+    /// Does the order of `pairs[s..e]` not matter (distinct sources, no ego
+    /// conflict)? `stamp` is unique to the group and non-zero.
+    fn free_order(
+        pairs: &[Pair],
+        items: &[AssocItem],
+        track_seen: &mut [u32],
+        source_seen: &mut [u32],
+        stamp: u32,
+    ) -> bool {
+        let (mut ego, mut not_ego) = (false, false);
+        for p in pairs {
+            for t in [p.a, p.b] {
+                let seen = &mut track_seen[t as usize];
+                if *seen == stamp {
+                    continue;
+                }
+                *seen = stamp;
+                let it = &items[t as usize];
+                let src = &mut source_seen[it.source as usize];
+                if *src == stamp {
+                    return false;
+                }
+                *src = stamp;
+                match it.class {
+                    TrackClass::Ego => ego = true,
+                    TrackClass::Cpm => {}
+                    _ => not_ego = true,
+                }
+            }
+        }
+        !(ego && not_ego)
+    }
+
     fn new_cluster(&mut self) -> u32 {
         if self.used == self.clusters.len() {
             self.clusters.push(Cluster::default());
@@ -240,10 +276,31 @@ impl Associator for Greedy {
         // bits (relative difference below 2^-40); each such run is then
         // re-sorted by the exact (cost bits, a, b), so the final order is
         // exactly the tuple order.
+        //
+        // A group whose tracks all come from different sources, and which
+        // does not hold the ego track together with an onboard or CAM
+        // track, needs no sort: there every pair joins its two tracks'
+        // clusters (no `accepts` or merge check can fail), so in any
+        // visiting order the clusters are the group's connected components.
         self.order.clear();
-        for w in self.groups.windows(2) {
+        self.track_seen.clear();
+        self.track_seen.resize(items.len(), 0);
+        let max_source = items.iter().map(|it| it.source).max().unwrap_or(0);
+        self.source_seen.clear();
+        self.source_seen.resize(max_source as usize + 1, 0);
+        for (g, w) in self.groups.windows(2).enumerate() {
             let (s, e) = (w[0] as usize, w[1] as usize);
-            sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
+            if Greedy::free_order(
+                &self.pairs[s..e],
+                items,
+                &mut self.track_seen,
+                &mut self.source_seen,
+                g as u32 + 1,
+            ) {
+                self.order.extend(s as u32..e as u32);
+            } else {
+                sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
+            }
         }
         let wide = items.iter().any(|it| it.source >= 128);
         self.cluster_of.clear();

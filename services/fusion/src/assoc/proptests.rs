@@ -119,3 +119,53 @@ proptest! {
         }
     }
 }
+
+/// Objects seen by random subsets of sources with small scatter: most
+/// sweep groups then hold distinct sources (greedy's order-free groups),
+/// some hold two objects side by side (the sorted path).
+fn object_scene() -> impl Strategy<Value = Vec<(u32, f64, f64, f64, u8)>> {
+    prop::collection::vec(
+        (
+            0.0f64..200.0,
+            0usize..4,
+            prop::collection::vec((any::<bool>(), -1.5f64..1.5, -1.5f64..1.5), 8),
+            0u8..10,
+        ),
+        1..25,
+    )
+    .prop_map(|objs| {
+        let mut raw = Vec::new();
+        for (x, lane, seen, c) in objs {
+            let y = -5.25 + 3.5 * lane as f64;
+            for (s, &(on, dx, dy)) in seen.iter().enumerate() {
+                if on {
+                    raw.push((s as u32, x + dx, y + dy, 0.5, c));
+                }
+            }
+        }
+        raw
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+
+    /// The optimised greedy (grouped sweep, order-free groups, 64-bit
+    /// keys) partitions exactly like the reference implementation.
+    #[test]
+    fn greedy_equals_reference(raw in prop_oneof![scene(), object_scene()], mahal in any::<bool>()) {
+        let items = build(&raw);
+        let gate = Gate {
+            kind: if mahal { GateKind::Mahalanobis } else { GateKind::Euclidean },
+            gate_m: 5.0,
+            threshold: crate::config::CHI2_2DF_P99,
+        };
+        let ctx = AssocContext { gate, search: CandidateSearch::Sweep };
+        let (mut a, mut b) = (Greedy::default(), GreedyReference::default());
+        let (mut la, mut lb) = (Vec::new(), Vec::new());
+        let na = a.associate(&items, &ctx, &mut la);
+        let nb = b.associate(&items, &ctx, &mut lb);
+        prop_assert_eq!(na, nb);
+        prop_assert_eq!(partition(&items, &la), partition(&items, &lb));
+    }
+}
