@@ -379,10 +379,85 @@ pub fn unconstrained(truth: &[Point], fused: &[Point]) -> Vec<Option<usize>> {
     // the whole road, every row is reached and the dense scan's cheap
     // arithmetic wins over the lazy search's heap; with many free columns
     // paths are short and the lazy search touches a few columns per row.
-    if 2 * (m - n) < m || !(truth.iter().all(finite) && fused.iter().all(finite)) {
+    if !(truth.iter().all(finite) && fused.iter().all(finite)) {
         return unconstrained_dense(truth, fused);
     }
+    if 2 * (m - n) < m {
+        // The dense solver's own first step, geometrically: when every row
+        // has a distinct nearest column that is its whole answer, with the
+        // dense solver's tie-break, so the result is the dense one exactly.
+        return nearest_distinct(truth, fused).unwrap_or_else(|| unconstrained_dense(truth, fused));
+    }
     unconstrained_geometric(truth, fused)
+}
+
+/// The warm start of [`solve_rect`] on the [`unconstrained_dense`] matrix
+/// (rows: the smaller side, truth on a tie), found without the matrix:
+/// each row's cheapest column, the first in column order among equal
+/// costs, by an outward scan of the columns sorted by x that stops once
+/// `|dx|` alone (a lower bound of the cost) exceeds the best cost. If the
+/// rows' cheapest columns are all distinct, the dense solver takes exactly
+/// these pairs and starts no search (each row's pair is tight and every
+/// row is assigned), so they are its result, returned per truth; else
+/// `None` (some row needs a search). Finite coordinates only.
+fn nearest_distinct(truth: &[Point], fused: &[Point]) -> Option<Vec<Option<usize>>> {
+    let t_rows = truth.len() <= fused.len();
+    let (rows, cols) = if t_rows {
+        (truth, fused)
+    } else {
+        (fused, truth)
+    };
+    let mut out = vec![None; truth.len()];
+    if rows.is_empty() {
+        return Some(out);
+    }
+    let m = cols.len();
+    let mut order: Vec<usize> = (0..m).collect();
+    order.sort_by(|&a, &b| cols[a][0].total_cmp(&cols[b][0]).then(a.cmp(&b)));
+    let xs: Vec<f64> = order.iter().map(|&j| cols[j][0]).collect();
+    let lb = |dx: f64| (micrometres(dx) - 1).max(0);
+    let mut taken = vec![false; m];
+    for (r, p) in rows.iter().enumerate() {
+        let x = p[0];
+        let s = xs.partition_point(|&c| c < x);
+        let (mut l, mut h) = (s, s);
+        // (cost, original column index): the dense row minimum's order
+        let mut best = (i64::MAX, usize::MAX);
+        loop {
+            let left = (l > 0).then(|| (l - 1, x - xs[l - 1]));
+            let right = (h < m).then(|| (h, xs[h] - x));
+            let Some((k, dx)) = (match (left, right) {
+                (Some(a), Some(b)) => Some(if a.1 <= b.1 { a } else { b }),
+                (a, b) => a.or(b),
+            }) else {
+                break;
+            };
+            if lb(dx) > best.0 {
+                break;
+            }
+            if k < l {
+                l -= 1;
+            } else {
+                h += 1;
+            }
+            let j = order[k];
+            let c = micrometres(dist(*p, cols[j]));
+            if (c, j) < best {
+                best = (c, j);
+            }
+        }
+        let j = best.1;
+        if taken[j] {
+            return None;
+        }
+        taken[j] = true;
+        if t_rows {
+            out[r] = Some(j);
+        } else {
+            out[j] = Some(r);
+        }
+    }
+    Some(out)
 }
 
 /// [`unconstrained`] by [`solve_geometric`] (finite coordinates only).
@@ -884,6 +959,110 @@ mod tests {
         assert!(under[0] > 0);
     }
 
+    /// Where the dense solver's warm start needs no search,
+    /// [`nearest_distinct`] returns the dense assignment itself (not only
+    /// one of equal cost), ties included; elsewhere it declines.
+    fn check_nearest_distinct(truth: &[Point], fused: &[Point]) -> Result<bool, TestCaseError> {
+        let d = unconstrained_dense(truth, fused);
+        let u = unconstrained(truth, fused);
+        let (n, m) = (truth.len().min(fused.len()), truth.len().max(fused.len()));
+        if 2 * (m - n) < m {
+            prop_assert_eq!(&u, &d, "unconstrained differs from the dense oracle");
+        }
+        match nearest_distinct(truth, fused) {
+            Some(g) => {
+                prop_assert_eq!(&g, &d);
+                Ok(true)
+            }
+            None => {
+                // some row's cheapest column (first in column order) is
+                // shared: recompute by brute force
+                let t_rows = truth.len() <= fused.len();
+                let (rows, cols) = if t_rows {
+                    (truth, fused)
+                } else {
+                    (fused, truth)
+                };
+                let mins: Vec<usize> = rows
+                    .iter()
+                    .map(|p| {
+                        (0..cols.len())
+                            .min_by_key(|&j| micrometres(dist(*p, cols[j])))
+                            .unwrap()
+                    })
+                    .collect();
+                let mut s = mins.clone();
+                s.sort_unstable();
+                s.dedup();
+                prop_assert!(s.len() < mins.len(), "declined with distinct minima");
+                Ok(false)
+            }
+        }
+    }
+
+    #[test]
+    fn nearest_distinct_is_the_dense_result_on_synthetic_scenes() {
+        use crate::synthetic::{SceneParams, synthetic_tick};
+        let mut took = [0usize; 2];
+        for (c, p) in [
+            SceneParams::default(),
+            SceneParams {
+                fused_error_m: 0.0,
+                ghosts: 0,
+                ..SceneParams::default()
+            },
+            SceneParams {
+                detect_prob: 1.0,
+                detect_range_m: 2000.0,
+                ghosts: 30,
+                ..SceneParams::default()
+            },
+        ]
+        .iter()
+        .enumerate()
+        {
+            for seed in 0..8 {
+                let s = synthetic_tick(p, 500 * c as u64 + seed);
+                let ego = [s.gt.vehicles[0].x, s.gt.vehicles[0].y];
+                let truth: Vec<Point> = s.gt.vehicles()[1..]
+                    .iter()
+                    .map(|v| [v.x - ego[0], v.y - ego[1]])
+                    .collect();
+                let fused: Vec<Point> = s
+                    .fused
+                    .objects()
+                    .iter()
+                    .map(|o| [o.state[0] - ego[0], o.state[1] - ego[1]])
+                    .collect();
+                for (a, b) in [(&truth, &fused), (&fused, &truth)] {
+                    took[usize::from(check_nearest_distinct(a, b).unwrap())] += 1;
+                }
+            }
+        }
+        assert!(
+            took[0] > 0 && took[1] > 0,
+            "both branches exercised: {took:?}"
+        );
+    }
+
+    #[test]
+    fn nearest_distinct_ties_follow_the_dense_column_order() {
+        // Row (0,0) is exactly 1 m from columns 0 (1,0), 1 (-1,0), 2 (0,1):
+        // the dense warm start takes the first, column 0, and so must this.
+        let truth = [[0.0, 0.0]];
+        let fused = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]];
+        assert_eq!(nearest_distinct(&truth, &fused), Some(vec![Some(0)]));
+        let fused = [[0.0, 1.0], [1.0, 0.0], [-1.0, 0.0]];
+        assert_eq!(nearest_distinct(&truth, &fused), Some(vec![Some(0)]));
+        assert_eq!(unconstrained_dense(&truth, &fused), vec![Some(0)]);
+        // Two rows sharing their nearest column: declined.
+        let truth = [[0.0, 0.0], [0.5, 0.0]];
+        assert_eq!(nearest_distinct(&truth, &[[0.2, 0.0], [9.0, 0.0]]), None);
+        // Empty sides.
+        assert_eq!(nearest_distinct(&[], &fused), Some(vec![]));
+        assert_eq!(nearest_distinct(&fused, &[]), Some(vec![None; 3]));
+    }
+
     #[test]
     fn non_finite_points_fall_back_to_dense() {
         let truth = [[0.0, 0.0], [f64::NAN, 1.0], [10.0, 0.0]];
@@ -964,6 +1143,18 @@ mod tests {
             let fused: Vec<Point> = fused.iter().map(|p| [p[0] * stretch, p[1]]).collect();
             truth.extend_from_slice(&fused[..dup.min(fused.len())]);
             check_against_dense(&truth, &fused)?;
+        }
+
+        /// [`nearest_distinct`] equals the dense oracle whenever it answers
+        /// (near-equal sides, grid points with many exact ties).
+        #[test]
+        fn nearest_distinct_equals_dense(truth in pts(30), fused in pts(30), grid in 0.0..1.0f64) {
+            let snap = |v: &[Point]| -> Vec<Point> {
+                v.iter().map(|p| if grid < 0.5 { [p[0].round(), p[1].round()] } else { *p }).collect()
+            };
+            let (truth, fused) = (snap(&truth), snap(&fused));
+            check_nearest_distinct(&truth, &fused)?;
+            check_nearest_distinct(&fused, &truth)?;
         }
 
         /// GOSPA is symmetric, zero on identical sets, and obeys the
