@@ -4,7 +4,8 @@
 //! `TrackList` per perceiver and sensor.
 //!
 //! Per tick the frame is indexed by vehicle id once; each sensor keeps its
-//! filters in a `Vec` sorted by truth id and merges it with the (sorted)
+//! filters sorted by truth id (a range of the shard's filter arena, read
+//! and rewritten sequentially each tick) and merges them with the (sorted)
 //! visible list, so predict, update, start and expiry are one linear pass
 //! with no map lookups; the noise of a sensor's detections is drawn in one
 //! batch ([`NoiseStream::fill_normals`]); scratch buffers live in the shard.
@@ -72,8 +73,9 @@ pub struct SensorOutput {
 struct SensorState {
     next_track_id: u32,
     /// Live filters by truth id, ascending (internal association is ideal,
-    /// MODEL.md §3).
-    filters: Vec<(u32, CvFilter)>,
+    /// MODEL.md §3): `start..start + len` of the host's generation's arena.
+    start: u32,
+    len: u32,
 }
 
 #[derive(Debug, Clone)]
@@ -81,7 +83,25 @@ struct HostState {
     /// Simulated time and host velocity of the previous step.
     prev_time_s: f64,
     prev_v: [f64; 2],
+    /// The generation whose arena holds this host's filters.
+    gen_: u64,
     sensors: Vec<SensorState>,
+}
+
+/// Every live filter of the shard in two arenas: `old`, written in the
+/// previous generation (tick) and read in this one, and `new`, written in
+/// this one, each in (host, sensor, truth id) order. A tick streams through
+/// both in order, so the filters, which do not fit in cache with every
+/// host's, are read and written sequentially instead of in one small heap
+/// block per sensor.
+#[derive(Debug, Clone, Default)]
+struct Arena {
+    /// This generation (incremented by [`SensingShard::begin_tick`]).
+    gen_: u64,
+    old: Vec<(u32, CvFilter)>,
+    new: Vec<(u32, CvFilter)>,
+    /// A host stepped twice in one generation: its filters, copied.
+    again: Vec<(u32, CvFilter)>,
 }
 
 /// Per-tick working buffers, kept to avoid reallocation (no state).
@@ -91,7 +111,6 @@ struct Scratch {
     dense: Vec<u32>,
     /// Frame index fallback for sparse ids: (id, position), sorted.
     sparse: Vec<(u32, u32)>,
-    filters: Vec<(u32, CvFilter)>,
     /// Tracks output this tick: (track id, index of its filter in the
     /// new filter list, truth id).
     emitted: Vec<(u32, u32, u32)>,
@@ -149,6 +168,7 @@ pub struct SensingShard {
     run_seed: u64,
     shard: ShardSpec,
     hosts: BTreeMap<u32, HostState>,
+    arena: Arena,
     scratch: Scratch,
 }
 
@@ -178,6 +198,7 @@ impl SensingShard {
             run_seed,
             shard,
             hosts: BTreeMap::new(),
+            arena: Arena::default(),
             scratch: Scratch::default(),
         })
     }
@@ -197,7 +218,7 @@ impl SensingShard {
         self.hosts
             .values()
             .flat_map(|h| h.sensors.iter())
-            .map(|s| s.filters.len())
+            .map(|s| s.len as usize)
             .sum()
     }
 
@@ -266,6 +287,24 @@ impl SensingShard {
         );
         hosts.sort_unstable();
         self.hosts.retain(|h, _| hosts.binary_search(h).is_ok());
+        // New generation: last tick's arena is read, a fresh one written.
+        // A kept host not stepped last tick has its filters in the old
+        // arena: they are carried over first, so every host's filters sit
+        // in the arena read this tick.
+        let a = &mut self.arena;
+        for st in self.hosts.values_mut() {
+            if st.gen_ + 1 == a.gen_ {
+                for ss in &mut st.sensors {
+                    let r = ss.start as usize..(ss.start + ss.len) as usize;
+                    ss.start = a.new.len() as u32;
+                    a.new.extend_from_slice(&a.old[r]);
+                }
+                st.gen_ = a.gen_;
+            }
+        }
+        std::mem::swap(&mut a.old, &mut a.new);
+        a.new.clear();
+        a.gen_ += 1;
         self.scratch.hosts = hosts;
         self.scratch.hosts.len()
     }
@@ -298,11 +337,31 @@ impl SensingShard {
         let (Some(hv), Some(view)) = (sc.find(vs, host), vis.perceiver(host)) else {
             return;
         };
+        let arena = &mut self.arena;
         let st = self.hosts.entry(host).or_insert_with(|| HostState {
             prev_time_s: t,
             prev_v: [hv.vx, hv.vy],
+            gen_: arena.gen_.wrapping_sub(1),
             sensors: vec![SensorState::default(); nsens],
         });
+        // Where this host's filters are: the old arena, or (stepped again
+        // in this generation) a copy of its part of the new one.
+        let twice = st.gen_ == arena.gen_;
+        if twice {
+            arena.again.clear();
+            for ss in &st.sensors {
+                let r = ss.start as usize..(ss.start + ss.len) as usize;
+                arena.again.extend_from_slice(&arena.new[r]);
+            }
+            let mut at = 0u32;
+            for ss in &mut st.sensors {
+                ss.start = at;
+                at += ss.len;
+            }
+        }
+        st.gen_ = arena.gen_;
+        let src: &[(u32, CvFilter)] = if twice { &arena.again } else { &arena.old };
+        let dst = &mut arena.new;
         let dt = t - st.prev_time_s;
         let prev_v = st.prev_v;
         let mut rng: Option<NoiseStream> = None;
@@ -338,8 +397,9 @@ impl SensingShard {
             // ones, start new ones, drop the expired (MODEL.md §3).
             let alive = |f: &CvFilter| t - f.last_detection_s <= limit + 1e-9;
             sc.emitted.clear();
-            sc.filters.clear();
-            let mut old = sstate.filters.drain(..).peekable();
+            let base = dst.len();
+            let r = sstate.start as usize..(sstate.start + sstate.len) as usize;
+            let mut old = src[r].iter().copied().peekable();
             for (k, &oid) in visible.iter().enumerate() {
                 while let Some(&(id, mut f)) = old.peek() {
                     if id >= oid {
@@ -348,7 +408,7 @@ impl SensingShard {
                     old.next();
                     f.predict(dt, prev_v, self.prm.q);
                     if alive(&f) {
-                        sc.filters.push((id, f));
+                        dst.push((id, f));
                     }
                 }
                 let existing = match old.peek() {
@@ -361,7 +421,7 @@ impl SensingShard {
                 };
                 let Some(ov) = sc.find(vs, oid) else {
                     if let Some(f) = existing.filter(|f| alive(f)) {
-                        sc.filters.push((oid, f));
+                        dst.push((oid, f));
                     }
                     continue;
                 };
@@ -372,15 +432,16 @@ impl SensingShard {
                         f.last_detection_s = t;
                         // emitted: written to the list from the kept
                         // filter once the order is known
-                        sc.emitted.push((f.track_id, sc.filters.len() as u32, oid));
-                        sc.filters.push((oid, f));
+                        sc.emitted
+                            .push((f.track_id, (dst.len() - base) as u32, oid));
+                        dst.push((oid, f));
                     }
                     None => {
                         let id = sstate.next_track_id;
                         sstate.next_track_id = sstate.next_track_id.wrapping_add(1);
                         let f = CvFilter::init(z, sp, sv, &self.prm, t, id);
                         if alive(&f) {
-                            sc.filters.push((oid, f));
+                            dst.push((oid, f));
                         }
                     }
                 }
@@ -388,10 +449,11 @@ impl SensingShard {
             for (id, mut f) in old {
                 f.predict(dt, prev_v, self.prm.q);
                 if alive(&f) {
-                    sc.filters.push((id, f));
+                    dst.push((id, f));
                 }
             }
-            std::mem::swap(&mut sstate.filters, &mut sc.filters);
+            sstate.start = base as u32;
+            sstate.len = (dst.len() - base) as u32;
             let Some(out) = out.as_deref_mut() else {
                 continue;
             };
@@ -413,7 +475,7 @@ impl SensingShard {
             sc.emitted.sort_unstable_by_key(|e| e.0);
             let kept = sc.emitted.len().min(MAX_TRACKS);
             for (i, &(_, fi, oid)) in sc.emitted.iter().take(kept).enumerate() {
-                let f = &sstate.filters[fi as usize].1;
+                let f = &dst[base + fi as usize].1;
                 list.tracks[i] = Track {
                     track_id: f.track_id,
                     sub_source: 0,

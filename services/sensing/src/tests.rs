@@ -566,6 +566,82 @@ fn sharding_does_not_change_outputs() {
     assert!(SensingShard::new(&c, 9, ShardSpec { index: 3, count: 3 }).is_err());
 }
 
+/// The filter arena's less common call patterns keep each host's filters
+/// exactly as if it were alone: a kept host skipped for a tick (its filters
+/// carried to the next arena) and then stepped twice in one tick equals a
+/// shard that skipped that whole tick and was stepped twice on the later
+/// frame, while the other hosts' filters stream through the same arena.
+#[test]
+fn arena_skipped_and_repeated_hosts() {
+    let vs: Vec<VehicleState> = (0..24)
+        .map(|i| {
+            let v = car(i, i as f64 * 11.0, -5.25 + 3.5 * (i % 4) as f64);
+            if i % 3 == 0 { cav(v) } else { v }
+        })
+        .collect();
+    let c = SensingConfig {
+        noise: "high".into(),
+        ..Default::default()
+    };
+    let frame_at = |tick: u64| {
+        let mut moved = vs.clone();
+        for v in &mut moved {
+            v.x += v.vx * tick as f64 * TICK_S;
+        }
+        frame(&moved, tick)
+    };
+    let host = 9u32;
+    let mut whole = SensingShard::new(&c, 4, ShardSpec::ALL).unwrap();
+    let mut alone = SensingShard::new(&c, 4, ShardSpec::ALL).unwrap();
+    let mine = |o: &[crate::SensorOutput]| -> Vec<crate::SensorOutput> {
+        o.iter().filter(|x| x.host_id == host).cloned().collect()
+    };
+    let mut compared = 0;
+    for tick in 0..7u64 {
+        let gt = frame_at(tick);
+        let vis = Visibility::compute(&c, &gt, &all_perceivers(&gt)).unwrap();
+        // `whole`: every host each tick, except `host`: skipped on tick 2,
+        // stepped twice on tick 4
+        let n = whole.begin_tick(&gt, &vis);
+        let mut spare = Vec::new();
+        let mut out = Vec::new();
+        for k in 0..n {
+            let h = whole.tick_host(k);
+            if h == host && tick == 2 {
+                continue;
+            }
+            if h == host && tick == 4 {
+                let mut first = Vec::new();
+                whole.step_host(&gt, &vis, None, h, &mut spare, Some(&mut first));
+            }
+            whole.step_host(&gt, &vis, None, h, &mut spare, Some(&mut out));
+        }
+        // `alone`: the same for the whole shard
+        let a = match tick {
+            2 => Vec::new(),
+            4 => {
+                let _ = alone.step(&gt, &vis);
+                alone.step(&gt, &vis)
+            }
+            _ => alone.step(&gt, &vis),
+        };
+        let (got, want) = (mine(&out), mine(&a));
+        assert_eq!(got.len(), want.len(), "tick {tick}");
+        for (x, y) in got.iter().zip(&want) {
+            assert_eq!(x.list, y.list, "tick {tick} sensor {}", x.sensor);
+            assert_eq!(x.labels, y.labels);
+            compared += usize::from(x.list.count > 0);
+        }
+        if tick < 2 {
+            assert_eq!(out.len(), a.len());
+            for (x, y) in out.iter().zip(&a) {
+                assert_eq!(x.list, y.list);
+            }
+        }
+    }
+    assert!(compared >= 10, "{compared}");
+}
+
 #[test]
 fn overflow_is_counted() {
     // 300 small cars on a 180 m circle around the ego: none occludes
