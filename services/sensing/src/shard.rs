@@ -116,6 +116,12 @@ struct Scratch {
     emitted: Vec<(u32, u32, u32)>,
     normals: Vec<[f64; 4]>,
     visible: Vec<u32>,
+    /// Sensor-to-object distances of the last sensor measured, aligned
+    /// with its visible ids; sensors at the same mount with the same
+    /// detections (the default: every sensor at the centre) reuse them.
+    dists: Vec<f64>,
+    dists_ids: Vec<u32>,
+    dists_pos: [f64; 2],
     /// This tick's perceivers ([`SensingShard::begin_tick`]).
     hosts: Vec<u32>,
 }
@@ -365,6 +371,8 @@ impl SensingShard {
         let dt = t - st.prev_time_s;
         let prev_v = st.prev_v;
         let mut rng: Option<NoiseStream> = None;
+        sc.dists_ids.clear();
+        sc.dists.clear();
         for (s, sstate) in st.sensors.iter_mut().enumerate() {
             let sensor_view = view.sensors.get(s);
             let mut visible = sensor_view.map(|v| v.visible.as_slice()).unwrap_or(&[]);
@@ -392,6 +400,22 @@ impl SensingShard {
                     .fill_normals(s as u32, visible, &mut sc.normals);
                 &sc.normals
             };
+            // Distances (MODEL.md §2: sigma at the sensor-to-object
+            // distance), the same numbers for every sensor at one mount;
+            // noise `none` needs none (its sigmas are 0 at any distance).
+            let same = s > 0 && sc.dists_pos == spos && sc.dists_ids.as_slice() == visible;
+            if self.noise != NoiseModel::None && !same {
+                let mut dists = std::mem::take(&mut sc.dists);
+                dists.clear();
+                dists.extend(visible.iter().map(|&oid| match sc.find(vs, oid) {
+                    Some(ov) => (ov.x - spos[0]).hypot(ov.y - spos[1]),
+                    None => f64::NAN,
+                }));
+                sc.dists = dists;
+                sc.dists_ids.clear();
+                sc.dists_ids.extend_from_slice(visible);
+                sc.dists_pos = spos;
+            }
             // Merge the live filters (sorted by truth id) with the
             // visible ids (sorted): predict all, update the detected
             // ones, start new ones, drop the expired (MODEL.md §3).
@@ -425,7 +449,12 @@ impl SensingShard {
                     }
                     continue;
                 };
-                let (z, sp, sv) = measure_with(self.noise, normals[k], spos, hv, ov);
+                let d = if self.noise == NoiseModel::None {
+                    0.0
+                } else {
+                    sc.dists[k]
+                };
+                let (z, sp, sv) = measure_at(self.noise, normals[k], d, hv, ov);
                 match existing {
                     Some(mut f) => {
                         f.update(z, sp, sv, &self.prm);
@@ -540,6 +569,19 @@ pub fn measure_with(
     ov: &VehicleState,
 ) -> ([f64; 4], f64, f64) {
     let d = (ov.x - spos[0]).hypot(ov.y - spos[1]);
+    measure_at(noise, n, d, hv, ov)
+}
+
+/// [`measure_with`] with the sensor-to-object distance `d` already
+/// computed (`hypot` of the sensor-to-object offset).
+#[inline]
+pub fn measure_at(
+    noise: NoiseModel,
+    n: [f64; 4],
+    d: f64,
+    hv: &VehicleState,
+    ov: &VehicleState,
+) -> ([f64; 4], f64, f64) {
     let (sp, sv) = noise.sigmas(d);
     (
         [
@@ -951,19 +993,24 @@ mod tests {
     /// headers) and states and covariances equal to 1e-9 relative, for the
     /// three noise models and both measurement models, with a perceiver
     /// missing for a few ticks (its filters dropped) and `step_into`
-    /// buffer reuse.
+    /// buffer reuse; and with sensors at different mounts (each sensor's
+    /// own distances, shared only by sensors at the same mount).
     #[test]
     fn optimised_shard_matches_reference() {
         let fr = frames(40);
-        for (noise, mv) in [
-            ("none", true),
-            ("low", true),
-            ("high", true),
-            ("high", false),
+        let mounts = vec![[0.0, 0.0], [0.0, 0.0], [2.0, 0.5], [2.0, 0.5], [0.0, 0.0]];
+        for (noise, mv, mount_offsets) in [
+            ("none", true, vec![]),
+            ("low", true, vec![]),
+            ("high", true, vec![]),
+            ("high", false, vec![]),
+            ("high", true, mounts.clone()),
+            ("low", true, mounts),
         ] {
             let cfg = SensingConfig {
                 noise: noise.into(),
                 measure_velocity: mv,
+                mount_offsets,
                 ..SensingConfig::default()
             };
             let mut a = SensingShard::new(&cfg, 3, ShardSpec::ALL).unwrap();
