@@ -66,6 +66,34 @@ fn micrometres(d: f64) -> i64 {
 /// # Panics
 /// If `rows > cols` or `cost.len() != rows * cols` (internal use only).
 pub fn solve_rect(rows: usize, cols: usize, cost: &[i64]) -> Vec<usize> {
+    let mut ws = RectScratch::default();
+    solve_rect_with(&mut ws, rows, cols, cost);
+    ws.mate
+}
+
+/// The working buffers of [`solve_rect`], reused across the many small
+/// problems of one tick (the components of [`constrained`] and
+/// [`gospa`]) instead of a dozen allocations per problem.
+#[derive(Debug, Default)]
+struct RectScratch {
+    u: Vec<i64>,
+    v: Vec<i64>,
+    owner: Vec<usize>,
+    mate: Vec<usize>,
+    d: Vec<i64>,
+    way: Vec<usize>,
+    drow: Vec<i64>,
+    tj: Vec<usize>,
+    td: Vec<i64>,
+    tv: Vec<i64>,
+    tw: Vec<usize>,
+    finals: Vec<usize>,
+    reached: Vec<usize>,
+}
+
+/// [`solve_rect`] in `ws` (the same steps, so the same result); the
+/// assignment is `ws.mate`.
+fn solve_rect_with(ws: &mut RectScratch, rows: usize, cols: usize, cost: &[i64]) {
     assert!(rows <= cols, "solve_rect needs rows <= cols");
     assert_eq!(cost.len(), rows * cols);
     const NONE: usize = usize::MAX;
@@ -78,19 +106,38 @@ pub fn solve_rect(rows: usize, cols: usize, cost: &[i64]) -> Vec<usize> {
     // shift of every column) and the not yet finalised columns in compact
     // position-aligned lists (no per-step test of finalised ones, one
     // gather per cell).
-    let mut u = vec![0i64; rows];
-    let mut v = vec![0i64; cols];
-    let mut owner = vec![NONE; cols];
-    let mut mate = vec![NONE; rows];
-    let mut d = vec![INF; cols];
-    let mut way = vec![NONE; cols];
-    let mut drow = vec![0i64; rows];
-    let mut tj: Vec<usize> = Vec::with_capacity(cols);
-    let mut td: Vec<i64> = Vec::with_capacity(cols);
-    let mut tv: Vec<i64> = Vec::with_capacity(cols);
-    let mut tw: Vec<usize> = Vec::with_capacity(cols);
-    let mut finals: Vec<usize> = Vec::with_capacity(cols);
-    let mut reached: Vec<usize> = Vec::with_capacity(rows);
+    let RectScratch {
+        u,
+        v,
+        owner,
+        mate,
+        d,
+        way,
+        drow,
+        tj,
+        td,
+        tv,
+        tw,
+        finals,
+        reached,
+    } = ws;
+    let reset = |x: &mut Vec<usize>, n: usize| {
+        x.clear();
+        x.resize(n, NONE);
+    };
+    u.clear();
+    u.resize(rows, 0);
+    v.clear();
+    v.resize(cols, 0);
+    reset(owner, cols);
+    reset(mate, rows);
+    d.clear();
+    d.resize(cols, INF);
+    reset(way, cols);
+    drow.clear();
+    drow.resize(rows, 0);
+    finals.clear();
+    reached.clear();
     // Warm start (row reduction): u_i = min_j c_ij with v = 0 is feasible,
     // and a row whose cheapest column is still free takes it (a tight
     // pair; free columns keep v = 0), so only the others need a search.
@@ -118,7 +165,7 @@ pub fn solve_rect(rows: usize, cols: usize, cost: &[i64]) -> Vec<usize> {
         td.clear();
         td.resize(cols, INF);
         tv.clear();
-        tv.extend_from_slice(&v);
+        tv.extend_from_slice(v);
         tw.clear();
         tw.resize(cols, NONE);
         let mut i0 = s;
@@ -157,10 +204,10 @@ pub fn solve_rect(rows: usize, cols: usize, cost: &[i64]) -> Vec<usize> {
             drow[i0] = best;
             reached.push(i0);
         };
-        for &j in &finals {
+        for &j in finals.iter() {
             v[j] -= dist_end - d[j];
         }
-        for &i in &reached {
+        for &i in reached.iter() {
             u[i] += dist_end - drow[i];
         }
         let mut j = end;
@@ -177,7 +224,6 @@ pub fn solve_rect(rows: usize, cols: usize, cost: &[i64]) -> Vec<usize> {
         finals.clear();
         reached.clear();
     }
-    mate
 }
 
 /// Pairs `(i, j, d)` with `dist(a[i], b[j]) < r`, found through a sort of
@@ -205,10 +251,6 @@ pub fn near_pairs(a: &[Point], b: &[Point], r: f64) -> Vec<(usize, usize, f64)> 
     }
     out
 }
-
-/// One connected component: its `a` nodes, its `b` nodes (global indices,
-/// increasing) and its edges (local indices).
-type Component = (Vec<usize>, Vec<usize>, Vec<(usize, usize, i64)>);
 
 fn find(parent: &mut [usize], mut x: usize) -> usize {
     while parent[x] != x {
@@ -241,38 +283,75 @@ fn sparse_assignment(
             parent[ra.max(rb)] = ra.min(rb);
         }
     }
-    // Component index of each root, local index of each node.
+    // Component index of each root (numbered in node order), local index
+    // of each node (its rank among its component's nodes of its side).
     let mut comp_of_root = vec![usize::MAX; na + nb];
+    let mut comp_of = vec![usize::MAX; na + nb];
     let mut local = vec![usize::MAX; na + nb];
-    let mut comps: Vec<Component> = Vec::new();
     let mut has_edge = vec![false; na + nb];
     for &(i, j, _) in edges {
         has_edge[i] = true;
         has_edge[na + j] = true;
     }
+    // Per component: node counts of each side.
+    let mut counts: Vec<[usize; 2]> = Vec::new();
     for node in 0..na + nb {
         if !has_edge[node] {
             continue;
         }
         let r = find(&mut parent, node);
         if comp_of_root[r] == usize::MAX {
-            comp_of_root[r] = comps.len();
-            comps.push((Vec::new(), Vec::new(), Vec::new()));
+            comp_of_root[r] = counts.len();
+            counts.push([0; 2]);
         }
-        let c = &mut comps[comp_of_root[r]];
+        let c = comp_of_root[r];
+        comp_of[node] = c;
+        let side = usize::from(node >= na);
+        local[node] = counts[c][side];
+        counts[c][side] += 1;
+    }
+    // Flat lists, grouped by component, in node order and edge order (the
+    // order of the per-component lists this replaced: same problems, so
+    // the same results).
+    let nc = counts.len();
+    let mut start = vec![[0usize; 2]; nc + 1];
+    for c in 0..nc {
+        start[c + 1][0] = start[c][0] + counts[c][0];
+        start[c + 1][1] = start[c][1] + counts[c][1];
+    }
+    let mut a_flat = vec![0usize; start[nc][0]];
+    let mut b_flat = vec![0usize; start[nc][1]];
+    for node in 0..na + nb {
+        let c = comp_of[node];
+        if c == usize::MAX {
+            continue;
+        }
         if node < na {
-            local[node] = c.0.len();
-            c.0.push(node);
+            a_flat[start[c][0] + local[node]] = node;
         } else {
-            local[node] = c.1.len();
-            c.1.push(node - na);
+            b_flat[start[c][1] + local[node]] = node - na;
         }
     }
-    for &(i, j, w) in edges {
-        let r = find(&mut parent, i);
-        comps[comp_of_root[r]].2.push((local[i], local[na + j], w));
+    let mut e_count = vec![0usize; nc + 1];
+    for &(i, _, _) in edges {
+        e_count[comp_of[i] + 1] += 1;
     }
-    for (a_nodes, b_nodes, c_edges) in &comps {
+    for c in 0..nc {
+        e_count[c + 1] += e_count[c];
+    }
+    let mut e_fill = e_count.clone();
+    let mut e_flat = vec![(0usize, 0usize, 0i64); edges.len()];
+    for &(i, j, w) in edges {
+        let c = comp_of[i];
+        e_flat[e_fill[c]] = (local[i], local[na + j], w);
+        e_fill[c] += 1;
+    }
+    let mut cost: Vec<i64> = Vec::new();
+    let mut ws = RectScratch::default();
+    for c in 0..nc {
+        let a_nodes = &a_flat[start[c][0]..start[c + 1][0]];
+        let b_nodes = &b_flat[start[c][1]..start[c + 1][1]];
+        let c_edges = &e_flat[e_count[c]..e_count[c + 1]];
         if a_nodes.len() == 1 && b_nodes.len() == 1 {
             // One edge: pair if that beats leaving both unpaired.
             let w = c_edges[0].2;
@@ -290,13 +369,14 @@ fn sparse_assignment(
         } else {
             (b_nodes.len(), a_nodes.len())
         };
-        let mut cost = vec![forbidden; rows * cols];
+        cost.clear();
+        cost.resize(rows * cols, forbidden);
         for &(la, lb, w) in c_edges {
             let (r, c) = if a_rows { (la, lb) } else { (lb, la) };
             cost[r * cols + c] = w;
         }
-        let sol = solve_rect(rows, cols, &cost);
-        for (r, &c) in sol.iter().enumerate() {
+        solve_rect_with(&mut ws, rows, cols, &cost);
+        for (r, &c) in ws.mate.iter().enumerate() {
             if cost[r * cols + c] < forbidden {
                 let (la, lb) = if a_rows { (r, c) } else { (c, r) };
                 result[a_nodes[la]] = Some(b_nodes[lb]);
@@ -1076,6 +1156,96 @@ mod tests {
         assert_eq!(unconstrained(&truth[..1], &[]), vec![None]);
     }
 
+    /// One connected component of the reference: its `a` nodes, its `b`
+    /// nodes (global indices, increasing) and its edges (local indices).
+    type Component = (Vec<usize>, Vec<usize>, Vec<(usize, usize, i64)>);
+
+    /// The per-component-`Vec` implementation [`sparse_assignment`]
+    /// replaced (flat lists, one reused solver workspace): the oracle of
+    /// `flat_components_equal_reference`.
+    fn sparse_assignment_reference(
+        na: usize,
+        nb: usize,
+        edges: &[(usize, usize, i64)],
+        unpaired_cost: impl Fn(usize, i64) -> i64,
+    ) -> Vec<Option<usize>> {
+        let mut result = vec![None; na];
+        if edges.is_empty() {
+            return result;
+        }
+        let mut parent: Vec<usize> = (0..na + nb).collect();
+        for &(i, j, _) in edges {
+            let ra = find(&mut parent, i);
+            let rb = find(&mut parent, na + j);
+            if ra != rb {
+                parent[ra.max(rb)] = ra.min(rb);
+            }
+        }
+        // Component index of each root, local index of each node.
+        let mut comp_of_root = vec![usize::MAX; na + nb];
+        let mut local = vec![usize::MAX; na + nb];
+        let mut comps: Vec<Component> = Vec::new();
+        let mut has_edge = vec![false; na + nb];
+        for &(i, j, _) in edges {
+            has_edge[i] = true;
+            has_edge[na + j] = true;
+        }
+        for node in 0..na + nb {
+            if !has_edge[node] {
+                continue;
+            }
+            let r = find(&mut parent, node);
+            if comp_of_root[r] == usize::MAX {
+                comp_of_root[r] = comps.len();
+                comps.push((Vec::new(), Vec::new(), Vec::new()));
+            }
+            let c = &mut comps[comp_of_root[r]];
+            if node < na {
+                local[node] = c.0.len();
+                c.0.push(node);
+            } else {
+                local[node] = c.1.len();
+                c.1.push(node - na);
+            }
+        }
+        for &(i, j, w) in edges {
+            let r = find(&mut parent, i);
+            comps[comp_of_root[r]].2.push((local[i], local[na + j], w));
+        }
+        for (a_nodes, b_nodes, c_edges) in &comps {
+            if a_nodes.len() == 1 && b_nodes.len() == 1 {
+                // One edge: pair if that beats leaving both unpaired.
+                let w = c_edges[0].2;
+                if w < unpaired_cost(1, w) {
+                    result[a_nodes[0]] = Some(b_nodes[0]);
+                }
+                continue;
+            }
+            let max_w = c_edges.iter().map(|e| e.2).max().unwrap_or(0);
+            let k = a_nodes.len().min(b_nodes.len());
+            let forbidden = unpaired_cost(k, max_w);
+            let a_rows = a_nodes.len() <= b_nodes.len();
+            let (rows, cols) = if a_rows {
+                (a_nodes.len(), b_nodes.len())
+            } else {
+                (b_nodes.len(), a_nodes.len())
+            };
+            let mut cost = vec![forbidden; rows * cols];
+            for &(la, lb, w) in c_edges {
+                let (r, c) = if a_rows { (la, lb) } else { (lb, la) };
+                cost[r * cols + c] = w;
+            }
+            let sol = solve_rect(rows, cols, &cost);
+            for (r, &c) in sol.iter().enumerate() {
+                if cost[r * cols + c] < forbidden {
+                    let (la, lb) = if a_rows { (r, c) } else { (c, r) };
+                    result[a_nodes[la]] = Some(b_nodes[lb]);
+                }
+            }
+        }
+        result
+    }
+
     fn oracle_min(rows: usize, cols: usize, cost: &[i64]) -> i64 {
         if rows == 0 {
             return 0;
@@ -1118,6 +1288,31 @@ mod tests {
                     prop_assert!(used.insert(j));
                 }
             }
+        }
+
+        /// The flat component split returns exactly the reference's pairs
+        /// (same components, same local problems), with the OAR and the
+        /// GOSPA costs, on random scenes and on a grid (exact ties).
+        #[test]
+        fn flat_components_equal_reference(truth in pts(30), fused in pts(30), grid in 0.0..1.0f64) {
+            let snap = |v: &[Point]| -> Vec<Point> {
+                v.iter().map(|p| if grid < 0.5 { [p[0].round(), p[1].round()] } else { *p }).collect()
+            };
+            let (truth, fused) = (snap(&truth), snap(&fused));
+            let edges: Vec<(usize, usize, i64)> = near_pairs(&truth, &fused, 5.0)
+                .into_iter()
+                .map(|(i, j, d)| (i, j, micrometres(d)))
+                .collect();
+            let oar = |k: usize, max_w: i64| (k as i64 + 1).saturating_mul(max_w + 1);
+            prop_assert_eq!(
+                sparse_assignment(truth.len(), fused.len(), &edges, oar),
+                sparse_assignment_reference(truth.len(), fused.len(), &edges, oar)
+            );
+            let g: Vec<(usize, usize, i64)> = edges.iter().map(|&(i, j, w)| (i, j, w - 5_000_000)).collect();
+            prop_assert_eq!(
+                sparse_assignment(truth.len(), fused.len(), &g, |_, _| 0),
+                sparse_assignment_reference(truth.len(), fused.len(), &g, |_, _| 0)
+            );
         }
 
         /// The unconstrained pairs under the threshold form a valid
