@@ -218,19 +218,14 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
     out.gospa = assign::gospa(&region_truth, &region_fused, cfg.gospa_c_m, cfg.gospa_p);
 
     // Localisation error before fusion: every aligned input with a truth.
-    let mut ids: Vec<(u32, usize)> = vehicles
-        .iter()
-        .enumerate()
-        .map(|(k, v)| (v.id, k))
-        .collect();
-    ids.sort_unstable();
+    let lookup = VehicleLookup::new(vehicles);
     for a in t.aligned_inputs {
         if a.truth_id == NO_TRUTH {
             continue;
         }
-        match ids.binary_search_by_key(&a.truth_id, |e| e.0) {
-            Ok(pos) => {
-                let v = &vehicles[ids[pos].1];
+        match lookup.find(a.truth_id) {
+            Some(k) => {
+                let v = &vehicles[k];
                 let dx = a.x - origin[0] - (v.x - ego_pos[0]);
                 let dy = a.y - origin[1] - (v.y - ego_pos[1]);
                 let e = (dx * dx + dy * dy).sqrt();
@@ -240,10 +235,58 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
                     out.loc_unlabelled += 1;
                 }
             }
-            Err(_) => out.loc_unlabelled += 1,
+            None => out.loc_unlabelled += 1,
         }
     }
     Ok(out)
+}
+
+/// Frame position by vehicle id: a dense table when the ids are unique and
+/// small (the world and SUMO numbering), else a sorted list searched by
+/// bisection (the original path; with duplicate ids it finds the entry
+/// the sorted search finds). Both give the same vehicle for unique ids.
+enum VehicleLookup {
+    Dense(Vec<u32>),
+    Sorted(Vec<(u32, usize)>),
+}
+
+impl VehicleLookup {
+    fn new(vehicles: &[ipc_types::VehicleState]) -> VehicleLookup {
+        const EMPTY: u32 = u32::MAX;
+        let max = vehicles.iter().map(|v| v.id).max().unwrap_or(0) as usize;
+        if max < 4 * vehicles.len() + 1024 {
+            let mut table = vec![EMPTY; max + 1];
+            let mut unique = true;
+            for (k, v) in vehicles.iter().enumerate() {
+                let slot = &mut table[v.id as usize];
+                unique &= *slot == EMPTY;
+                *slot = k as u32;
+            }
+            if unique {
+                return VehicleLookup::Dense(table);
+            }
+        }
+        let mut ids: Vec<(u32, usize)> = vehicles
+            .iter()
+            .enumerate()
+            .map(|(k, v)| (v.id, k))
+            .collect();
+        ids.sort_unstable();
+        VehicleLookup::Sorted(ids)
+    }
+
+    fn find(&self, id: u32) -> Option<usize> {
+        match self {
+            VehicleLookup::Dense(t) => t
+                .get(id as usize)
+                .filter(|&&k| k != u32::MAX)
+                .map(|&k| k as usize),
+            VehicleLookup::Sorted(ids) => ids
+                .binary_search_by_key(&id, |e| e.0)
+                .ok()
+                .map(|pos| ids[pos].1),
+        }
+    }
 }
 
 /// 4-D NEES `e' P^-1 e` with `e` = fused state (position in the evaluation
@@ -884,6 +927,41 @@ pub(crate) mod tests {
         let total: u64 = m.oar.iter().map(|b| b.matched).sum();
         let total_u: u64 = m.oar.iter().map(|b| b.matched_unconstrained).sum();
         assert!(total > 0 && total_u > 0);
+    }
+
+    /// The dense id table finds what the sorted search finds: unique ids
+    /// (dense path), duplicates and huge ids (sorted path), absent ids.
+    #[test]
+    fn vehicle_lookup_paths_agree() {
+        let mk = |ids: &[u32]| -> Vec<ipc_types::VehicleState> {
+            ids.iter()
+                .map(|&id| ipc_types::VehicleState {
+                    id,
+                    ..bytemuck::Zeroable::zeroed()
+                })
+                .collect()
+        };
+        for ids in [
+            vec![5u32, 0, 9, 3, 7],
+            vec![5, 0, 9, 5, 7],
+            vec![1, u32::MAX - 1, 4],
+            vec![],
+        ] {
+            let vs = mk(&ids);
+            let l = VehicleLookup::new(&vs);
+            let mut sorted: Vec<(u32, usize)> =
+                vs.iter().enumerate().map(|(k, v)| (v.id, k)).collect();
+            sorted.sort_unstable();
+            let dense = matches!(l, VehicleLookup::Dense(_));
+            assert_eq!(dense, ids == [5, 0, 9, 3, 7] || ids.is_empty(), "{ids:?}");
+            for q in [0u32, 1, 2, 3, 4, 5, 7, 9, 10, 4000, u32::MAX - 1, u32::MAX] {
+                let want = sorted
+                    .binary_search_by_key(&q, |e| e.0)
+                    .ok()
+                    .map(|p| sorted[p].1);
+                assert_eq!(l.find(q), want, "{ids:?} {q}");
+            }
+        }
     }
 
     #[test]
