@@ -299,6 +299,37 @@ proptest! {
         }
     }
 
+    /// `segment_blocked` (x slice and y-band rejection) equals the plain
+    /// slab test against every other footprint, for segments between
+    /// vehicle centres and corners and to arbitrary points across the
+    /// lanes, on scenes with trucks and turned vehicles.
+    #[test]
+    fn segment_blocked_equals_testing_every_footprint(
+        vs in arb_scene(16),
+        ends in prop::collection::vec((0.0..120.0f64, -8.0..8.0f64), 8),
+    ) {
+        let scene = Scene::new(&vs, OccluderIndexKind::SortedX);
+        let mut pts: Vec<([f64; 2], usize)> = Vec::new();
+        for (i, v) in vs.iter().enumerate() {
+            pts.push(([v.x, v.y], i));
+            pts.push((scene.rect(i).corners()[i % 4], i));
+        }
+        for &(x, y) in &ends {
+            pts.push(([x, y], usize::MAX));
+        }
+        let mut blocked = 0;
+        for &(a, ia) in &pts {
+            for &(b, ib) in &pts {
+                let want = (0..vs.len())
+                    .filter(|&k| k != ia && k != ib)
+                    .any(|k| scene.rect(k).hits_segment(a, b));
+                prop_assert_eq!(scene.segment_blocked(a, b, [ia, ib]), want);
+                blocked += usize::from(want);
+            }
+        }
+        prop_assert!(blocked > 0);
+    }
+
     #[test]
     fn sorted_index_matches_brute_force(vs in arb_scene(20)) {
         for rule in ["center", "corner", "fraction:0.5"] {

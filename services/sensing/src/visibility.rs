@@ -99,10 +99,18 @@ impl<'a> Scene<'a> {
     /// True if the segment a-b touches the footprint of any vehicle other
     /// than the frame indices in `skip`.
     pub fn segment_blocked(&self, a: [f64; 2], b: [f64; 2], skip: [usize; 2]) -> bool {
+        // A footprint lies within `max_radius` of its centre, so one whose
+        // centre is farther than that (plus a micrometre, far above any
+        // rounding of the exact test) from the segment's y-range cannot
+        // touch it: rejected before the slab test (the road is 14 m wide
+        // and most candidates are in other lanes).
+        let margin = self.max_radius + 1e-6;
+        let (ylo, yhi) = (a[1].min(b[1]) - margin, a[1].max(b[1]) + margin);
         self.occluder_candidates(a[0].min(b[0]), a[0].max(b[0]))
             .iter()
             .map(|&i| i as usize)
             .filter(|i| !skip.contains(i))
+            .filter(|&i| (ylo..=yhi).contains(&self.rects[i].c[1]))
             .any(|i| self.rects[i].hits_segment(a, b))
     }
 
