@@ -286,6 +286,16 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             None
         });
     }
+    // A combo whose channel draws what an earlier combo's draws (the same
+    // scenario at another noise level: same link model and GNSS, MODEL.md
+    // §6 common random numbers) takes that tick's fixes and link fates
+    // from it instead of drawing them again (same numbers).
+    let like_of: Vec<Option<usize>> = (0..channels.len())
+        .map(|i| {
+            let c = channels[i].as_ref()?;
+            (0..i).find(|&j| channels[j].as_ref().is_some_and(|d| c.shares_draws_with(d)))
+        })
+        .collect();
     let mut fusion = FusionStage::new(&cfg.fusion)?;
     let mut evals: Vec<EvalStage> = (0..plan.combos.len())
         .map(|i| EvalStage::new(plan.v2x.iter().any(|&(_, k)| k == i)))
@@ -375,9 +385,12 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
                 continue;
             };
             let s = outs[li].1;
-            let ch = channels[i]
-                .as_mut()
-                .map(|ch| ch.step_ref(&gt, ego_id, &views[li]));
+            let (earlier, rest) = channels.split_at_mut(i);
+            let like = like_of[i].and_then(|j| earlier[j].as_ref());
+            let ch = rest[0].as_mut().map(|ch| match like {
+                Some(l) => ch.step_ref_like(&gt, ego_id, &views[li], l),
+                None => ch.step_ref(&gt, ego_id, &views[li]),
+            });
             let fixes = ch.map(|o| &*o.fixes).unwrap_or(&*exact);
             let Some(ego_fix) = fix_of(fixes, ego_id).copied() else {
                 bail!("run {run} tick {tick}: no GNSS fix for the ego {ego_id}");

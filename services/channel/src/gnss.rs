@@ -37,6 +37,11 @@ pub struct GnssModel {
 }
 
 impl GnssModel {
+    /// The configuration.
+    pub fn config(&self) -> &GnssConfig {
+        &self.cfg
+    }
+
     /// True if a fix depends only on (run seed, vehicle, tick), not on
     /// earlier ticks (every model but `gauss-markov`), so ticks whose fixes
     /// nobody reads may be skipped.

@@ -117,13 +117,75 @@ impl ChannelStage {
         receiver: u32,
         views: &[ViewRef],
     ) -> &ChannelOut {
+        self.step_inner(gt, receiver, views, None)
+    }
+
+    /// True if `other` draws exactly what this stage draws on every tick:
+    /// the same run seed, the same link model (the same shared instance)
+    /// and the same memoryless GNSS model or none for both. Its output of a
+    /// tick can then lend this stage the tick's fixes and link fates
+    /// ([`ChannelStage::step_ref_like`]); the CPMs stay this stage's own
+    /// (they carry its views).
+    pub fn shares_draws_with(&self, other: &ChannelStage) -> bool {
+        self.run_seed == other.run_seed
+            && std::ptr::addr_eq(Arc::as_ptr(&self.model), Arc::as_ptr(&other.model))
+            && match (&self.gnss, &other.gnss) {
+                (None, None) => true,
+                (Some(a), Some(b)) => a.is_memoryless() && a.config() == b.config(),
+                _ => false,
+            }
+    }
+
+    /// The output of the last step, if any.
+    pub fn last_out(&self) -> Option<&ChannelOut> {
+        self.out.as_ref()
+    }
+
+    /// [`ChannelStage::step_ref`] with this tick's GNSS fixes and link
+    /// fates taken from the last output of `like`, a stage already stepped
+    /// on the same frame towards the same receiver (in the campaign: the
+    /// same scenario at another noise level, whose CAV views differ in
+    /// content only): the same output as [`ChannelStage::step_ref`],
+    /// without drawing them again. If `like` does not
+    /// [`ChannelStage::shares_draws_with`] this stage, or its last output is
+    /// of another tick or receiver, or has no fate for a transmitter, those
+    /// are drawn here instead.
+    pub fn step_ref_like(
+        &mut self,
+        gt: &GroundTruthFrame,
+        receiver: u32,
+        views: &[ViewRef],
+        like: &ChannelStage,
+    ) -> &ChannelOut {
+        let lent = if self.shares_draws_with(like) {
+            like.last_out()
+        } else {
+            None
+        };
+        self.step_inner(gt, receiver, views, lent)
+    }
+
+    fn step_inner(
+        &mut self,
+        gt: &GroundTruthFrame,
+        receiver: u32,
+        views: &[ViewRef],
+        like: Option<&ChannelOut>,
+    ) -> &ChannelOut {
         let tick = gt.header.tick;
         let t = gt.header.sim_time_s;
+        let like = like.filter(|l| l.links.header.tick == tick && l.links.receiver_id == receiver);
         let mut out = self.out.take().unwrap_or_else(|| ChannelOut::empty(gt));
         self.pool.append(&mut out.delivered);
-        match &mut self.gnss {
-            Some(g) => g.fixes_into(gt, &mut out.fixes),
-            None => exact_fixes_into(gt, &mut out.fixes),
+        let lent_fixes = like
+            .map(|l| &*l.fixes)
+            .filter(|f| f.header.tick == tick && f.header.run == gt.header.run);
+        match (&mut self.gnss, lent_fixes) {
+            // the same memoryless model's fixes of this frame (skipping the
+            // model changes nothing later)
+            (Some(_), Some(f)) => *out.fixes = *f,
+            (Some(g), None) => g.fixes_into(gt, &mut out.fixes),
+            (None, _) => exact_fixes_into(gt, &mut out.fixes),
         }
         // Frame index by id (first occurrence, as a linear search finds):
         // the views are looked up in the frame and in the fixes, which are
@@ -165,6 +227,10 @@ impl ChannelStage {
         links.count = 0;
         let mut delivered = Vec::new();
         let rx = find(receiver).copied();
+        // `like`'s fates in the order its views were sent (the same views
+        // of other content: one per CAV, in the same order).
+        let lent: &[LinkSample] = like.map(|l| l.links.samples()).unwrap_or(&[]);
+        let mut next = 0usize;
         for view in views {
             let Some(rx) = rx else { break };
             let Some(tx) = find(view.host_id) else {
@@ -173,7 +239,13 @@ impl ChannelStage {
             if tx.id == rx.id {
                 continue;
             }
-            let ok = crate::delivered(&*self.model, self.run_seed, tick, tx, &rx);
+            let ok = match lent.get(next) {
+                Some(s) if s.transmitter_id == tx.id => {
+                    next += 1;
+                    s.received == 1
+                }
+                _ => crate::delivered(&*self.model, self.run_seed, tick, tx, &rx),
+            };
             if (links.count as usize) < MAX_VEHICLES {
                 let n = links.count as usize;
                 links.samples[n] = LinkSample {
@@ -291,5 +363,118 @@ mod tests {
         assert!(!stage(Some(&gm), &all));
         assert!(!stage(None, &etsi));
         assert!(!stage(Some(&iid), &etsi));
+    }
+
+    /// A frame of `n` vehicles 10 m apart, every other one a CAV.
+    fn frame(tick: u64, n: u32) -> Box<GroundTruthFrame> {
+        use bytemuck::Zeroable;
+        let mut gt: Box<GroundTruthFrame> = bytemuck::zeroed_box();
+        gt.header = FrameHeader::new(SourceKind::World, 0, tick, tick as f64 * 0.1);
+        gt.header.run = 3;
+        for i in 0..n {
+            gt.vehicles[i as usize] = ipc_types::VehicleState {
+                id: i,
+                flags: if i % 2 == 0 { ipc_types::FLAG_CAV } else { 0 },
+                x: 10.0 * i as f64 + tick as f64,
+                y: 1.75,
+                vx: 10.0,
+                length: 4.5,
+                width: 1.8,
+                ..ipc_types::VehicleState::zeroed()
+            };
+        }
+        gt.count = n;
+        gt
+    }
+
+    /// A host-relative list of `k` tracks, distinct per `salt`.
+    fn view_list(host: u32, k: usize, salt: f64) -> Box<TrackList> {
+        let mut l: Box<TrackList> = bytemuck::zeroed_box();
+        l.header = FrameHeader::new(SourceKind::Fusion, host, 0, 0.0);
+        l.host_id = host;
+        l.frame = ipc_types::PositionFrame::HostRelative as u32;
+        for i in 0..k {
+            l.tracks[i].track_id = i as u32;
+            l.tracks[i].state = [i as f64 + salt, salt, 10.0, 0.0];
+            l.tracks[i].cov[0] = 0.1;
+        }
+        l.count = k as u32;
+        l
+    }
+
+    /// Fixes and link fates lent by a stage that draws the same (another
+    /// noise level's views: same hosts, other content) give exactly the
+    /// output of drawing them, tick after tick (lossy link, noisy and exact
+    /// GNSS); a stage that draws otherwise (another link instance, another
+    /// GNSS) or a stale output (the lender not stepped this tick) lends
+    /// nothing, and the output is still the stage's own.
+    #[test]
+    fn lent_draws_equal_own_draws() {
+        let lossy: Arc<dyn ChannelModel> = Arc::new(crate::link::FixedPdr { pdr: 0.5 });
+        let other: Arc<dyn ChannelModel> = Arc::new(crate::link::FixedPdr { pdr: 0.5 });
+        let cpm = CpmConfig::default();
+        let noisy = GnssConfig::default();
+        let mut lost = 0;
+        for gnss in [Some(&noisy), None] {
+            let new = |m: &Arc<dyn ChannelModel>, g: Option<&GnssConfig>| {
+                ChannelStage::new(9, g, m.clone(), &cpm).unwrap()
+            };
+            let mut lender = new(&lossy, gnss);
+            let mut own = new(&lossy, gnss);
+            let mut borrower = new(&lossy, gnss);
+            let mut foreign = new(&other, gnss);
+            let mut with_foreign = new(&lossy, gnss);
+            assert!(borrower.shares_draws_with(&lender));
+            assert!(!borrower.shares_draws_with(&foreign));
+            for tick in 0..12u64 {
+                let gt = frame(tick, 40);
+                let hosts: Vec<u32> = (0..40).filter(|i| i % 2 == 0).collect();
+                let a: Vec<Box<TrackList>> = hosts.iter().map(|&h| view_list(h, 3, 0.0)).collect();
+                let b: Vec<Box<TrackList>> = hosts.iter().map(|&h| view_list(h, 5, 0.5)).collect();
+                let va: Vec<ViewRef> = hosts
+                    .iter()
+                    .zip(&a)
+                    .map(|(&h, l)| ViewRef {
+                        host_id: h,
+                        lists: vec![&**l],
+                        labels: vec![],
+                    })
+                    .collect();
+                let vb: Vec<ViewRef> = hosts
+                    .iter()
+                    .zip(&b)
+                    .map(|(&h, l)| ViewRef {
+                        host_id: h,
+                        lists: vec![&**l],
+                        labels: vec![],
+                    })
+                    .collect();
+                // the lender steps every tick but the 5th (then its output is stale)
+                if tick != 5 {
+                    lender.step_ref(&gt, 0, &va);
+                }
+                foreign.step_ref(&gt, 0, &va);
+                let want = own.step_ref(&gt, 0, &vb);
+                let got = borrower.step_ref_like(&gt, 0, &vb, &lender);
+                let got2 = with_foreign.step_ref_like(&gt, 0, &vb, &foreign);
+                for g in [got, got2] {
+                    assert_eq!(
+                        bytemuck::bytes_of(&*g.fixes),
+                        bytemuck::bytes_of(&*want.fixes)
+                    );
+                    assert_eq!(
+                        bytemuck::bytes_of(&*g.links),
+                        bytemuck::bytes_of(&*want.links)
+                    );
+                    assert_eq!(g.delivered.len(), want.delivered.len());
+                    for (x, y) in g.delivered.iter().zip(&want.delivered) {
+                        assert_eq!(bytemuck::bytes_of(&*x.cpm), bytemuck::bytes_of(&*y.cpm));
+                        assert_eq!(x.cpm.count, 5);
+                    }
+                }
+                lost += want.links.count as usize - want.delivered.len();
+            }
+        }
+        assert!(lost > 20, "the link loses packets ({lost})");
     }
 }
