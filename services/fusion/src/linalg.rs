@@ -124,9 +124,25 @@ pub fn is_pd(m: &M4) -> bool {
         return false;
     }
     // Pivot 2: m22 - l20^2 (l21 = 0); pivot 3: m33 - l31^2 (l30 = l32 = 0).
-    let l20 = m[8] * (1.0 / m[0].sqrt());
-    let l31 = m[13] * (1.0 / m[5].sqrt());
-    ok(m[10] - l20 * l20) && ok(m[15] - l31 * l31)
+    second_pivot_positive(m[0], m[8], m[10]) && second_pivot_positive(m[5], m[13], m[15])
+}
+
+/// Is the second Cholesky pivot of the 2x2 [[a, b], [b, c]] (a > 0,
+/// finite), `c - (b * (1 / sqrt(a)))^2` as [`cholesky`] computes it,
+/// positive and finite? Fast path without the square root and division:
+/// when `a c - b^2 > 1e-9 a c` (products normal and finite) the exact pivot
+/// `(a c - b^2) / a` exceeds `1e-9 c`, far above the few-ulp rounding of
+/// the computed one (`|error| <= 4 eps c`), so the computed pivot is
+/// positive too; every other case takes the exact computation.
+#[inline]
+fn second_pivot_positive(a: f64, b: f64, c: f64) -> bool {
+    let (ac, bb) = (a * c, b * b);
+    if ac > 0.0 && ac.is_normal() && bb.is_finite() && ac - bb > 1e-9 * ac {
+        return true;
+    }
+    let l = b * (1.0 / a.sqrt());
+    let d = c - l * l;
+    !(d.is_nan() || d <= 0.0 || !d.is_finite())
 }
 
 /// Inverse of a symmetric positive-definite matrix through its Cholesky
@@ -354,5 +370,36 @@ mod tests {
             assert_eq!(is_pd(m), want, "{m:?}");
         }
         assert!(seen[0] && seen[1]);
+    }
+
+    #[test]
+    fn is_pd_fast_path_agrees_near_the_boundary() {
+        // b^2 = a c (1 - r) for r from 1e-6 down through the fast path's
+        // 1e-9 margin to below the rounding, on both sides, at many scales.
+        let mut seen = [0usize; 2];
+        for &scale in &[1e-300, 1e-150, 1e-8, 1.0, 1e8, 1e150] {
+            for &(a, c) in &[(1.0, 1.0), (4.0, 0.3), (1e-3, 7.0), (2.5e4, 1e-4)] {
+                let (a, c) = (a * scale, c * scale);
+                for k in 0..=120 {
+                    let r = 10f64.powf(-6.0 - 0.1 * k as f64);
+                    for sign in [1.0, -1.0] {
+                        let b = (a * c * (1.0 - sign * r)).sqrt();
+                        let mut m = ZERO;
+                        m[0] = a;
+                        m[2] = b;
+                        m[8] = b;
+                        m[10] = c;
+                        m[5] = c;
+                        m[7] = b;
+                        m[13] = b;
+                        m[15] = a;
+                        let want = cholesky(&m).is_some();
+                        seen[want as usize] += 1;
+                        assert_eq!(is_pd(&m), want, "{m:?}");
+                    }
+                }
+            }
+        }
+        assert!(seen[0] > 0 && seen[1] > 0, "{seen:?}");
     }
 }

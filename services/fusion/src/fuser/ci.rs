@@ -7,6 +7,12 @@
 //! -ln det of an affine one), with analytic gradients
 //! d f / d w_i = -<P_i^-1, M>, M = P S P (S the position selector),
 //! P P (full trace) or P (determinant).
+//! - First, for the trace criteria, the face check ([`Ci::face_optimum`]):
+//!   if the first-order optimality condition holds at the best track (and
+//!   the tracks sharing its covariance), that is the exact optimum and no
+//!   iteration runs. CI on covariances of similar shape keeps the best one,
+//!   so this is nearly every cluster in practice (99.95 % of multi-track
+//!   clusters in a V4 high-noise run).
 //! - Two tracks: a bracketed root search (Illinois regula falsi) on the
 //!   derivative along w in [0, 1], started from w = 1/2.
 //! - n tracks: projected gradient on the simplex with Barzilai-Borwein steps
@@ -32,6 +38,10 @@ pub enum CiCriterion {
 
 /// Relative size under which the derivative counts as zero (tie rule).
 const TIE_REL: f64 = 1e-12;
+
+/// Relative margin by which every off-face derivative must exceed the
+/// face's for [`Ci::face_optimum`] to apply (round-off is ~1e-15).
+const FACE_REL: f64 = 1e-9;
 
 /// Evaluates the criterion at `w`: returns (f, P). Accumulates only the
 /// lower triangle of sum w_i P_i^-1 (all that the Cholesky factorisation
@@ -635,6 +645,84 @@ impl Ci {
         self.combine()
     }
 
+    /// The optimum when it lies on the face of the best track: let k be the
+    /// track with the smallest criterion value f(P_k) and K the tracks whose
+    /// covariance equals P_k. Every weight vector supported on K gives
+    /// P = P_k; if moving weight from K to any other track increases f to
+    /// first order (d f / d w_i > d f / d w_k, by a relative margin
+    /// `FACE_REL` far above round-off), that face is optimal (f is convex,
+    /// so the first-order condition is sufficient) and the face holds every
+    /// optimum. Its point nearest to equal weights (the tie rule) is equal
+    /// weights on K, where x = P sum_K (1/|K|) P_k^-1 x_i is the plain mean
+    /// of K's states. Exact in P (the input covariance itself) and in the
+    /// weights, where the iterative optimiser approaches them to its
+    /// tolerance; one gradient instead of several iterations. In practice
+    /// the common case: CI on covariances of similar shape keeps the best
+    /// of them. `None` (use the optimiser) otherwise, and for `ci-det`.
+    fn face_optimum(&mut self, tracks: &[FuseInput], separable: bool) -> Option<(V4, M4)> {
+        let value = |c: &M4| match self.crit {
+            CiCriterion::TracePosition => Some(c[0] + c[5]),
+            CiCriterion::TraceFull => Some(c[0] + c[5] + c[10] + c[15]),
+            CiCriterion::Determinant => None,
+        };
+        let n = tracks.len();
+        if n < 2 {
+            return None;
+        }
+        let mut k = 0;
+        let mut fk = value(&tracks[0].cov)?;
+        for (i, t) in tracks.iter().enumerate().skip(1) {
+            let fi = value(&t.cov)?;
+            if fi < fk {
+                (k, fk) = (i, fi);
+            }
+        }
+        let ck = tracks[k].cov;
+        let g = &mut self.scratch.g;
+        g.clear();
+        g.resize(n, 0.0);
+        if separable {
+            Separable {
+                infos: &self.sep,
+                crit: self.crit,
+            }
+            .gradient(&split_axes(&ck), g);
+        } else {
+            Dense {
+                infos: &self.infos,
+                crit: self.crit,
+                reference: false,
+            }
+            .gradient(&ck, g);
+        }
+        let gk = g[k];
+        let margin = FACE_REL * gk.abs();
+        if !(gk.is_finite() && margin > 0.0) {
+            return None;
+        }
+        let mut on_face = 0u32;
+        let mut sum = [0.0; 4];
+        for (t, &gi) in tracks.iter().zip(g.iter()) {
+            if t.cov == ck {
+                on_face += 1;
+                for (s, x) in sum.iter_mut().zip(&t.state) {
+                    *s += x;
+                }
+            } else if (gi - gk).partial_cmp(&margin) != Some(std::cmp::Ordering::Greater) {
+                // Not clearly worse (or NaN): the optimiser decides.
+                return None;
+            }
+        }
+        let m = on_face as f64;
+        self.w.clear();
+        self.w.extend(
+            tracks
+                .iter()
+                .map(|t| if t.cov == ck { 1.0 / m } else { 0.0 }),
+        );
+        Some((sum.map(|s| s / m), ck))
+    }
+
     /// Information matrices and vectors of the tracks; `Some(true)` when
     /// the separable form applies (then only `sep` and `info_x` are
     /// filled; `info_x` in state order either way).
@@ -732,7 +820,13 @@ impl Fuser for Ci {
 
     fn fuse(&mut self, tracks: &[FuseInput]) -> Option<(V4, M4)> {
         let (n, crit, tol, max_iter) = (tracks.len(), self.crit, self.tol, self.max_iter);
-        if self.prepare(tracks)? {
+        let separable = self.prepare(tracks)?;
+        if !self.reference
+            && let Some(r) = self.face_optimum(tracks, separable)
+        {
+            return Some(r);
+        }
+        if separable {
             let prob = Separable {
                 infos: &self.sep,
                 crit,

@@ -323,3 +323,81 @@ fn projections_agree() {
         }
     }
 }
+
+#[test]
+fn face_optimum_equals_the_optimiser() {
+    // Clusters of every kind: scaled copies of one shape (the best track's
+    // face is optimal), duplicated best covariances (a face of several
+    // tracks: equal weights there), and unrelated covariances (usually an
+    // interior optimum: the face check declines); separable and dense.
+    let mut s = 11u64;
+    let (mut taken, mut declined) = (0, 0);
+    for case in 0..600 {
+        let n = 2 + case % 7;
+        let dense = case % 5 == 4;
+        let base = if dense {
+            random_spd(&mut s)
+        } else {
+            random_separable(&mut s)
+        };
+        let mut tracks: Vec<FuseInput> = (0..n)
+            .map(|_| {
+                let cov = match case % 3 {
+                    0 => {
+                        let f = 1.0 + 3.0 * lcg(&mut s);
+                        base.map(|v| v * f)
+                    }
+                    _ if dense => random_spd(&mut s),
+                    _ => random_separable(&mut s),
+                };
+                inp([0.0; 4].map(|_| 10.0 * lcg(&mut s)), cov)
+            })
+            .collect();
+        if case % 4 == 1 {
+            // Duplicate the best covariance onto two more tracks.
+            let best = (0..n)
+                .min_by(|&a, &b| trace_pos(&tracks[a].cov).total_cmp(&trace_pos(&tracks[b].cov)))
+                .unwrap();
+            for k in 0..n.min(3) {
+                tracks[k].cov = tracks[best].cov;
+            }
+        }
+        let mut c = ci();
+        let separable = c.prepare(&tracks).unwrap();
+        let face = c.face_optimum(&tracks, separable);
+        let (x_opt, p_opt) = ci().fuse_general(&tracks).unwrap();
+        match face {
+            Some((x, p)) => {
+                taken += 1;
+                // The face point: equal weights on the tracks sharing the
+                // best covariance, P exactly that covariance; the optimiser
+                // reaches the same point to its tolerance.
+                let w = c.last_weights();
+                let on: Vec<_> = w.iter().filter(|&&v| v > 0.0).collect();
+                assert!(on.iter().all(|&&v| v == 1.0 / on.len() as f64), "{w:?}");
+                assert!(tracks.iter().any(|t| t.cov == p));
+                assert!(trace_pos(&p) <= trace_pos(&p_opt) * (1.0 + 1e-12));
+                for k in 0..16 {
+                    assert!(
+                        (p[k] - p_opt[k]).abs() <= 1e-7 * (1.0 + p[k].abs()),
+                        "{case} P"
+                    );
+                }
+                for k in 0..4 {
+                    assert!(
+                        (x[k] - x_opt[k]).abs() <= 1e-6 * (1.0 + x[k].abs()),
+                        "{case} x"
+                    );
+                }
+                // And the stage's entry point takes it.
+                let (x2, p2) = ci().fuse(&tracks).unwrap();
+                assert_eq!((x2, p2), (x, p));
+            }
+            None => declined += 1,
+        }
+    }
+    assert!(
+        taken > 100 && declined > 100,
+        "taken {taken}, declined {declined}"
+    );
+}
