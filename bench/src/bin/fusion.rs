@@ -10,6 +10,15 @@
 //! from the CAVs within 650 m of the ego, reference positions carry 2 m GNSS
 //! error. Run: `cargo run --release -p bench --bin fusion [-- --noise high]`.
 //!
+//! Target section (`FUSION_BENCH_ONLY=target`, or `target-current` for the
+//! current path only): 3000 `fuse_ego` calls on one frame, greedy + ci,
+//! CPU mean and p50/p90/p99/max, reference and current, against the
+//! issue's p99 < 200 us: the synthetic frame nearest 700 tracks, then two
+//! simulated frames, the ego's real fusion input at a recorded tick of a
+//! built-in run (seed 1, default configuration, scenario V4 at low and at
+//! high noise: world, sensing with the CAVs' own fusion, C-V2X channel
+//! with GNSS error; the tick nearest 700 tracks among the first 20).
+//!
 //! First table: before/after, the previous implementation
 //! (`Fusion::new_reference`) against the current one on the same frames,
 //! interleaved in three rounds, with p50/p99 ratios (the equivalence of the
@@ -359,20 +368,29 @@ fn only_is(v: Option<&str>) -> bool {
 /// The load average is printed with it (p99 on a shared machine is
 /// preemption as much as code).
 fn target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
-    const CALLS: usize = 3000;
     let k = (0..frames.len())
         .min_by_key(|&k| tracks[k].abs_diff(700))
         .unwrap_or(0);
     let f = &frames[k];
     let (onboard, cpms) = f.refs();
     let input = f.input(&onboard, &cpms);
+    time_target(
+        &format!(
+            "one synthetic ego frame, {} tracks (5 onboard lists + {} CPMs)",
+            tracks[k],
+            f.cpms.len()
+        ),
+        &input,
+        out,
+    );
+}
+
+/// Times `fuse_ego` on one frame, reference and current, 3000 calls each.
+fn time_target(what: &str, input: &EgoInput, out: &mut FusedList) {
+    const CALLS: usize = 3000;
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load = load.split_whitespace().next().unwrap_or("?").to_string();
-    println!(
-        "\ntarget: one ego frame, {} tracks (5 onboard lists + {} CPMs), greedy + ci, {CALLS} calls, load average {load}",
-        tracks[k],
-        f.cpms.len()
-    );
+    println!("\ntarget: {what}, greedy + ci, {CALLS} calls, load average {load}");
     for (name, mut stage) in [
         (
             "reference",
@@ -394,7 +412,7 @@ fn target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
                 cpu0 = thread_cpu_ns();
             }
             let t0 = Instant::now();
-            stage.fuse_ego(&input, out);
+            stage.fuse_ego(input, out);
             let ns = t0.elapsed().as_nanos() as u64;
             if it >= WARMUP {
                 h.record(ns.max(1)).expect("record");
@@ -418,6 +436,127 @@ fn target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
                 ""
             }
         );
+    }
+}
+
+/// The ego's fusion input of one tick of a simulated run (built-in world,
+/// default configuration, scenario V4: sensing noise `noise`, C-V2X
+/// losses, GNSS error), the recorded tick whose input is nearest 700
+/// tracks among the first 20: what `v2xfuse study` hands the fusion stage.
+struct StudyFrame {
+    onboard: Vec<Box<TrackList>>,
+    cpms: Vec<Box<Cpm>>,
+    tick: u64,
+    sim_time_s: f64,
+    ego_id: u32,
+    ego_fix: [f64; 2],
+    gnss_sigma_m: f64,
+}
+
+fn study_frame(seed: u64, noise: &str) -> Result<StudyFrame, String> {
+    use std::sync::Arc;
+    let wcfg = world::WorldConfig::default();
+    let scfg = sensing::SensingConfig {
+        noise: noise.into(),
+        ..Default::default()
+    };
+    let ccfg = channel::ChannelConfig::default();
+    let fcfg = FusionConfig::default();
+    let mut world = world::World::new(&wcfg, seed).map_err(|e| e.to_string())?;
+    let ego_id = world.ego_id();
+    let first = world.first_recorded_tick();
+    let mut sens = sensing::pipeline::SensingStage::new(
+        &scfg,
+        &fcfg,
+        false,
+        seed,
+        sensing::ShardSpec { index: 0, count: 1 },
+    )
+    .map_err(|e| e.to_string())?;
+    let beta = wcfg.density_veh_per_km / 1000.0;
+    let link: Arc<dyn channel::link::ChannelModel> =
+        Arc::from(channel::link::channel_from_config(&ccfg.link, beta).map_err(|e| e.to_string())?);
+    let mut chan = channel::pipeline::ChannelStage::new(seed, Some(&ccfg.gnss), link, &ccfg.cpm)
+        .map_err(|e| e.to_string())?;
+    let mut best: Option<(usize, StudyFrame)> = None;
+    while let Some(gt) = world.next_frame() {
+        let tick = gt.header.tick;
+        if tick >= first + 20 {
+            break;
+        }
+        let perceivers = sensing::pipeline::perceivers_near_ego(&gt, 1200.0);
+        let vis =
+            sensing::Visibility::compute(&scfg, &gt, &perceivers).map_err(|e| e.to_string())?;
+        let out = sens.step_ref(&gt, &vis);
+        let views: Vec<channel::pipeline::ViewRef> = out
+            .cavs
+            .iter()
+            .map(|c| channel::pipeline::ViewRef {
+                host_id: c.host_id,
+                lists: c.lists.iter().map(|l| &**l).collect(),
+                labels: Vec::new(),
+            })
+            .collect();
+        let ch = chan.step_ref(&gt, ego_id, &views);
+        if tick < first {
+            continue;
+        }
+        let fix = channel::pipeline::fix_of(&ch.fixes, ego_id).ok_or("no ego fix")?;
+        let onboard: Vec<Box<TrackList>> = out.ego.iter().map(|o| o.list.clone()).collect();
+        let cpms: Vec<Box<Cpm>> = ch.delivered.iter().map(|d| d.cpm.clone()).collect();
+        let n = onboard.iter().map(|l| l.count as usize).sum::<usize>()
+            + cpms.iter().map(|c| c.count as usize).sum::<usize>();
+        if best
+            .as_ref()
+            .is_none_or(|(b, _)| n.abs_diff(700) < b.abs_diff(700))
+        {
+            best = Some((
+                n,
+                StudyFrame {
+                    onboard,
+                    cpms,
+                    tick,
+                    sim_time_s: gt.header.sim_time_s,
+                    ego_id,
+                    ego_fix: [fix.x, fix.y],
+                    gnss_sigma_m: fix.sigma,
+                },
+            ));
+        }
+    }
+    best.map(|b| b.1).ok_or_else(|| "no recorded tick".into())
+}
+
+fn study_target(out: &mut FusedList) {
+    for noise in ["low", "high"] {
+        match study_frame(1, noise) {
+            Ok(f) => {
+                let onboard: Vec<&TrackList> = f.onboard.iter().map(|l| &**l).collect();
+                let cpms: Vec<&Cpm> = f.cpms.iter().map(|c| &**c).collect();
+                let n = onboard.iter().map(|l| l.count as usize).sum::<usize>()
+                    + cpms.iter().map(|c| c.count as usize).sum::<usize>();
+                let input = EgoInput {
+                    tick: f.tick,
+                    sim_time_s: f.sim_time_s,
+                    ego_id: f.ego_id,
+                    ego_fix: f.ego_fix,
+                    ego_velocity: [0.0, 0.0],
+                    gnss_sigma_m: f.gnss_sigma_m,
+                    onboard: &onboard,
+                    cpms: &cpms,
+                };
+                time_target(
+                    &format!(
+                        "one simulated ego frame (seed 1, V4, {noise} noise, tick {}), {n} tracks (5 onboard lists + {} CPMs)",
+                        f.tick,
+                        cpms.len()
+                    ),
+                    &input,
+                    out,
+                );
+            }
+            Err(e) => println!("\ntarget: simulated frame ({noise} noise) skipped: {e}"),
+        }
     }
 }
 
@@ -464,6 +603,7 @@ fn main() {
     let mut out = bytemuck::zeroed_box::<FusedList>();
     if only_is(None) || only_is(Some("target")) || only_is(Some("target-current")) {
         target(&frames, &tracks, &mut out);
+        study_target(&mut out);
         if only_is(Some("target")) || only_is(Some("target-current")) {
             return;
         }
