@@ -178,8 +178,10 @@ fn child_named(parent: u32, name: &str) -> Option<u32> {
         let comm = &stat[open + 1..close];
         let mut rest = stat[close + 1..].split_whitespace();
         let (_state, ppid) = (rest.next(), rest.next().and_then(|p| p.parse::<u32>().ok()));
-        // comm is cut at 15 bytes.
-        if ppid == Some(parent) && name.starts_with(comm) && !comm.is_empty() {
+        // comm is cut at 15 bytes. Exact match: a child between fork and
+        // exec still carries the parent's comm ("v2xfuse"), a prefix of
+        // every stage name.
+        if ppid == Some(parent) && comm == &name[..name.len().min(15)] {
             return Some(pid);
         }
     }

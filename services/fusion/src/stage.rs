@@ -787,9 +787,9 @@ impl Fusion {
             self.push_synthetic(src, TrackClass::Ego, input.ego_id, ego.state, ego.cov);
         }
         self.run();
-        let (frame, origin) = match self.frame {
-            FrameKind::Absolute => (PositionFrame::Absolute, [0.0, 0.0]),
-            FrameKind::EgoRelative => (PositionFrame::EgoRelative, input.ego_fix),
+        let (frame, origin, ego_pos) = match self.frame {
+            FrameKind::Absolute => (PositionFrame::Absolute, [0.0, 0.0], input.ego_fix),
+            FrameKind::EgoRelative => (PositionFrame::EgoRelative, input.ego_fix, [0.0, 0.0]),
         };
         self.write_fused_list(
             input.ego_id,
@@ -797,8 +797,35 @@ impl Fusion {
             input.sim_time_s,
             frame,
             origin,
+            ego_pos,
             out,
         );
+    }
+
+    /// Over capacity (more than `MAX_CLUSTERS` clusters or `MAX_MEMBERS`
+    /// members): which clusters to keep. A fixed-size object list keeps
+    /// what matters most to the vehicle, the objects nearest to it
+    /// (`ego_pos`, fusion frame): clusters by increasing distance (ties by
+    /// index), each taken if it still fits; the rest are counted in
+    /// `overflow`. Written in the usual (canonical) order.
+    fn nearest_that_fit(&self, ego_pos: [f64; 2]) -> Vec<bool> {
+        let d2 = |c: &OutCluster| {
+            let (dx, dy) = (c.state[0] - ego_pos[0], c.state[1] - ego_pos[1]);
+            dx * dx + dy * dy
+        };
+        let mut order: Vec<usize> = (0..self.out.len()).collect();
+        order.sort_by(|&a, &b| d2(&self.out[a]).total_cmp(&d2(&self.out[b])).then(a.cmp(&b)));
+        let mut keep = vec![false; self.out.len()];
+        let (mut count, mut members) = (0usize, 0usize);
+        for k in order {
+            let len = self.out[k].len as usize;
+            if count < MAX_CLUSTERS && members + len <= MAX_MEMBERS {
+                keep[k] = true;
+                count += 1;
+                members += len;
+            }
+        }
+        keep
     }
 
     fn write_fused_list(
@@ -808,6 +835,7 @@ impl Fusion {
         sim_time_s: f64,
         frame: PositionFrame,
         origin: [f64; 2],
+        ego_pos: [f64; 2],
         out: &mut FusedList,
     ) {
         let old_count = (out.count as usize).min(MAX_CLUSTERS);
@@ -820,9 +848,16 @@ impl Fusion {
         let mut count = 0usize;
         let mut members = 0usize;
         let mut overflow = 0u32;
-        for c in &self.out {
+        let total: usize = self.out.iter().map(|c| c.len as usize).sum();
+        let keep = if self.out.len() > MAX_CLUSTERS || total > MAX_MEMBERS {
+            self.nearest_that_fit(ego_pos)
+        } else {
+            Vec::new()
+        };
+        for (k, c) in self.out.iter().enumerate() {
             let len = c.len as usize;
-            if count >= MAX_CLUSTERS || members + len > MAX_MEMBERS {
+            if (!keep.is_empty() && !keep[k]) || count >= MAX_CLUSTERS || members + len > MAX_MEMBERS
+            {
                 overflow += 1;
                 continue;
             }

@@ -512,3 +512,46 @@ fn optimised_path_equals_reference() {
         }
     }
 }
+
+#[test]
+fn over_capacity_keeps_the_nearest_clusters() {
+    use ipc_types::{MAX_CLUSTERS, MAX_MEMBERS};
+    // Members bound: 9 CPMs each report the same 256 objects (one every
+    // 10 m ahead of the ego, exact positions): 256 clusters of 9 tracks =
+    // 2304 members > MAX_MEMBERS; the nearest clusters that fit are kept.
+    // (Track ids run from far to near, so the canonical order alone would
+    // keep the farthest.)
+    let objs: Vec<Track> = (0..256)
+        .map(|k| track(k, 10.0 * (256 - k) as f64, 0.0, 0.5))
+        .collect();
+    let cpms: Vec<Box<Cpm>> = (0..9).map(|tx| cpm(100 + tx, [1000.0, -1.75], &objs)).collect();
+    let refs: Vec<&Cpm> = cpms.iter().map(|c| &**c).collect();
+    let mut f = Fusion::new(&FusionConfig::default()).unwrap();
+    let mut out = bytemuck::zeroed_box::<FusedList>();
+    f.fuse_ego(&input(&[], &refs), &mut out);
+    out.validate().unwrap();
+    let fit = MAX_MEMBERS / 9;
+    assert_eq!(out.count as usize, fit);
+    assert_eq!(out.overflow as usize, 256 - fit);
+    let far = out.objects().iter().map(|o| o.state[0] - 1000.0).fold(0.0, f64::max);
+    assert!((far - 10.0 * fit as f64).abs() < 1e-9, "farthest kept {far}");
+    // Clusters bound: 3 CPMs of 256 distinct objects each, 768 singletons
+    // > MAX_CLUSTERS: the nearest MAX_CLUSTERS are kept, in canonical order.
+    let cpms: Vec<Box<Cpm>> = (0..3u32)
+        .map(|tx| {
+            let o: Vec<Track> = (0..256)
+                .map(|k| track(k, 10.0 * (3 * k + tx + 1) as f64, 0.0, 0.5))
+                .collect();
+            cpm(200 + tx, [1000.0, -1.75], &o)
+        })
+        .collect();
+    let refs: Vec<&Cpm> = cpms.iter().map(|c| &**c).collect();
+    f.fuse_ego(&input(&[], &refs), &mut out);
+    out.validate().unwrap();
+    assert_eq!(out.count as usize, MAX_CLUSTERS);
+    assert_eq!(out.overflow as usize, 768 - MAX_CLUSTERS);
+    let mut xs: Vec<f64> = out.objects().iter().map(|o| o.state[0] - 1000.0).collect();
+    xs.sort_by(f64::total_cmp);
+    let want: Vec<f64> = (1..=MAX_CLUSTERS).map(|k| 10.0 * k as f64).collect();
+    assert!(xs.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-9));
+}
