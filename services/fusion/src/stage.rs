@@ -814,7 +814,11 @@ impl Fusion {
             dx * dx + dy * dy
         };
         let mut order: Vec<usize> = (0..self.out.len()).collect();
-        order.sort_by(|&a, &b| d2(&self.out[a]).total_cmp(&d2(&self.out[b])).then(a.cmp(&b)));
+        order.sort_by(|&a, &b| {
+            d2(&self.out[a])
+                .total_cmp(&d2(&self.out[b]))
+                .then(a.cmp(&b))
+        });
         let mut keep = vec![false; self.out.len()];
         let (mut count, mut members) = (0usize, 0usize);
         for k in order {
@@ -828,6 +832,7 @@ impl Fusion {
         keep
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn write_fused_list(
         &mut self,
         host: u32,
@@ -856,7 +861,9 @@ impl Fusion {
         };
         for (k, c) in self.out.iter().enumerate() {
             let len = c.len as usize;
-            if (!keep.is_empty() && !keep[k]) || count >= MAX_CLUSTERS || members + len > MAX_MEMBERS
+            if (!keep.is_empty() && !keep[k])
+                || count >= MAX_CLUSTERS
+                || members + len > MAX_MEMBERS
             {
                 overflow += 1;
                 continue;

@@ -524,7 +524,9 @@ fn over_capacity_keeps_the_nearest_clusters() {
     let objs: Vec<Track> = (0..256)
         .map(|k| track(k, 10.0 * (256 - k) as f64, 0.0, 0.5))
         .collect();
-    let cpms: Vec<Box<Cpm>> = (0..9).map(|tx| cpm(100 + tx, [1000.0, -1.75], &objs)).collect();
+    let cpms: Vec<Box<Cpm>> = (0..9)
+        .map(|tx| cpm(100 + tx, [1000.0, -1.75], &objs))
+        .collect();
     let refs: Vec<&Cpm> = cpms.iter().map(|c| &**c).collect();
     let mut f = Fusion::new(&FusionConfig::default()).unwrap();
     let mut out = bytemuck::zeroed_box::<FusedList>();
@@ -533,8 +535,15 @@ fn over_capacity_keeps_the_nearest_clusters() {
     let fit = MAX_MEMBERS / 9;
     assert_eq!(out.count as usize, fit);
     assert_eq!(out.overflow as usize, 256 - fit);
-    let far = out.objects().iter().map(|o| o.state[0] - 1000.0).fold(0.0, f64::max);
-    assert!((far - 10.0 * fit as f64).abs() < 1e-9, "farthest kept {far}");
+    let far = out
+        .objects()
+        .iter()
+        .map(|o| o.state[0] - 1000.0)
+        .fold(0.0, f64::max);
+    assert!(
+        (far - 10.0 * fit as f64).abs() < 1e-9,
+        "farthest kept {far}"
+    );
     // Clusters bound: 3 CPMs of 256 distinct objects each, 768 singletons
     // > MAX_CLUSTERS: the nearest MAX_CLUSTERS are kept, in canonical order.
     let cpms: Vec<Box<Cpm>> = (0..3u32)
