@@ -233,3 +233,71 @@ fn stage_killed_with_sigkill_fails_the_run_and_its_files_are_removed() {
     assert!(err.contains("SIGKILL"), "{err}");
     assert_nothing_left(&prefix_in(&err));
 }
+
+/// Mean OAR over the bins from 250 m on (only V2X objects reach there).
+fn far_oar(summary: &serde_json::Value) -> f64 {
+    let bins = summary["results"][0]["oar"].as_array().unwrap();
+    let far: Vec<f64> = bins
+        .iter()
+        .filter(|b| b["bin_m"][0].as_f64().unwrap() >= 250.0)
+        .map(|b| b["oar"].as_f64().unwrap())
+        .collect();
+    far.iter().sum::<f64>() / far.len() as f64
+}
+
+#[test]
+fn lagging_cpms_are_predicted_or_dropped_as_configured() {
+    // From tick 10 (the first recorded one) the channel delivers every CPM
+    // one tick late. Fusion with temporal alignment by timestamp: with
+    // `late_policy = predict` it keeps each late CPM and predicts it to the
+    // next tick (MODEL.md §5.1); with `drop` the ego has its own sensors
+    // only, so nothing beyond their 200 m is known.
+    let d = tempfile::tempdir().unwrap();
+    let f = fleet(
+        d.path(),
+        "lag",
+        "[stages.channel]\nargs = [\"--fault\", \"lag@10\"]\n",
+    );
+    let run = |name: &str, extra: &[&str]| {
+        let out = d.path().join(name);
+        let mut a = vec![
+            "run",
+            "--ticks",
+            "40",
+            "--seed",
+            "4",
+            "--set",
+            "fusion.temporal=\"timestamp\"",
+        ];
+        a.extend_from_slice(extra);
+        a.extend(["--out", out.to_str().unwrap()]);
+        let res = v2xfuse_ok(&a);
+        assert_nothing_left(&prefix_in(&String::from_utf8_lossy(&res.stdout)));
+        (
+            read_json(&out.join("summary.json")),
+            read_json(&out.join("latency.json")),
+        )
+    };
+    let (clean, _) = run("clean", &[]);
+    let (pred, lat_p) = run(
+        "predict",
+        &["--fleet", &f, "--set", "fusion.late_policy=\"predict\""],
+    );
+    let (drop, lat_d) = run(
+        "drop",
+        &["--fleet", &f, "--set", "fusion.late_policy=\"drop\""],
+    );
+    let used = |l: &serde_json::Value| l["processes"]["fusion"]["late_used"].as_u64().unwrap();
+    let late = |l: &serde_json::Value| l["processes"]["fusion"]["late_inputs"].as_u64().unwrap();
+    // Every recorded tick after the first used the previous tick's CPMs
+    // (tens per tick); with drop none was used, all were counted late.
+    assert!(used(&lat_p) > 39 * 10, "{}", lat_p["processes"]["fusion"]);
+    assert_eq!(used(&lat_d), 0);
+    assert!(late(&lat_d) > 39 * 10 && late(&lat_p) >= used(&lat_p));
+    let (c, p, dr) = (far_oar(&clean), far_oar(&pred), far_oar(&drop));
+    assert_eq!(dr, 0.0, "dropped: no V2X object at all");
+    assert!(c > 0.5, "clean far OAR {c}");
+    // Predicted one tick (0.1 s) forward, the late CPMs keep nearly all of
+    // the awareness (the first recorded tick has none: 1 of 40).
+    assert!(p > c - 0.1, "predicted {p} vs clean {c}");
+}

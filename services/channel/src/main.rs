@@ -17,12 +17,17 @@ use channel::config::{BetaSource, LinkKind};
 use channel::pipeline::{ChannelStage, ViewRef, exact_fixes};
 use clap::Parser;
 use ipc_types::{
-    Cpm, GnssFixes, GroundTruthFrame, LinkReport, SourceKind, Stage, TrackList, TruthLabels,
+    Cpm, FrameHeader, GnssFixes, GroundTruthFrame, LinkReport, SourceKind, Stage, TrackList,
+    TruthLabels,
 };
 use stage_runtime::{
     DoneInbox, Inbox, InputStats, ScenarioFlags, StageArgs, StageRuntime, publish_stamped, topics,
 };
 use transport::{Waitable, now_ns};
+
+/// A CPM held back by `--fault lag@T`: the message, its labels, its
+/// tick's header and stamps.
+type Lagged = (Box<Cpm>, Box<TruthLabels>, FrameHeader, [u64; 3]);
 
 /// The channel stage process.
 #[derive(Parser, Debug)]
@@ -88,6 +93,12 @@ fn run(args: Args) -> Result<()> {
     let mut cpm_pub = topics::open::<Cpm>(&rt.ep, &t.cpms())?.publisher(s)?;
     let mut cpm_lab = topics::open::<TruthLabels>(&rt.ep, &t.cpm_labels())?.publisher(s)?;
     let mut links_pub = topics::open::<LinkReport>(&rt.ep, &t.links())?.publisher(s)?;
+    // `--fault lag@T`: from tick T on, each tick's CPMs (and their labels)
+    // go out one tick late, before the next tick's outputs, with their own
+    // tick's header: a V2X latency of one tick (supervision tests of late
+    // inputs, docs/pipeline.md).
+    let lag_from = rt.lag_from();
+    let mut lagged: Vec<Lagged> = Vec::new();
     rt.ready()?;
 
     let mut next = 0u64;
@@ -169,11 +180,27 @@ fn run(args: Args) -> Result<()> {
             }
             let mut cpms = 0u32;
             let mut links = 0u32;
-            if let Some(o) = &out {
-                for d in &o.delivered {
-                    publish_stamped(&mut cpm_pub, &d.cpm, &gt.header, Stage::Channel, times)?;
-                    publish_stamped(&mut cpm_lab, &d.labels, &gt.header, Stage::Channel, times)?;
-                    cpms += 1;
+            for (c, l, h, ts) in lagged.drain(..) {
+                publish_stamped(&mut cpm_pub, &c, &h, Stage::Channel, ts)?;
+                publish_stamped(&mut cpm_lab, &l, &h, Stage::Channel, ts)?;
+            }
+            if let Some(o) = out {
+                if lag_from.is_some_and(|t| tick >= t) {
+                    for d in o.delivered {
+                        lagged.push((d.cpm, d.labels, gt.header, times));
+                    }
+                } else {
+                    for d in &o.delivered {
+                        publish_stamped(&mut cpm_pub, &d.cpm, &gt.header, Stage::Channel, times)?;
+                        publish_stamped(
+                            &mut cpm_lab,
+                            &d.labels,
+                            &gt.header,
+                            Stage::Channel,
+                            times,
+                        )?;
+                        cpms += 1;
+                    }
                 }
                 publish_stamped(&mut links_pub, &o.links, &gt.header, Stage::Channel, times)?;
                 links = 1;

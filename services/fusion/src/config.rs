@@ -57,6 +57,11 @@ pub struct FusionConfig {
     pub late_policy: String,
     /// Tolerance of the lateness check, seconds.
     pub late_tolerance_s: f64,
+    /// Process pipeline, `temporal = "timestamp"` with `late_policy =
+    /// "predict"`: a list or CPM that arrives after its tick was fused is
+    /// kept and used (predicted) at the next tick without a fresh input
+    /// from its source, if at most this old (s). Elsewhere unused.
+    pub late_max_age_s: f64,
     /// White-noise acceleration spectral density of the late-input
     /// prediction, m^2/s^3 (MODEL.md §3's q).
     pub predict_q: f64,
@@ -98,6 +103,7 @@ impl Default for FusionConfig {
             temporal: "ideal".into(),
             late_policy: "predict".into(),
             late_tolerance_s: 1e-6,
+            late_max_age_s: 0.5,
             predict_q: 1.0,
             covariance_floor: 1e-4,
             non_pd: "repair".into(),
@@ -295,6 +301,7 @@ impl FusionConfig {
         positive("fusion.mahalanobis_threshold", self.mahalanobis_threshold)?;
         positive("fusion.cam_velocity_variance", self.cam_velocity_variance)?;
         non_negative("fusion.late_tolerance_s", self.late_tolerance_s)?;
+        non_negative("fusion.late_max_age_s", self.late_max_age_s)?;
         non_negative("fusion.predict_q", self.predict_q)?;
         positive("fusion.covariance_floor", self.covariance_floor)?;
         positive("fusion.repair_min_eigenvalue", self.repair_min_eigenvalue)?;

@@ -12,6 +12,7 @@ use clap::Parser;
 use fusion::pipeline::FusionStage;
 use stage_runtime::StageArgs;
 use stage_runtime::config::FullConfig;
+use stage_runtime::fusion_process::LateUse;
 
 /// The fusion stage process.
 #[derive(Parser, Debug)]
@@ -46,7 +47,13 @@ fn run(args: Args) -> Result<()> {
     }
     fcfg.validate().context("in [fusion]")?;
     let mut stage = FusionStage::new(&fcfg).context("fusion stage")?;
-    stage_runtime::fusion_process::run(args.common, |i, out| {
+    // Late inputs reach the step only where it predicts them (MODEL.md
+    // §5.1); otherwise the loop drops them.
+    let late = LateUse {
+        keep: fcfg.temporal == "timestamp" && fcfg.late_policy == "predict",
+        max_age_ticks: (fcfg.late_max_age_s / ipc_types::TICK_S + 1e-9).floor() as u64,
+    };
+    stage_runtime::fusion_process::run(args.common, late, |i, out| {
         stage.step(
             i.tick,
             i.sim_time_s,

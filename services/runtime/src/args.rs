@@ -65,7 +65,8 @@ pub struct StageArgs {
     /// `crash@T` aborts the process when it finishes tick T, `hang@T` stops
     /// responding there (sleeps until killed), `garbage@T` also publishes an
     /// invalid completion marker (unknown layout version) just before the
-    /// valid one of tick T.
+    /// valid one of tick T; `lag@T` (channel only) delivers every CPM from
+    /// tick T on one tick late (a V2X latency of one tick).
     #[arg(long, value_parser = parse_fault)]
     pub fault: Option<Fault>,
 }
@@ -79,6 +80,8 @@ pub enum FaultKind {
     Hang,
     /// Publish one invalid message before the valid marker.
     Garbage,
+    /// From the tick on, publish each tick's CPMs one tick late (channel).
+    Lag,
 }
 
 /// An injected fault: what, and at which tick.
@@ -90,20 +93,21 @@ pub struct Fault {
     pub tick: u64,
 }
 
-/// Parses `crash@T`, `hang@T` or `garbage@T`.
+/// Parses `crash@T`, `hang@T`, `garbage@T` or `lag@T`.
 pub fn parse_fault(s: &str) -> Result<Fault, String> {
     let Some((kind, tick)) = s.split_once('@') else {
         return Err(format!(
-            "--fault {s:?}: expected KIND@TICK with KIND crash, hang or garbage (e.g. crash@20)"
+            "--fault {s:?}: expected KIND@TICK with KIND crash, hang, garbage or lag (e.g. crash@20)"
         ));
     };
     let kind = match kind.trim() {
         "crash" => FaultKind::Crash,
         "hang" => FaultKind::Hang,
         "garbage" => FaultKind::Garbage,
+        "lag" => FaultKind::Lag,
         other => {
             return Err(format!(
-                "--fault {s:?}: unknown kind {other:?}; valid: crash, hang, garbage"
+                "--fault {s:?}: unknown kind {other:?}; valid: crash, hang, garbage, lag"
             ));
         }
     };
@@ -163,6 +167,7 @@ mod tests {
         );
         assert_eq!(parse_fault("hang@0").unwrap().kind, FaultKind::Hang);
         assert_eq!(parse_fault("garbage@7").unwrap().tick, 7);
+        assert_eq!(parse_fault("lag@12").unwrap().kind, FaultKind::Lag);
         for bad in ["crash", "boom@3", "hang@-1", "garbage@x", ""] {
             let e = parse_fault(bad).unwrap_err();
             assert!(e.contains("--fault"), "{bad}: {e}");
@@ -170,7 +175,7 @@ mod tests {
         assert!(
             parse_fault("boom@3")
                 .unwrap_err()
-                .contains("crash, hang, garbage")
+                .contains("crash, hang, garbage, lag")
         );
     }
 

@@ -35,8 +35,79 @@ pub struct FusionInputs<'a> {
     pub cpms: &'a [&'a Cpm],
 }
 
-/// Runs the fusion process loop with `step` until stopped.
-pub fn run(args: StageArgs, mut step: impl FnMut(&FusionInputs, &mut FusedList)) -> Result<()> {
+/// What the loop does with inputs that arrive after their tick was
+/// finished (real time: after the deadline; or a lagging producer).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LateUse {
+    /// Keep them and hand each source's newest one to the next tick that
+    /// has no fresh input from that source (the step predicts it to the
+    /// tick: fusion `temporal = timestamp`, `late_policy = predict`,
+    /// MODEL.md §5.1). Off: dropped (counted).
+    pub keep: bool,
+    /// Oldest kept input used, in ticks before the tick being fused.
+    pub max_age_ticks: u64,
+}
+
+/// Late inputs kept per source (CPM transmitter, onboard sensor): the
+/// newest message of each.
+#[derive(Debug)]
+pub struct LateHold<T> {
+    by_source: std::collections::BTreeMap<u32, Box<T>>,
+}
+
+impl<T> Default for LateHold<T> {
+    fn default() -> Self {
+        LateHold {
+            by_source: Default::default(),
+        }
+    }
+}
+
+impl<T: transport::Message> LateHold<T> {
+    /// Keeps `msg` of source `key` unless a newer (or equal) tick is held.
+    pub fn add(&mut self, key: u32, msg: Box<T>) {
+        let tick = msg.header().tick;
+        match self.by_source.get(&key) {
+            Some(h) if h.header().tick >= tick => {}
+            _ => {
+                self.by_source.insert(key, msg);
+            }
+        }
+    }
+
+    /// For `tick`: the held messages (by source) of the sources not in
+    /// `fresh` and at most `max_age` ticks older than `tick`. Every held
+    /// message is used at most once; those of sources with a fresh input,
+    /// or too old, are discarded.
+    pub fn take_for(&mut self, tick: u64, fresh: &[u32], max_age: u64) -> Vec<Box<T>> {
+        let held = std::mem::take(&mut self.by_source);
+        held.into_iter()
+            .filter(|(k, m)| {
+                let t = m.header().tick;
+                !fresh.contains(k) && t < tick && tick - t <= max_age
+            })
+            .map(|(_, m)| m)
+            .collect()
+    }
+
+    /// Number of sources held.
+    pub fn len(&self) -> usize {
+        self.by_source.len()
+    }
+
+    /// Nothing held.
+    pub fn is_empty(&self) -> bool {
+        self.by_source.is_empty()
+    }
+}
+
+/// Runs the fusion process loop with `step` until stopped; `late` says
+/// what becomes of late inputs.
+pub fn run(
+    args: StageArgs,
+    late: LateUse,
+    mut step: impl FnMut(&FusionInputs, &mut FusedList),
+) -> Result<()> {
     let mut rt = StageRuntime::start(Stage::Fusion, args)?;
     let t = rt.topics.clone();
     let shards = rt.args.shards;
@@ -51,6 +122,12 @@ pub fn run(args: StageArgs, mut step: impl FnMut(&FusionInputs, &mut FusedList))
     let mut cdone = DoneInbox::open(&rt.ep, &t.done(Stage::Channel, 0))?;
     let mut fused_pub =
         topics::open::<FusedList>(&rt.ep, &t.fused())?.publisher(Some(Stage::Fusion))?;
+    cpms_in.keep_late(late.keep);
+    for l in lists_in.iter_mut() {
+        l.keep_late(late.keep);
+    }
+    let mut held_cpms = LateHold::<Cpm>::default();
+    let mut held_lists = LateHold::<TrackList>::default();
     rt.ready()?;
 
     let mut next = 0u64;
@@ -104,8 +181,28 @@ pub fn run(args: StageArgs, mut step: impl FnMut(&FusionInputs, &mut FusedList))
             for l in lists_in.iter_mut() {
                 onboard.extend(l.take(tick).into_iter().map(|i| i.msg));
             }
-            onboard.sort_by_key(|l| l.header.sensor_index);
             let mut cpms: Vec<Box<Cpm>> = cpms_in.take(tick).into_iter().map(|i| i.msg).collect();
+            if late.keep {
+                // Late inputs (taken after `take`, which moves the older
+                // pending ones there): each source's newest, where this
+                // tick has nothing fresh from it.
+                for i in cpms_in.take_late() {
+                    held_cpms.add(i.msg.transmitter_id, i.msg);
+                }
+                for l in lists_in.iter_mut() {
+                    for i in l.take_late() {
+                        held_lists.add(i.msg.header.sensor_index, i.msg);
+                    }
+                }
+                let fresh: Vec<u32> = cpms.iter().map(|c| c.transmitter_id).collect();
+                let used = held_cpms.take_for(tick, &fresh, late.max_age_ticks);
+                let fresh: Vec<u32> = onboard.iter().map(|l| l.header.sensor_index).collect();
+                let used_lists = held_lists.take_for(tick, &fresh, late.max_age_ticks);
+                rt.stats.late_used += (used.len() + used_lists.len()) as u64;
+                cpms.extend(used);
+                onboard.extend(used_lists);
+            }
+            onboard.sort_by_key(|l| l.header.sensor_index);
             cpms.sort_by_key(|c| c.transmitter_id);
             cdone.consume(tick);
             for d in sdone.iter_mut() {
@@ -184,4 +281,38 @@ fn pending_scheduled(c: &DoneInbox, s: &[DoneInbox]) -> u64 {
         .map(|d| d.header.scheduled_ns)
         .min()
         .unwrap_or(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::FrameHeader;
+
+    fn list(sensor: u32, tick: u64) -> Box<TrackList> {
+        let mut l = bytemuck::zeroed_box::<TrackList>();
+        l.header = FrameHeader::new(SourceKind::OnboardSensor, 1, tick, tick as f64 * 0.1);
+        l.header.sensor_index = sensor;
+        l
+    }
+
+    #[test]
+    fn late_hold_keeps_the_newest_and_uses_each_once() {
+        let mut h = LateHold::<TrackList>::default();
+        h.add(3, list(3, 7));
+        h.add(3, list(3, 5)); // older: ignored
+        h.add(4, list(4, 6));
+        h.add(5, list(5, 2)); // too old for tick 8 with max age 5
+        assert_eq!(h.len(), 3);
+        // Sensor 4 has a fresh list at tick 8: its held one is discarded.
+        let used = h.take_for(8, &[4], 5);
+        let got: Vec<(u32, u64)> = used
+            .iter()
+            .map(|l| (l.header.sensor_index, l.header.tick))
+            .collect();
+        assert_eq!(got, vec![(3, 7)]);
+        assert!(h.is_empty(), "every held message is used at most once");
+        // Nothing newer than the tick itself is taken as late.
+        h.add(6, list(6, 9));
+        assert!(h.take_for(9, &[], 5).is_empty());
+    }
 }

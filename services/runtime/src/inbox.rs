@@ -21,8 +21,11 @@ pub struct Item<T> {
 pub struct Inbox<T: Message> {
     sub: Subscriber<T>,
     pending: BTreeMap<u64, Vec<Item<T>>>,
-    /// Messages of a tick the stage had already finished (dropped, counted).
+    /// Messages of a tick the stage had already finished (dropped, counted;
+    /// kept in `held` when `keep_late` is set).
     pub late: u64,
+    keep_late: bool,
+    held: Vec<Item<T>>,
 }
 
 impl<T: Message> core::fmt::Debug for Inbox<T> {
@@ -42,7 +45,20 @@ impl<T: Message> Inbox<T> {
             sub: crate::topics::open::<T>(ep, name)?.subscriber()?,
             pending: BTreeMap::new(),
             late: 0,
+            keep_late: false,
+            held: Vec::new(),
         })
+    }
+
+    /// Keep late messages (still counted in `late`) for
+    /// [`Inbox::take_late`] instead of dropping them.
+    pub fn keep_late(&mut self, on: bool) {
+        self.keep_late = on;
+    }
+
+    /// The late messages kept since the last call (arrival order).
+    pub fn take_late(&mut self) -> Vec<Item<T>> {
+        std::mem::take(&mut self.held)
     }
 
     /// For a [`transport::Waiter`].
@@ -68,6 +84,9 @@ impl<T: Message> Inbox<T> {
             let tick = msg.header().tick;
             if tick < next_tick {
                 self.late += 1;
+                if self.keep_late {
+                    self.held.push(Item { msg, received_ns });
+                }
                 continue;
             }
             self.pending
@@ -85,6 +104,9 @@ impl<T: Message> Inbox<T> {
         for k in older {
             if let Some(v) = self.pending.remove(&k) {
                 self.late += v.len() as u64;
+                if self.keep_late {
+                    self.held.extend(v);
+                }
             }
         }
         self.pending.remove(&tick).unwrap_or_default()

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use ipc_types::{
     DONE_DEADLINE_MISSED, DONE_INCOMPLETE, DONE_READY, FrameHeader, MAX_DONE_COUNTS, SourceKind,
     Stage, TICK_NS, TickDone,
@@ -60,8 +60,13 @@ pub struct StageStats {
     pub incomplete_ticks: u64,
     /// Ticks whose completion marker was published after the deadline.
     pub deadline_misses: u64,
-    /// Inputs that arrived after their tick was finished (dropped).
+    /// Inputs that arrived after their tick was finished (dropped, or kept
+    /// for the next tick where the stage uses late inputs).
     pub late_inputs: u64,
+    /// Late inputs used at a later tick (fusion with `late_policy =
+    /// predict` and `temporal = timestamp`: predicted to that tick).
+    #[serde(default)]
+    pub late_used: u64,
     /// Messages rejected at the boundary over all inputs.
     pub rejected: u64,
     /// Sequence gaps over all inputs.
@@ -110,6 +115,12 @@ impl StageRuntime {
     /// Reads the configuration, opens the node `<stage>[-<shard>]`, the stop
     /// topic and (except for the world) the stage's completion topic.
     pub fn start(stage: Stage, args: StageArgs) -> Result<StageRuntime> {
+        if args.fault.is_some_and(|f| f.kind == FaultKind::Lag) && stage != Stage::Channel {
+            bail!(
+                "--fault lag@T: only the channel stage delays its output (CPMs), not {}",
+                stage.name()
+            );
+        }
         let cfg = FullConfig::read(&args.config)?;
         let run = args.run_config()?;
         let (shard, _) = if stage == Stage::Sensing {
@@ -260,7 +271,17 @@ impl StageRuntime {
                 }
                 Ok(())
             }
+            // Carried out by the stage itself (the channel's CPM output).
+            FaultKind::Lag => Ok(()),
         }
+    }
+
+    /// The tick from which `--fault lag@T` delays this stage's CPMs.
+    pub fn lag_from(&self) -> Option<u64> {
+        self.args
+            .fault
+            .filter(|f| f.kind == FaultKind::Lag)
+            .map(|f| f.tick)
     }
 
     /// Publishes the completion marker of `tick` and records the latency
