@@ -323,6 +323,15 @@ mod tests {
         assert!((r[5] - 1e-6).abs() < 1e-12);
     }
 
+    /// The separable 4x4 with x block [[x0, x1], [x1, x2]] over (x, vx)
+    /// and y block `y` over (y, vy).
+    fn separable(x: [f64; 3], y: [f64; 3]) -> M4 {
+        let mut m = ZERO;
+        (m[0], m[2], m[8], m[10]) = (x[0], x[1], x[1], x[2]);
+        (m[5], m[7], m[13], m[15]) = (y[0], y[1], y[1], y[2]);
+        m
+    }
+
     #[test]
     fn is_pd_agrees_with_cholesky() {
         // Separable matrices from PD through the boundary (det -> 0) to
@@ -344,16 +353,7 @@ mod tests {
             (1e-300, 1e-160, 1e-20),
         ] {
             for &(d, e, f) in &[(2.0, 0.5, 1.0), (a, b, c), (1.0, 0.3, 0.09 + 1e-17)] {
-                let mut m = ZERO;
-                m[0] = a;
-                m[2] = b;
-                m[8] = b;
-                m[10] = c;
-                m[5] = d;
-                m[7] = e;
-                m[13] = e;
-                m[15] = f;
-                cases.push(m);
+                cases.push(separable([a, b, c], [d, e, f]));
             }
         }
         let mut coupled = diag([2.0, 2.0, 1.0, 1.0]);
@@ -384,15 +384,7 @@ mod tests {
                     let r = 10f64.powf(-6.0 - 0.1 * k as f64);
                     for sign in [1.0, -1.0] {
                         let b = (a * c * (1.0 - sign * r)).sqrt();
-                        let mut m = ZERO;
-                        m[0] = a;
-                        m[2] = b;
-                        m[8] = b;
-                        m[10] = c;
-                        m[5] = c;
-                        m[7] = b;
-                        m[13] = b;
-                        m[15] = a;
+                        let m = separable([a, b, c], [c, b, a]);
                         let want = cholesky(&m).is_some();
                         seen[want as usize] += 1;
                         assert_eq!(is_pd(&m), want, "{m:?}");
