@@ -436,6 +436,17 @@ fn time_target(what: &str, input: &EgoInput, out: &mut FusedList) {
                 ""
             }
         );
+        if name == "current" {
+            let (face, iterative) = stage.fuser_paths();
+            let calls = (WARMUP + CALLS) as u64;
+            println!(
+                "            multi-track clusters per call {}: CI closed form (face check) {}, optimiser {} ({:.1} % closed form)",
+                (face + iterative) / calls,
+                face / calls,
+                iterative / calls,
+                100.0 * face as f64 / (face + iterative).max(1) as f64
+            );
+        }
     }
 }
 

@@ -349,6 +349,13 @@ impl Fusion {
         self.counters
     }
 
+    /// Since the stage was built: multi-track clusters whose fusion had a
+    /// closed-form answer (CI's face check) and clusters that ran the
+    /// iterative weight optimiser ([`Fuser::paths`]).
+    pub fn fuser_paths(&self) -> (u64, u64) {
+        self.fuser.paths()
+    }
+
     fn begin(&mut self, sim_time_s: f64) {
         self.sim_time_s = sim_time_s;
         self.counters = FusionCounters::default();

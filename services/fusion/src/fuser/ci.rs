@@ -571,6 +571,9 @@ pub struct Ci {
     scratch: SimplexScratch,
     reference: bool,
     dense_only: bool,
+    /// Calls answered by the face check, and by the optimiser.
+    face_calls: u64,
+    optimiser_calls: u64,
 }
 
 impl Ci {
@@ -587,6 +590,8 @@ impl Ci {
             scratch: SimplexScratch::default(),
             reference: false,
             dense_only: false,
+            face_calls: 0,
+            optimiser_calls: 0,
         }
     }
 
@@ -818,14 +823,20 @@ impl Fuser for Ci {
         }
     }
 
+    fn paths(&self) -> (u64, u64) {
+        (self.face_calls, self.optimiser_calls)
+    }
+
     fn fuse(&mut self, tracks: &[FuseInput]) -> Option<(V4, M4)> {
         let (n, crit, tol, max_iter) = (tracks.len(), self.crit, self.tol, self.max_iter);
         let separable = self.prepare(tracks)?;
         if !self.reference
             && let Some(r) = self.face_optimum(tracks, separable)
         {
+            self.face_calls += 1;
             return Some(r);
         }
+        self.optimiser_calls += 1;
         if separable {
             let prob = Separable {
                 infos: &self.sep,

@@ -39,6 +39,12 @@ pub trait Fuser: Send + std::fmt::Debug {
     /// Fuses `tracks` (at least two) into one state and covariance; `None`
     /// on numerical breakdown.
     fn fuse(&mut self, tracks: &[FuseInput]) -> Option<(V4, M4)>;
+    /// Calls so far that ended in a closed-form answer and calls that ran
+    /// an iterative optimiser (diagnostics: the CI family's face check;
+    /// (0, 0) for rules without an optimiser).
+    fn paths(&self) -> (u64, u64) {
+        (0, 0)
+    }
 }
 
 /// Registered fusion names.
