@@ -511,7 +511,7 @@ mod tests {
         // Values with many exact ties (multiples of 0.25), -0.0 and +0.0,
         // and the upper end hi itself; keys unique through the low bits.
         let mut s = 99u64;
-        for n in [10usize, 64, 65, 500, 3000] {
+        for n in [10usize, 16, 17, 40, 63, 64, 65, 500, 3000] {
             let mut vals = Vec::new();
             let mut keys = Vec::new();
             for k in 0..n {
