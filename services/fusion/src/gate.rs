@@ -416,6 +416,19 @@ mod tests {
     }
 
     /// A uniform value in [0, 1) from a 64-bit LCG state.
+    /// A 5 m Euclidean gate and a Mahalanobis gate at 9.21 (chi-square,
+    /// 2 df, p = 0.99).
+    fn both_gates() -> [Gate; 2] {
+        [
+            Gate::euclidean(5.0),
+            Gate {
+                kind: GateKind::Mahalanobis,
+                gate_m: 5.0,
+                threshold: 9.21,
+            },
+        ]
+    }
+
     fn unit(s: &mut u64) -> f64 {
         *s = s
             .wrapping_mul(6364136223846793005)
@@ -439,14 +452,7 @@ mod tests {
             it.pos_cov = [0.5 + (k % 5) as f64, 0.1, 1.0];
             items.push(it);
         }
-        for gate in [
-            Gate::euclidean(5.0),
-            Gate {
-                kind: GateKind::Mahalanobis,
-                gate_m: 5.0,
-                threshold: 9.21,
-            },
-        ] {
+        for gate in both_gates() {
             let mut a = Vec::new();
             let mut b = Vec::new();
             let mut sc = PairScratch::default();
@@ -470,14 +476,7 @@ mod tests {
         }
         let (mut pairs, mut groups) = (Vec::new(), Vec::new());
         let mut sc = PairScratch::default();
-        for gate in [
-            Gate::euclidean(5.0),
-            Gate {
-                kind: GateKind::Mahalanobis,
-                gate_m: 5.0,
-                threshold: 9.21,
-            },
-        ] {
+        for gate in both_gates() {
             candidate_pairs_grouped(
                 &items,
                 &gate,

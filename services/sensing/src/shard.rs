@@ -486,20 +486,7 @@ impl SensingShard {
             let Some(out) = out.as_deref_mut() else {
                 continue;
             };
-            let mut header = FrameHeader::new(SourceKind::OnboardSensor, host, tick, t);
-            header.sensor_index = s as u32;
-            header.run = gt.header.run;
-            let (mut list, mut labels) = match spare.pop() {
-                Some(o) => (o.list, o.labels),
-                None => (
-                    bytemuck::zeroed_box::<TrackList>(),
-                    bytemuck::zeroed_box::<TruthLabels>(),
-                ),
-            };
-            list.header = header;
-            list.host_id = host;
-            list.frame = PositionFrame::HostRelative as u32;
-            labels.header = header;
+            let (mut list, mut labels) = output_buffers(spare, gt, host, s as u32);
             // Opaque order: by sensor-local track id, never by truth id.
             sc.emitted.sort_unstable_by_key(|e| e.0);
             let kept = sc.emitted.len().min(MAX_TRACKS);
@@ -602,12 +589,9 @@ pub fn measure_at(
 pub mod reference {
     use std::collections::BTreeMap;
 
-    use ipc_types::{
-        FrameHeader, GroundTruthFrame, MAX_TRACKS, PositionFrame, SourceKind, Track, TrackList,
-        TruthLabels, VehicleState,
-    };
+    use ipc_types::{GroundTruthFrame, MAX_TRACKS, Track, VehicleState};
 
-    use super::{SensorOutput, ShardSpec};
+    use super::{SensorOutput, ShardSpec, output_buffers};
     use crate::config::{NoiseModel, SensingConfig};
     use crate::error::SensingError;
     use crate::noise::NoiseStream;
@@ -747,20 +731,7 @@ pub mod reference {
                     for f in sstate.filters.values_mut() {
                         f.predict(dt, st.prev_v, self.prm.q);
                     }
-                    let mut header = FrameHeader::new(SourceKind::OnboardSensor, host, tick, t);
-                    header.sensor_index = s as u32;
-                    header.run = gt.header.run;
-                    let (mut list, mut labels) = match spare.pop() {
-                        Some(o) => (o.list, o.labels),
-                        None => (
-                            bytemuck::zeroed_box::<TrackList>(),
-                            bytemuck::zeroed_box::<TruthLabels>(),
-                        ),
-                    };
-                    list.header = header;
-                    list.host_id = host;
-                    list.frame = PositionFrame::HostRelative as u32;
-                    labels.header = header;
+                    let (mut list, mut labels) = output_buffers(&mut spare, gt, host, s as u32);
                     let mut emitted: Vec<(u32, Track, u32)> = Vec::with_capacity(visible.len());
                     for &oid in visible {
                         let Some(ov) = find(oid) else { continue };
@@ -822,6 +793,37 @@ pub mod reference {
             }
         }
     }
+}
+
+/// The track list and labels of `host`'s sensor `sensor` at `gt`'s tick,
+/// headers and frame set, reusing a buffer of `spare` when it has one
+/// (contents beyond the new count are the caller's to overwrite or clear).
+fn output_buffers(
+    spare: &mut Vec<SensorOutput>,
+    gt: &GroundTruthFrame,
+    host: u32,
+    sensor: u32,
+) -> (Box<TrackList>, Box<TruthLabels>) {
+    let mut header = FrameHeader::new(
+        SourceKind::OnboardSensor,
+        host,
+        gt.header.tick,
+        gt.header.sim_time_s,
+    );
+    header.sensor_index = sensor;
+    header.run = gt.header.run;
+    let (mut list, mut labels) = match spare.pop() {
+        Some(o) => (o.list, o.labels),
+        None => (
+            bytemuck::zeroed_box::<TrackList>(),
+            bytemuck::zeroed_box::<TruthLabels>(),
+        ),
+    };
+    list.header = header;
+    list.host_id = host;
+    list.frame = PositionFrame::HostRelative as u32;
+    labels.header = header;
+    (list, labels)
 }
 
 #[cfg(test)]
