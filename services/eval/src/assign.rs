@@ -226,6 +226,28 @@ fn solve_rect_with(ws: &mut RectScratch, rows: usize, cols: usize, cost: &[i64])
     }
 }
 
+/// The pairs of [`near_pairs`]`(a, b, r)` restricted to the points kept:
+/// `a_new[i]` (`b_new[j]`) is the index of `a[i]` (`b[j]`) in the kept
+/// subset, numbered in order, or `usize::MAX` if dropped. The result is
+/// exactly `near_pairs(a_kept, b_kept, r)`: that list holds every pair
+/// closer than `r` (the x window only skips pairs with `|dx| >= r`, never
+/// closer than `r`), ordered by `a` index, then by `(x, index)` of `b`, and
+/// an order-preserving renumbering keeps both orders; the distances are
+/// the same `dist` of the same points.
+pub fn restrict_pairs(
+    pairs: &[(usize, usize, f64)],
+    a_new: &[usize],
+    b_new: &[usize],
+) -> Vec<(usize, usize, f64)> {
+    pairs
+        .iter()
+        .filter_map(|&(i, j, d)| {
+            let (i, j) = (a_new[i], b_new[j]);
+            (i != usize::MAX && j != usize::MAX).then_some((i, j, d))
+        })
+        .collect()
+}
+
 /// Pairs `(i, j, d)` with `dist(a[i], b[j]) < r`, found through a sort of
 /// `b` by x (the road is long and thin), never all pairs.
 pub fn near_pairs(a: &[Point], b: &[Point], r: f64) -> Vec<(usize, usize, f64)> {
@@ -390,9 +412,19 @@ fn sparse_assignment(
 /// fused object. Pairs `threshold` or more apart are forbidden; the number
 /// of pairs is maximised first, then the total distance minimised.
 pub fn constrained(truth: &[Point], fused: &[Point], threshold: f64) -> Vec<Option<usize>> {
-    let edges: Vec<(usize, usize, i64)> = near_pairs(truth, fused, threshold)
-        .into_iter()
-        .map(|(i, j, d)| (i, j, micrometres(d)))
+    constrained_from_pairs(truth, fused, &near_pairs(truth, fused, threshold))
+}
+
+/// [`constrained`] given its pairs: `pairs` must be `near_pairs(truth,
+/// fused, threshold)` (the caller keeps them, e.g. for [`gospa_from_pairs`]).
+pub fn constrained_from_pairs(
+    truth: &[Point],
+    fused: &[Point],
+    pairs: &[(usize, usize, f64)],
+) -> Vec<Option<usize>> {
+    let edges: Vec<(usize, usize, i64)> = pairs
+        .iter()
+        .map(|&(i, j, d)| (i, j, micrometres(d)))
         .collect();
     // Forbidden cost: more than k allowed pairs can ever cost, so one more
     // pair always wins (maximum cardinality first).
@@ -562,10 +594,44 @@ fn unconstrained_geometric(truth: &[Point], fused: &[Point]) -> Vec<Option<usize
 /// matrix by [`solve_rect`]: the oracle of the tests and the baseline of
 /// the `eval` benchmark.
 pub fn unconstrained_dense(truth: &[Point], fused: &[Point]) -> Vec<Option<usize>> {
-    dense(truth, fused, micrometres)
-        .into_iter()
-        .map(|m| m.map(|(j, _)| j))
-        .collect()
+    let mut out = vec![None; truth.len()];
+    if truth.is_empty() || fused.is_empty() {
+        return out;
+    }
+    let t_rows = truth.len() <= fused.len();
+    let (rows, cols) = if t_rows {
+        (truth, fused)
+    } else {
+        (fused, truth)
+    };
+    let m = distance_matrix(rows, cols);
+    let sol = solve_rect(rows.len(), cols.len(), &m);
+    for (r, &c) in sol.iter().enumerate() {
+        let (t, f) = if t_rows { (r, c) } else { (c, r) };
+        out[t] = Some(f);
+    }
+    out
+}
+
+/// The row-major matrix `micrometres(dist(rows[r], cols[c]))` (the cells
+/// of [`dense`] with the cost `micrometres`; `dist` is symmetric bit for
+/// bit, the squares of `a - b` and `b - a` being equal), built from the
+/// columns' coordinates as two flat arrays in one pass per row.
+fn distance_matrix(rows: &[Point], cols: &[Point]) -> Vec<i64> {
+    let xs: Vec<f64> = cols.iter().map(|p| p[0]).collect();
+    let ys: Vec<f64> = cols.iter().map(|p| p[1]).collect();
+    let mut m = vec![0i64; rows.len() * cols.len()];
+    if cols.is_empty() {
+        return m;
+    }
+    for (row, p) in m.chunks_exact_mut(cols.len()).zip(rows) {
+        for ((c, &x), &y) in row.iter_mut().zip(&xs).zip(&ys) {
+            let dx = p[0] - x;
+            let dy = p[1] - y;
+            *c = micrometres((dx * dx + dy * dy).sqrt());
+        }
+    }
+    m
 }
 
 /// Exact minimum-cost assignment of every row point to a distinct column
@@ -777,10 +843,23 @@ pub struct Gospa {
 /// estimates `y`: the minimum over assignments of `sum d^p` over pairs
 /// closer than `c` plus `c^p / 2` per unassigned object, to the power `1/p`.
 pub fn gospa(x: &[Point], y: &[Point], c: f64, p: f64) -> Gospa {
+    gospa_from_pairs(x, y, &near_pairs(x, y, c), c, p)
+}
+
+/// [`gospa`] given its pairs: `pairs` must be `near_pairs(x, y, c)`, in
+/// its order (for instance the pairs of a superset of points closer than
+/// the same `c`, restricted to `x` and `y` and renumbered in order, see
+/// [`restrict_pairs`]).
+pub fn gospa_from_pairs(
+    x: &[Point],
+    y: &[Point],
+    pairs: &[(usize, usize, f64)],
+    c: f64,
+    p: f64,
+) -> Gospa {
     let cp = c.powf(p);
     // Pair cost relative to leaving both unassigned: (d^p - c^p) / c^p in
     // [-1, 0), integer-scaled by 1e12 (exact choice up to 1e-12 relative).
-    let pairs = near_pairs(x, y, c);
     let edges: Vec<(usize, usize, i64)> = pairs
         .iter()
         .map(|&(i, j, d)| {
@@ -1350,6 +1429,70 @@ mod tests {
             let (truth, fused) = (snap(&truth), snap(&fused));
             check_nearest_distinct(&truth, &fused)?;
             check_nearest_distinct(&fused, &truth)?;
+        }
+
+        /// Restricting the pairs of a superset to kept points (random
+        /// masks, grid points with exact ties of x and of distance) gives
+        /// exactly `near_pairs` of the kept points: same pairs, same order,
+        /// same distances; and so the same GOSPA.
+        #[test]
+        fn restricted_pairs_equal_near_pairs(a in pts(40), b in pts(40), grid in 0.0..1.0f64,
+                                             ka in any::<u64>(), kb in any::<u64>()) {
+            let snap = |v: &[Point]| -> Vec<Point> {
+                v.iter().map(|p| if grid < 0.5 { [p[0].round(), p[1].round()] } else { *p }).collect()
+            };
+            let (mut a, mut b) = (snap(&a), snap(&b));
+            // a dropped non-finite point on each side, and a kept one
+            a.push([f64::NAN, 0.0]);
+            b.push([1.0, f64::NAN]);
+            b.push([f64::INFINITY, 0.0]);
+            let renumber = |n: usize, mask: u64, keep_last: bool| -> Vec<usize> {
+                let mut next = 0;
+                (0..n).map(|i| {
+                    if (mask >> (i % 64)) & 1 == 1 || (keep_last && i + 1 == n) {
+                        next += 1;
+                        next - 1
+                    } else {
+                        usize::MAX
+                    }
+                }).collect()
+            };
+            let (a_new, b_new) = (renumber(a.len(), ka, true), renumber(b.len(), kb, true));
+            let kept = |v: &[Point], new: &[usize]| -> Vec<Point> {
+                v.iter().zip(new).filter(|(_, k)| **k != usize::MAX).map(|(p, _)| *p).collect()
+            };
+            let (ak, bk) = (kept(&a, &a_new), kept(&b, &b_new));
+            let got = restrict_pairs(&near_pairs(&a, &b, 5.0), &a_new, &b_new);
+            let want = near_pairs(&ak, &bk, 5.0);
+            prop_assert_eq!(got.len(), want.len());
+            for (g, w) in got.iter().zip(&want) {
+                prop_assert_eq!((g.0, g.1, g.2.to_bits()), (w.0, w.1, w.2.to_bits()));
+            }
+            prop_assert_eq!(gospa_from_pairs(&ak, &bk, &got, 5.0, 2.0), gospa(&ak, &bk, 5.0, 2.0));
+        }
+
+        /// The flat distance matrix of the unconstrained oracle holds the
+        /// cells of the generic `dense` builder, bit for bit, both
+        /// orientations, and the oracle's assignment is unchanged.
+        #[test]
+        fn distance_matrix_equals_generic_cells(truth in pts(30), fused in pts(30), stretch in 1.0..60.0f64) {
+            let truth: Vec<Point> = truth.iter().map(|p| [p[0] * stretch, p[1]]).collect();
+            for (r, c) in [(&truth, &fused), (&fused, &truth)] {
+                let m = distance_matrix(r, c);
+                prop_assert_eq!(m.len(), r.len() * c.len());
+                for (i, pr) in r.iter().enumerate() {
+                    for (j, pc) in c.iter().enumerate() {
+                        // `dense` computes dist(truth, fused): either order
+                        prop_assert_eq!(m[i * c.len() + j], micrometres(dist(*pc, *pr)));
+                        prop_assert_eq!(m[i * c.len() + j], micrometres(dist(*pr, *pc)));
+                    }
+                }
+            }
+            let generic: Vec<Option<usize>> = dense(&truth, &fused, micrometres)
+                .into_iter()
+                .map(|m| m.map(|(j, _)| j))
+                .collect();
+            prop_assert_eq!(unconstrained_dense(&truth, &fused), generic);
         }
 
         /// GOSPA is symmetric, zero on identical sets, and obeys the

@@ -34,7 +34,20 @@ fn index(v: u64) -> usize {
 /// Bucket of a (non-NaN) distance in metres: micrometres, rounded, clamped
 /// to [0, MAX_UM]. At most `index(MAX_UM)` (~84k: fits a u32).
 fn bucket_of(d_m: f64) -> usize {
-    let um = (d_m * 1e6).round().clamp(0.0, MAX_UM as f64) as u64;
+    // `(d_m * 1e6).round().clamp(0, MAX_UM)` without the libm call `round`
+    // compiles to on baseline x86-64: truncate, then compare the exact
+    // fraction (`v - t` is exact below 2^52; larger and infinite values
+    // saturate the cast and clamp to MAX_UM, negatives give 0).
+    let v = d_m * 1e6;
+    if v.is_nan() || v <= 0.0 {
+        return 0;
+    }
+    let t = v as u64;
+    let um = if t >= MAX_UM {
+        MAX_UM
+    } else {
+        (t + u64::from(v - t as f64 >= 0.5)).min(MAX_UM)
+    };
     index(um)
 }
 
@@ -55,15 +68,22 @@ fn bucket(idx: usize) -> (u64, u64) {
 #[serde(from = "SparseBuckets", into = "SparseBuckets")]
 pub struct DistanceHistogram {
     counts: Vec<u64>,
+    /// Bucket indices recorded by [`DistanceHistogram::record_all`] and not
+    /// yet added to `counts` (counted in `total` already). Every reader
+    /// sees `counts` plus these ([`DistanceHistogram::effective`]).
+    pending: Vec<u32>,
     total: u64,
 }
+
+/// Pending bucket indices held before they are sorted and added (64 KiB).
+const PENDING_MAX: usize = 1 << 14;
 
 /// Equal when every bucket count is equal (trailing empty buckets ignored).
 impl PartialEq for DistanceHistogram {
     fn eq(&self, other: &Self) -> bool {
         let trim = |c: &[u64]| c.len() - c.iter().rev().take_while(|&&x| x == 0).count();
-        let (a, b) = (&self.counts, &other.counts);
-        self.total == other.total && a[..trim(a)] == b[..trim(b)]
+        let (a, b) = (self.effective(), other.effective());
+        self.total == other.total && a[..trim(&a)] == b[..trim(&b)]
     }
 }
 impl Eq for DistanceHistogram {}
@@ -75,7 +95,8 @@ struct SparseBuckets {
 }
 
 impl From<DistanceHistogram> for SparseBuckets {
-    fn from(h: DistanceHistogram) -> Self {
+    fn from(mut h: DistanceHistogram) -> Self {
+        h.flush();
         SparseBuckets {
             buckets: h
                 .counts
@@ -138,35 +159,68 @@ impl DistanceHistogram {
     }
 
     /// [`DistanceHistogram::record`] of every value (NaN ignored), the same
-    /// counts, but the buckets are sorted first so the counts are touched
-    /// in order: the histogram spans tens of thousands of buckets, and one
-    /// tick's few hundred values in random order miss the cache. Returns
-    /// the number recorded.
+    /// counts. The histogram spans tens of thousands of buckets and a
+    /// study keeps one per scenario, so one tick's few hundred values in
+    /// random order miss the cache: the bucket indices are queued, and
+    /// every [`PENDING_MAX`] of them are sorted and added in order (many
+    /// per cache line). Integer counts, so when they are added changes
+    /// nothing; readers include the queue. Returns the number recorded.
     pub fn record_all(&mut self, values: &[f64]) -> u64 {
-        let mut idx: Vec<u32> = values
-            .iter()
-            .filter(|d| !d.is_nan())
-            .map(|&d| bucket_of(d) as u32)
-            .collect();
-        idx.sort_unstable();
-        if let Some(&last) = idx.last()
+        let before = self.pending.len();
+        self.pending.extend(
+            values
+                .iter()
+                .filter(|d| !d.is_nan())
+                .map(|&d| bucket_of(d) as u32),
+        );
+        let n = (self.pending.len() - before) as u64;
+        self.total += n;
+        if self.pending.len() >= PENDING_MAX {
+            self.flush();
+        }
+        n
+    }
+
+    /// Adds the queued bucket indices to the counts (sorted first).
+    fn flush(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        self.pending.sort_unstable();
+        if let Some(&last) = self.pending.last()
             && self.counts.len() <= last as usize
         {
             self.counts.resize(last as usize + 1, 0);
         }
-        for &i in &idx {
+        for &i in &self.pending {
             self.counts[i as usize] += 1;
         }
-        self.total += idx.len() as u64;
-        idx.len() as u64
+        self.pending.clear();
+    }
+
+    /// The counts with the queued indices added (borrowed when none).
+    fn effective(&self) -> std::borrow::Cow<'_, [u64]> {
+        if self.pending.is_empty() {
+            return std::borrow::Cow::Borrowed(&self.counts);
+        }
+        let mut c = self.counts.clone();
+        let last = self.pending.iter().copied().max().unwrap_or(0) as usize;
+        if c.len() <= last {
+            c.resize(last + 1, 0);
+        }
+        for &i in &self.pending {
+            c[i as usize] += 1;
+        }
+        std::borrow::Cow::Owned(c)
     }
 
     /// Adds every count of `other`.
     pub fn merge(&mut self, other: &DistanceHistogram) {
-        if self.counts.len() < other.counts.len() {
-            self.counts.resize(other.counts.len(), 0);
+        let oc = other.effective();
+        if self.counts.len() < oc.len() {
+            self.counts.resize(oc.len(), 0);
         }
-        for (a, b) in self.counts.iter_mut().zip(&other.counts) {
+        for (a, b) in self.counts.iter_mut().zip(oc.iter()) {
             *a += b;
         }
         self.total += other.total;
@@ -181,12 +235,17 @@ impl DistanceHistogram {
     /// the value of rank `ceil(q / 100 * n)` (at least 1) in sorted order,
     /// reported as its bucket's representative. 0 when empty.
     pub fn percentile(&self, q: f64) -> f64 {
+        self.percentile_in(&self.effective(), q)
+    }
+
+    /// [`DistanceHistogram::percentile`] over `counts` (the effective ones).
+    fn percentile_in(&self, counts: &[u64], q: f64) -> f64 {
         if self.total == 0 {
             return 0.0;
         }
         let rank = ((q / 100.0 * self.total as f64).ceil() as u64).clamp(1, self.total);
         let mut seen = 0u64;
-        for (i, &c) in self.counts.iter().enumerate() {
+        for (i, &c) in counts.iter().enumerate() {
             seen += c;
             if seen >= rank {
                 let (lo, w) = bucket(i);
@@ -198,12 +257,13 @@ impl DistanceHistogram {
 
     /// p5, p25, p50, p75, p95.
     pub fn percentiles(&self) -> Percentiles {
+        let c = self.effective();
         Percentiles {
-            p5: self.percentile(5.0),
-            p25: self.percentile(25.0),
-            p50: self.percentile(50.0),
-            p75: self.percentile(75.0),
-            p95: self.percentile(95.0),
+            p5: self.percentile_in(&c, 5.0),
+            p25: self.percentile_in(&c, 25.0),
+            p50: self.percentile_in(&c, 50.0),
+            p75: self.percentile_in(&c, 75.0),
+            p95: self.percentile_in(&c, 95.0),
             count: self.total,
         }
     }
@@ -231,8 +291,79 @@ mod tests {
         }
         assert_eq!(b.record_all(&vals[..1000]) + b.record_all(&vals[1000..]), n);
         assert_eq!(a, b);
-        assert_eq!(a.counts, b.counts);
+        assert_eq!(a.counts, *b.effective());
         assert_eq!(a.count(), vals.len() as u64 - 1);
+    }
+
+    /// Across the queue's flush threshold, interleaved with merges, reads
+    /// and a serde round trip: the same counts and percentiles as
+    /// recording one by one.
+    #[test]
+    fn queued_records_equal_direct_ones() {
+        let vals: Vec<f64> = (0..(3 * PENDING_MAX as u64 + 123))
+            .map(|k| (k.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40) as f64 * 1e-6)
+            .collect();
+        let mut direct = DistanceHistogram::default();
+        for &v in &vals {
+            direct.record(v);
+        }
+        let mut queued = DistanceHistogram::default();
+        let mut other = DistanceHistogram::default();
+        for (k, chunk) in vals.chunks(997).enumerate() {
+            if k % 3 == 2 {
+                other.record_all(chunk);
+            } else {
+                queued.record_all(chunk);
+            }
+            // reads in between see the queue
+            let _ = queued.percentiles();
+        }
+        assert!(!queued.pending.is_empty() && !other.pending.is_empty());
+        queued.merge(&other);
+        assert_eq!(queued, direct);
+        assert_eq!(queued.percentiles(), direct.percentiles());
+        assert_eq!(queued.count(), direct.count());
+        let json = serde_json::to_string(&queued).unwrap();
+        assert_eq!(json, serde_json::to_string(&direct).unwrap());
+        let back: DistanceHistogram = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, direct);
+    }
+
+    /// The branch-free rounding of `bucket_of` is `round().clamp()`.
+    #[test]
+    fn bucket_of_rounds_like_f64_round() {
+        let reference = |d: f64| index((d * 1e6).round().clamp(0.0, MAX_UM as f64) as u64);
+        let mut vals = vec![
+            0.0,
+            -0.0,
+            -1.0,
+            0.5e-6,
+            0.499_999_999_999_999_9e-6,
+            1.5e-6,
+            2.5e-6,
+            4.999_999_5,
+            1e9,
+            (MAX_UM as f64 - 0.5) * 1e-6,
+            (MAX_UM as f64 + 0.5) * 1e-6,
+            MAX_UM as f64 * 1e-6,
+            2e9,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+        ];
+        let mut x = 0x1234_5678_9abc_def1u64;
+        for _ in 0..20_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let f = (x >> 11) as f64 / (1u64 << 53) as f64;
+            vals.push(f * 2000.0);
+            vals.push((f * 2e9).round() * 1e-6 + 0.5e-6); // exact halves
+        }
+        for d in vals {
+            assert_eq!(bucket_of(d), reference(d), "{d:e}");
+        }
     }
 
     #[test]

@@ -155,7 +155,8 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
         .collect();
 
     // OAR, both assignments (fused anywhere, truth within the range).
-    let m = assign::constrained(&truth_pos, &fused_pos, cfg.match_threshold_m);
+    let pairs = assign::near_pairs(&truth_pos, &fused_pos, cfg.match_threshold_m);
+    let m = assign::constrained_from_pairs(&truth_pos, &fused_pos, &pairs);
     let mu = assign::unconstrained(&truth_pos, &fused_pos);
     let mut fused_matched = vec![false; fused_pos.len()];
     for (i, p) in truth_pos.iter().enumerate() {
@@ -197,25 +198,45 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
     }
 
     // Clusters per bin, ghosts; GOSPA over the region.
+    // GOSPA's own pairs: when c is the match threshold they are the OAR
+    // pairs restricted to the region (`assign::restrict_pairs`: the same
+    // list `near_pairs` would build), else searched again.
+    const DROPPED: usize = usize::MAX;
     let mut region_fused: Vec<Point> = Vec::new();
+    let mut fused_new = vec![DROPPED; fused_pos.len()];
     for (j, p) in fused_pos.iter().enumerate() {
         let d = norm(*p);
         if let Some(b) = cfg.bin_of(d) {
             out.clusters[b] += 1;
         }
         if d < cfg.region_m {
+            fused_new[j] = region_fused.len();
             region_fused.push(*p);
             if !fused_matched[j] {
                 out.ghosts += 1;
             }
         }
     }
-    let region_truth: Vec<Point> = truth_pos
-        .iter()
-        .copied()
-        .filter(|p| norm(*p) < cfg.region_m)
-        .collect();
-    out.gospa = assign::gospa(&region_truth, &region_fused, cfg.gospa_c_m, cfg.gospa_p);
+    let mut region_truth: Vec<Point> = Vec::new();
+    let mut truth_new = vec![DROPPED; truth_pos.len()];
+    for (i, p) in truth_pos.iter().enumerate() {
+        if norm(*p) < cfg.region_m {
+            truth_new[i] = region_truth.len();
+            region_truth.push(*p);
+        }
+    }
+    out.gospa = if cfg.gospa_c_m == cfg.match_threshold_m {
+        let gp = assign::restrict_pairs(&pairs, &truth_new, &fused_new);
+        assign::gospa_from_pairs(
+            &region_truth,
+            &region_fused,
+            &gp,
+            cfg.gospa_c_m,
+            cfg.gospa_p,
+        )
+    } else {
+        assign::gospa(&region_truth, &region_fused, cfg.gospa_c_m, cfg.gospa_p)
+    };
 
     // Localisation error before fusion: every aligned input with a truth.
     let lookup = VehicleLookup::new(vehicles);
