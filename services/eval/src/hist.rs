@@ -75,7 +75,7 @@ pub struct DistanceHistogram {
     total: u64,
 }
 
-/// Pending bucket indices held before they are sorted and added (64 KiB).
+/// Pending bucket indices held before they are added (64 KiB).
 const PENDING_MAX: usize = 1 << 14;
 
 /// Equal when every bucket count is equal (trailing empty buckets ignored).
@@ -161,10 +161,13 @@ impl DistanceHistogram {
     /// [`DistanceHistogram::record`] of every value (NaN ignored), the same
     /// counts. The histogram spans tens of thousands of buckets and a
     /// study keeps one per scenario, so one tick's few hundred values in
-    /// random order miss the cache: the bucket indices are queued, and
-    /// every [`PENDING_MAX`] of them are sorted and added in order (many
-    /// per cache line). Integer counts, so when they are added changes
-    /// nothing; readers include the queue. Returns the number recorded.
+    /// random order miss the cache (the other scenarios' histograms and
+    /// stages run in between): the bucket indices are queued, and every
+    /// [`PENDING_MAX`] of them are added in one burst, while the counts
+    /// are in cache (sorting them first, as a per-tick batch did, cost
+    /// more than it saved at this size). Integer counts, so when and in
+    /// which order they are added changes nothing; readers include the
+    /// queue. Returns the number recorded.
     pub fn record_all(&mut self, values: &[f64]) -> u64 {
         let before = self.pending.len();
         self.pending.extend(
@@ -181,16 +184,14 @@ impl DistanceHistogram {
         n
     }
 
-    /// Adds the queued bucket indices to the counts (sorted first).
+    /// Adds the queued bucket indices to the counts.
     fn flush(&mut self) {
         if self.pending.is_empty() {
             return;
         }
-        self.pending.sort_unstable();
-        if let Some(&last) = self.pending.last()
-            && self.counts.len() <= last as usize
-        {
-            self.counts.resize(last as usize + 1, 0);
+        let last = self.pending.iter().copied().max().unwrap_or(0) as usize;
+        if self.counts.len() <= last {
+            self.counts.resize(last + 1, 0);
         }
         for &i in &self.pending {
             self.counts[i as usize] += 1;
