@@ -252,7 +252,9 @@ pub fn restrict_pairs(
 /// `b` by x (the road is long and thin), never all pairs.
 pub fn near_pairs(a: &[Point], b: &[Point], r: f64) -> Vec<(usize, usize, f64)> {
     let mut order: Vec<usize> = (0..b.len()).filter(|&j| b[j][0].is_finite()).collect();
-    order.sort_by(|&i, &j| b[i][0].total_cmp(&b[j][0]).then(i.cmp(&j)));
+    // (x, index) keys are distinct, so the unstable sort (no buffer
+    // allocation) gives the one order a stable sort gives.
+    order.sort_unstable_by(|&i, &j| b[i][0].total_cmp(&b[j][0]).then(i.cmp(&j)));
     let xs: Vec<f64> = order.iter().map(|&j| b[j][0]).collect();
     let mut out = Vec::new();
     for (i, &pa) in a.iter().enumerate() {
@@ -525,7 +527,7 @@ fn nearest_distinct(truth: &[Point], fused: &[Point]) -> Option<Vec<Option<usize
     }
     let m = cols.len();
     let mut order: Vec<usize> = (0..m).collect();
-    order.sort_by(|&a, &b| cols[a][0].total_cmp(&cols[b][0]).then(a.cmp(&b)));
+    order.sort_unstable_by(|&a, &b| cols[a][0].total_cmp(&cols[b][0]).then(a.cmp(&b)));
     let xs: Vec<f64> = order.iter().map(|&j| cols[j][0]).collect();
     let lb = |dx: f64| (micrometres(dx) - 1).max(0);
     let mut taken = vec![false; m];
@@ -659,7 +661,7 @@ fn solve_geometric(rows: &[Point], cols: &[Point]) -> Vec<usize> {
     let (n, m) = (rows.len(), cols.len());
     debug_assert!(n <= m);
     let mut order: Vec<usize> = (0..m).collect();
-    order.sort_by(|&a, &b| cols[a][0].total_cmp(&cols[b][0]).then(a.cmp(&b)));
+    order.sort_unstable_by(|&a, &b| cols[a][0].total_cmp(&cols[b][0]).then(a.cmp(&b)));
     let cpts: Vec<Point> = order.iter().map(|&j| cols[j]).collect();
     let xs: Vec<f64> = cpts.iter().map(|p| p[0]).collect();
     let start: Vec<usize> = rows
