@@ -571,6 +571,106 @@ fn study_target(out: &mut FusedList) {
     }
 }
 
+/// The CAVs' own fusion (`fuse_own_sensors_with_members`) on the real
+/// sensor lists of every CAV of the first 10 recorded ticks of a built-in
+/// run (seed 1, 1200 m perceiver radius), per noise level: mean us per call
+/// and per track, current against the reference implementation.
+fn own_study() {
+    let wcfg = world::WorldConfig::default();
+    let fcfg = FusionConfig::default();
+    for noise in ["none", "low", "high"] {
+        let scfg = sensing::SensingConfig {
+            noise: noise.into(),
+            ..Default::default()
+        };
+        let mut w = world::World::new(&wcfg, 1).expect("world");
+        let first = w.first_recorded_tick();
+        let mut sens = sensing::pipeline::SensingStage::new(
+            &scfg,
+            &fcfg,
+            true,
+            1,
+            sensing::ShardSpec { index: 0, count: 1 },
+        )
+        .expect("sensing");
+        let mut inputs: Vec<Vec<Box<TrackList>>> = Vec::new();
+        while let Some(gt) = w.next_frame() {
+            let tick = gt.header.tick;
+            if tick >= first + 10 {
+                break;
+            }
+            let perceivers = sensing::pipeline::perceivers_near_ego(&gt, 1200.0);
+            let vis = sensing::Visibility::compute(&scfg, &gt, &perceivers).expect("vis");
+            let out = sens.step_ref(&gt, &vis);
+            if tick >= first {
+                inputs.extend(out.cavs.iter().map(|c| c.lists.clone()));
+            }
+        }
+        let tracks: usize = inputs
+            .iter()
+            .map(|l| l.iter().map(|t| t.count as usize).sum::<usize>())
+            .sum();
+        let mut out = bytemuck::zeroed_box::<TrackList>();
+        let mut members = fusion::ClusterMembers::default();
+        // Each input is copied into the same five hot buffers first (as in
+        // the campaign, where a CAV's lists are fused right after sensing).
+        let mut hot: Vec<Box<TrackList>> = (0..8).map(|_| bytemuck::zeroed_box()).collect();
+        // CPU time of the loop (preemption excluded) minus the same loop
+        // without the call.
+        let mut time = |stage: Option<&mut Fusion>| {
+            let t0 = thread_cpu_ns();
+            let mut stage = stage;
+            for l in &inputs {
+                for (h, b) in hot.iter_mut().zip(l) {
+                    let n = b.count as usize;
+                    h.header = b.header;
+                    h.host_id = b.host_id;
+                    h.frame = b.frame;
+                    h.count = b.count;
+                    h.overflow = b.overflow;
+                    h.tracks[..n].copy_from_slice(&b.tracks[..n]);
+                }
+                if let Some(st) = stage.as_deref_mut() {
+                    let refs: Vec<&TrackList> = hot[..l.len()].iter().map(|b| &**b).collect();
+                    st.fuse_own_sensors_with_members(0, 10, 1.0, &refs, &mut out, &mut members);
+                }
+                std::hint::black_box(&hot);
+            }
+            (thread_cpu_ns() - t0) as f64 * 1e-9
+        };
+        let mut cur = Fusion::new(&fcfg).expect("valid");
+        let mut refr = Fusion::new_reference(&fcfg).expect("valid");
+        let (mut tc, mut tr) = (f64::INFINITY, f64::INFINITY);
+        // OWN_REPS=N (default 5): rounds; OWN_CURRENT_ONLY=1 skips the
+        // reference (for `perf record`).
+        let reps: usize = std::env::var("OWN_REPS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(5);
+        let current_only = std::env::var("OWN_CURRENT_ONLY").is_ok();
+        let mut tb = f64::INFINITY;
+        for _ in 0..reps {
+            tb = tb.min(time(None));
+            tc = tc.min(time(Some(&mut cur)));
+            if !current_only {
+                tr = tr.min(time(Some(&mut refr)));
+            }
+        }
+        tc -= tb;
+        tr -= tb;
+        let n = inputs.len() as f64;
+        println!(
+            "own fusion, {noise:>4} noise: {} calls, {:.1} tracks/call: current {:.2} us/call ({:.0} ns/track), reference {:.2} us/call, {:.2}x",
+            inputs.len(),
+            tracks as f64 / n,
+            tc / n * 1e6,
+            tc / tracks as f64 * 1e9,
+            tr / n * 1e6,
+            tr / tc
+        );
+    }
+}
+
 fn main() {
     let high = std::env::args().any(|a| a == "high");
     let frames: Vec<Frame> = (0..FRAMES as u64).map(|k| synth(k, high)).collect();
@@ -618,6 +718,11 @@ fn main() {
         if only_is(Some("target")) || only_is(Some("target-current")) {
             return;
         }
+    }
+    // FUSION_BENCH_ONLY=own-study: the CAVs' own fusion on real inputs.
+    if only_is(Some("own-study")) {
+        own_study();
+        return;
     }
     // FUSION_BENCH_ONLY=own: the current own-sensor path only (perf).
     if only_is(Some("own")) {

@@ -210,10 +210,11 @@ struct SourceKey {
     sub: u32,
 }
 
+/// A track's metadata; its state and covariance are the entry of the same
+/// index in `Fusion::fis` (one contiguous list the fuser reads clusters
+/// from, [`Fuser::fuse_members`]).
 #[derive(Debug, Clone, Copy)]
 struct Item {
-    state: V4,
-    cov: M4,
     src: u32,
     track_id: u32,
     class: TrackClass,
@@ -256,6 +257,7 @@ pub struct Fusion {
     src_rank: Vec<u32>,
     src_order: Vec<u32>,
     items: Vec<Item>,
+    fis: Vec<FuseInput>,
     canon: Vec<(u64, u32)>,
     assoc_items: Vec<AssocItem>,
     labels: Vec<u32>,
@@ -263,7 +265,6 @@ pub struct Fusion {
     cl_offsets: Vec<u32>,
     cl_members: Vec<u32>,
     out: Vec<OutCluster>,
-    fuse_buf: Vec<FuseInput>,
     raw_subs: Vec<(u32, u32)>,
     fill: Vec<u32>,
     rank_start: Vec<u32>,
@@ -319,6 +320,7 @@ impl Fusion {
             src_rank: Vec::new(),
             src_order: Vec::new(),
             items: Vec::new(),
+            fis: Vec::new(),
             canon: Vec::new(),
             assoc_items: Vec::new(),
             labels: Vec::new(),
@@ -326,7 +328,6 @@ impl Fusion {
             cl_offsets: Vec::new(),
             cl_members: Vec::new(),
             out: Vec::new(),
-            fuse_buf: Vec::new(),
             raw_subs: Vec::new(),
             fill: Vec::new(),
             rank_start: Vec::new(),
@@ -362,6 +363,7 @@ impl Fusion {
         self.reasons = Reasons::default();
         self.src_keys.clear();
         self.items.clear();
+        self.fis.clear();
     }
 
     fn add_source(&mut self, kind: u32, id: u32, sub: u32) -> u32 {
@@ -458,13 +460,12 @@ impl Fusion {
             }
         }
         self.items.push(Item {
-            state,
-            cov,
             src,
             track_id: t.track_id,
             class,
             input,
         });
+        self.fis.push(FuseInput { state, cov });
     }
 
     fn push_synthetic(&mut self, src: u32, class: TrackClass, id: u32, state: V4, cov: M4) {
@@ -473,8 +474,6 @@ impl Fusion {
             && linalg::cholesky(&cov).is_some()
         {
             self.items.push(Item {
-                state,
-                cov,
                 src,
                 track_id: id,
                 class,
@@ -483,6 +482,7 @@ impl Fusion {
                     index: 0,
                 },
             });
+            self.fis.push(FuseInput { state, cov });
         }
     }
 
@@ -544,10 +544,10 @@ impl Fusion {
         }
         self.assoc_items.clear();
         for &(key, i) in &self.canon {
-            let it = &self.items[i as usize];
+            let (it, fi) = (&self.items[i as usize], &self.fis[i as usize]);
             self.assoc_items.push(AssocItem {
-                pos: [it.state[0], it.state[1]],
-                pos_cov: [it.cov[0], it.cov[1], it.cov[5]],
+                pos: [fi.state[0], fi.state[1]],
+                pos_cov: [fi.cov[0], fi.cov[1], fi.cov[5]],
                 source: (key >> 32) as u32,
                 class: it.class,
             });
@@ -599,18 +599,10 @@ impl Fusion {
                 continue;
             }
             let (state, cov) = if members.len() == 1 {
-                let it = &self.items[members[0] as usize];
-                (it.state, it.cov)
+                let fi = &self.fis[members[0] as usize];
+                (fi.state, fi.cov)
             } else {
-                self.fuse_buf.clear();
-                for &i in members {
-                    let it = &self.items[i as usize];
-                    self.fuse_buf.push(FuseInput {
-                        state: it.state,
-                        cov: it.cov,
-                    });
-                }
-                let fused = self.fuser.fuse(&self.fuse_buf).and_then(|(x, p)| {
+                let fused = self.fuser.fuse_members(&self.fis, members).and_then(|(x, p)| {
                     let p = linalg::symmetrise(&p);
                     (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
                         .then_some((x, p))
@@ -619,14 +611,14 @@ impl Fusion {
                     Some(v) => v,
                     None => {
                         self.reasons.fuse_fallbacks += 1;
-                        let best = self
-                            .fuse_buf
+                        let fis = &self.fis;
+                        let best = members
                             .iter()
+                            .map(|&i| fis[i as usize])
                             .min_by(|a, b| {
                                 linalg::trace_pos(&a.cov).total_cmp(&linalg::trace_pos(&b.cov))
                             })
-                            .copied()
-                            .unwrap_or(self.fuse_buf[0]);
+                            .unwrap_or(fis[members[0] as usize]);
                         (best.state, best.cov)
                     }
                 }

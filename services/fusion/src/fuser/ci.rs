@@ -554,6 +554,44 @@ pub fn ci_combine(tracks: &[FuseInput], w: &[f64]) -> Option<(V4, M4)> {
     Some((linalg::mul_v(&p, &info_x), p))
 }
 
+/// The tracks of one cluster as CI reads them: a slice, or members of the
+/// stage's track list (same values, same order, so the same results).
+trait Tracks {
+    fn len(&self) -> usize;
+    fn get(&self, i: usize) -> &FuseInput;
+    fn iter(&self) -> impl Iterator<Item = &FuseInput> {
+        (0..self.len()).map(|i| self.get(i))
+    }
+}
+
+impl Tracks for [FuseInput] {
+    #[inline]
+    fn len(&self) -> usize {
+        <[FuseInput]>::len(self)
+    }
+    #[inline]
+    fn get(&self, i: usize) -> &FuseInput {
+        &self[i]
+    }
+}
+
+/// `all[members[i]]`.
+struct Members<'a> {
+    all: &'a [FuseInput],
+    members: &'a [u32],
+}
+
+impl Tracks for Members<'_> {
+    #[inline]
+    fn len(&self) -> usize {
+        self.members.len()
+    }
+    #[inline]
+    fn get(&self, i: usize) -> &FuseInput {
+        &self.all[self.members[i] as usize]
+    }
+}
+
 /// Covariance intersection (registry names `ci`, `ci-full-trace`, `ci-det`).
 ///
 /// Clusters whose covariances are all axis-separable (every track of the
@@ -664,7 +702,7 @@ impl Ci {
     /// tolerance; one gradient instead of several iterations. In practice
     /// the common case: CI on covariances of similar shape keeps the best
     /// of them. `None` (use the optimiser) otherwise, and for `ci-det`.
-    fn face_optimum(&mut self, tracks: &[FuseInput], separable: bool) -> Option<(V4, M4)> {
+    fn face_optimum<T: Tracks + ?Sized>(&mut self, tracks: &T, separable: bool) -> Option<(V4, M4)> {
         let value = |c: &M4| match self.crit {
             CiCriterion::TracePosition => Some(c[0] + c[5]),
             CiCriterion::TraceFull => Some(c[0] + c[5] + c[10] + c[15]),
@@ -675,14 +713,14 @@ impl Ci {
             return None;
         }
         let mut k = 0;
-        let mut fk = value(&tracks[0].cov)?;
+        let mut fk = value(&tracks.get(0).cov)?;
         for (i, t) in tracks.iter().enumerate().skip(1) {
             let fi = value(&t.cov)?;
             if fi < fk {
                 (k, fk) = (i, fi);
             }
         }
-        let ck = tracks[k].cov;
+        let ck = tracks.get(k).cov;
         let g = &mut self.scratch.g;
         g.clear();
         g.resize(n, 0.0);
@@ -731,12 +769,12 @@ impl Ci {
     /// Information matrices and vectors of the tracks; `Some(true)` when
     /// the separable form applies (then only `sep` and `info_x` are
     /// filled; `info_x` in state order either way).
-    fn prepare(&mut self, tracks: &[FuseInput]) -> Option<bool> {
+    fn prepare<T: Tracks + ?Sized>(&mut self, tracks: &T) -> Option<bool> {
         self.infos.clear();
         self.info_x.clear();
         self.sep.clear();
         if !self.dense_only && tracks.iter().all(|t| axis_separable(&t.cov)) {
-            for t in tracks {
+            for t in tracks.iter() {
                 let [cx, cy] = split_axes(&t.cov);
                 let (ix, _) = inv2(cx)?;
                 let (iy, _) = inv2(cy)?;
@@ -751,7 +789,7 @@ impl Ci {
             }
             return Some(true);
         }
-        for t in tracks {
+        for t in tracks.iter() {
             let inv = linalg::spd_inverse(&t.cov)?;
             self.info_x.push(linalg::mul_v(&inv, &t.state));
             self.infos.push(inv);
@@ -828,6 +866,82 @@ impl Fuser for Ci {
     }
 
     fn fuse(&mut self, tracks: &[FuseInput]) -> Option<(V4, M4)> {
+        self.fuse_tracks(tracks)
+    }
+
+    fn fuse_members(&mut self, all: &[FuseInput], members: &[u32]) -> Option<(V4, M4)> {
+        self.fuse_tracks(&Members { all, members })
+    }
+}
+
+impl Ci {
+    /// [`Ci::face_optimum`] when every track has the same covariance (the
+    /// usual cluster of one vehicle's own sensors: sensors at one mount see
+    /// an object from the same distance every tick, so their filters'
+    /// covariances agree bit for bit, MODEL.md §2-§3): the same decisions
+    /// and the same numbers as the general path, which would compute the
+    /// same information matrix and the same gradient entry for every track.
+    /// `Some(answer)` when decided, `None` to take the general path.
+    fn uniform_optimum<T: Tracks + ?Sized>(&mut self, tracks: &T) -> Option<Option<(V4, M4)>> {
+        let n = tracks.len();
+        if self.reference || n < 2 || self.crit == CiCriterion::Determinant {
+            return None;
+        }
+        let ck = tracks.get(0).cov;
+        if !tracks.iter().skip(1).all(|t| t.cov == ck) {
+            return None;
+        }
+        // k = 0: every criterion value is the same, the first is kept.
+        let gk = if !self.dense_only && axis_separable(&ck) {
+            let [cx, cy] = split_axes(&ck);
+            // prepare() fails on the first track, before the face check
+            let Some((ix, _)) = inv2(cx) else {
+                return Some(None);
+            };
+            let Some((iy, _)) = inv2(cy) else {
+                return Some(None);
+            };
+            let mut g = [0.0];
+            Separable {
+                infos: &[[ix, iy]],
+                crit: self.crit,
+            }
+            .gradient(&[cx, cy], &mut g);
+            g[0]
+        } else {
+            let Some(inv) = linalg::spd_inverse(&ck) else {
+                return Some(None);
+            };
+            let mut g = [0.0];
+            Dense {
+                infos: &[inv],
+                crit: self.crit,
+                reference: false,
+            }
+            .gradient(&ck, &mut g);
+            g[0]
+        };
+        let margin = FACE_REL * gk.abs();
+        if !(gk.is_finite() && margin > 0.0) {
+            return None;
+        }
+        let mut sum = [0.0; 4];
+        for t in tracks.iter() {
+            for (s, x) in sum.iter_mut().zip(&t.state) {
+                *s += x;
+            }
+        }
+        let m = n as f64;
+        self.w.clear();
+        self.w.resize(n, 1.0 / m);
+        self.face_calls += 1;
+        Some(Some((sum.map(|s| s / m), ck)))
+    }
+
+    fn fuse_tracks<T: Tracks + ?Sized>(&mut self, tracks: &T) -> Option<(V4, M4)> {
+        if let Some(r) = self.uniform_optimum(tracks) {
+            return r;
+        }
         let (n, crit, tol, max_iter) = (tracks.len(), self.crit, self.tol, self.max_iter);
         let separable = self.prepare(tracks)?;
         if !self.reference

@@ -39,6 +39,14 @@ pub trait Fuser: Send + std::fmt::Debug {
     /// Fuses `tracks` (at least two) into one state and covariance; `None`
     /// on numerical breakdown.
     fn fuse(&mut self, tracks: &[FuseInput]) -> Option<(V4, M4)>;
+    /// [`Fuser::fuse`] of the tracks `all[i]`, `i` in `members` (in that
+    /// order), without gathering them first where the rule can: the stage
+    /// keeps its tracks in one list and fuses each cluster from it. The
+    /// default gathers them.
+    fn fuse_members(&mut self, all: &[FuseInput], members: &[u32]) -> Option<(V4, M4)> {
+        let tracks: Vec<FuseInput> = members.iter().map(|&i| all[i as usize]).collect();
+        self.fuse(&tracks)
+    }
     /// Calls so far that ended in a closed-form answer and calls that ran
     /// an iterative optimiser (diagnostics: the CI family's face check;
     /// (0, 0) for rules without an optimiser).
