@@ -602,11 +602,14 @@ impl Fusion {
                 let fi = &self.fis[members[0] as usize];
                 (fi.state, fi.cov)
             } else {
-                let fused = self.fuser.fuse_members(&self.fis, members).and_then(|(x, p)| {
-                    let p = linalg::symmetrise(&p);
-                    (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
-                        .then_some((x, p))
-                });
+                let fused = self
+                    .fuser
+                    .fuse_members(&self.fis, members)
+                    .and_then(|(x, p)| {
+                        let p = linalg::symmetrise(&p);
+                        (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
+                            .then_some((x, p))
+                    });
                 match fused {
                     Some(v) => v,
                     None => {

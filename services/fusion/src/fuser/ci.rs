@@ -702,7 +702,11 @@ impl Ci {
     /// tolerance; one gradient instead of several iterations. In practice
     /// the common case: CI on covariances of similar shape keeps the best
     /// of them. `None` (use the optimiser) otherwise, and for `ci-det`.
-    fn face_optimum<T: Tracks + ?Sized>(&mut self, tracks: &T, separable: bool) -> Option<(V4, M4)> {
+    fn face_optimum<T: Tracks + ?Sized>(
+        &mut self,
+        tracks: &T,
+        separable: bool,
+    ) -> Option<(V4, M4)> {
         let value = |c: &M4| match self.crit {
             CiCriterion::TracePosition => Some(c[0] + c[5]),
             CiCriterion::TraceFull => Some(c[0] + c[5] + c[10] + c[15]),

@@ -363,8 +363,8 @@ fn face_optimum_equals_the_optimiser() {
             }
         }
         let mut c = ci();
-        let separable = c.prepare(&tracks).unwrap();
-        let face = c.face_optimum(&tracks, separable);
+        let separable = c.prepare(&tracks[..]).unwrap();
+        let face = c.face_optimum(&tracks[..], separable);
         let (x_opt, p_opt) = ci().fuse_general(&tracks).unwrap();
         match face {
             Some((x, p)) => {
@@ -400,4 +400,47 @@ fn face_optimum_equals_the_optimiser() {
         taken > 100 && declined > 100,
         "taken {taken}, declined {declined}"
     );
+}
+
+#[test]
+fn uniform_covariance_clusters_equal_the_face_check() {
+    // Clusters whose tracks share one covariance (a vehicle's own sensors
+    // at one mount): the uniform shortcut must give the face check's answer
+    // bit for bit (x the plain mean, P that covariance, equal weights), for
+    // separable and dense covariances and both trace criteria; through the
+    // slice and the member-list entry points alike.
+    let mut s = 5u64;
+    for case in 0..300 {
+        let n = 2 + case % 6;
+        let cov = if case % 3 == 0 {
+            random_spd(&mut s)
+        } else {
+            random_separable(&mut s)
+        };
+        let tracks: Vec<FuseInput> = (0..n)
+            .map(|_| inp([0.0; 4].map(|_| 50.0 * lcg(&mut s) - 25.0), cov))
+            .collect();
+        for crit in [CiCriterion::TracePosition, CiCriterion::TraceFull] {
+            let mut general = Ci::new(crit, 1e-10, 200);
+            let separable = general.prepare(&tracks[..]).unwrap();
+            let want = general.face_optimum(&tracks[..], separable).unwrap();
+            let mut c = Ci::new(crit, 1e-10, 200);
+            assert_eq!(c.uniform_optimum(&tracks[..]), Some(Some(want)), "{case}");
+            assert_eq!(c.last_weights(), general.last_weights());
+            assert_eq!(c.fuse(&tracks), Some(want));
+            // Members of a longer list, in scrambled order.
+            let mut all = tracks.clone();
+            all.reverse();
+            all.insert(0, inp([1.0; 4], diag([9.0, 9.0, 9.0, 9.0])));
+            let members: Vec<u32> = (1..=n as u32).rev().collect();
+            assert_eq!(c.fuse_members(&all, &members), Some(want));
+        }
+    }
+    // One track different: not uniform, the general path decides.
+    let a = inp([0.0; 4], diag([1.0, 1.0, 1.0, 1.0]));
+    let b = inp([1.0; 4], diag([2.0, 1.0, 1.0, 1.0]));
+    assert_eq!(ci().uniform_optimum(&[a, a, b][..]), None);
+    // Determinant criterion: never the shortcut.
+    let mut det = Ci::new(CiCriterion::Determinant, 1e-10, 200);
+    assert_eq!(det.uniform_optimum(&[a, a][..]), None);
 }
