@@ -659,10 +659,12 @@ fn own_study() {
         tc -= tb;
         tr -= tb;
         let n = inputs.len() as f64;
+        let identical = cur.identical_list_calls() as f64 / (reps as f64 * n);
         println!(
-            "own fusion, {noise:>4} noise: {} calls, {:.1} tracks/call: current {:.2} us/call ({:.0} ns/track), reference {:.2} us/call, {:.2}x",
+            "own fusion, {noise:>4} noise: {} calls, {:.1} tracks/call, {:.0} % of calls on identical lists: current {:.2} us/call ({:.0} ns/track), reference {:.2} us/call, {:.2}x",
             inputs.len(),
             tracks as f64 / n,
+            100.0 * identical,
             tc / n * 1e6,
             tc / tracks as f64 * 1e9,
             tr / n * 1e6,

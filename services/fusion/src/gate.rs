@@ -143,6 +143,7 @@ pub struct PairScratch {
     order: Vec<(f64, u32)>,
     keys: Vec<u128>,
     sorted: Vec<AssocItem>,
+    compact: Vec<SweepItem>,
     ids: Vec<u32>,
     vals: Vec<f64>,
     counts: Vec<u32>,
@@ -335,6 +336,9 @@ fn sweep_pairs(
         &mut scratch.counts,
         &mut scratch.tmp,
     );
+    if gate.kind == GateKind::Euclidean {
+        return sweep_euclidean(items, gate.gate_m, scratch, out, groups);
+    }
     let sorted = &mut scratch.sorted;
     let ids = &mut scratch.ids;
     sorted.clear();
@@ -368,6 +372,94 @@ fn sweep_pairs(
                 let (i, j) = (ids[p], ids[q]);
                 let (lo, hi) = if i < j { (i, j) } else { (j, i) };
                 out.push(Pair { cost, a: lo, b: hi });
+                max_q = max_q.max(q);
+            }
+        }
+    }
+}
+
+/// One track of the Euclidean sweep, compact: position, source and
+/// whether it is the ego track (class rule), and its index.
+#[derive(Debug, Clone, Copy, Default)]
+struct SweepItem {
+    x: f64,
+    y: f64,
+    source: u32,
+    id: u32,
+    class: u8,
+}
+
+/// Class codes of [`SweepItem`]: pairs are admissible unless one is the
+/// ego track and the other is not a CPM object ([`classes_compatible`]).
+const CLASS_OTHER: u8 = 0;
+const CLASS_CPM: u8 = 1;
+const CLASS_EGO: u8 = 2;
+
+/// The Euclidean case of [`sweep_pairs`] on the sorted keys in
+/// `scratch.keys`: the same pairs with the same costs, groups and order,
+/// from a compact copy of the sorted tracks (x, y, source, index, class
+/// code) and a constant reach G; the class rule is evaluated only when the
+/// ego track is present.
+fn sweep_euclidean(
+    items: &[AssocItem],
+    gate_m: f64,
+    scratch: &mut PairScratch,
+    out: &mut Vec<Pair>,
+    groups: &mut Vec<u32>,
+) {
+    let sorted = &mut scratch.compact;
+    sorted.clear();
+    let mut ego = false;
+    sorted.extend(scratch.keys.iter().map(|&k| {
+        let i = k as u32;
+        let it = &items[i as usize];
+        let class = match it.class {
+            TrackClass::Cpm => CLASS_CPM,
+            TrackClass::Ego => CLASS_EGO,
+            _ => CLASS_OTHER,
+        };
+        ego |= class == CLASS_EGO;
+        SweepItem {
+            x: it.pos[0],
+            y: it.pos[1],
+            source: it.source,
+            id: i,
+            class,
+        }
+    }));
+    let g2 = gate_m * gate_m;
+    let n = sorted.len();
+    let mut max_q = 0usize;
+    for p in 0..n {
+        if p > max_q && *groups.last().unwrap_or(&0) != out.len() as u32 {
+            groups.push(out.len() as u32);
+        }
+        let a = sorted[p];
+        for (q, b) in sorted.iter().enumerate().skip(p + 1) {
+            if b.x - a.x >= gate_m {
+                break;
+            }
+            if a.source == b.source
+                || (ego
+                    && (a.class | b.class) & CLASS_EGO != 0
+                    && (a.class | b.class) != (CLASS_EGO | CLASS_CPM))
+            {
+                continue;
+            }
+            // Gate::cost's Euclidean arm, term for term.
+            let (dx, dy) = (b.x - a.x, b.y - a.y);
+            let d2 = dx * dx + dy * dy;
+            if d2 < g2 {
+                let (lo, hi) = if a.id < b.id {
+                    (a.id, b.id)
+                } else {
+                    (b.id, a.id)
+                };
+                out.push(Pair {
+                    cost: d2,
+                    a: lo,
+                    b: hi,
+                });
                 max_q = max_q.max(q);
             }
         }

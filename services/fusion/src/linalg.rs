@@ -40,19 +40,12 @@ pub fn symmetrise(m: &M4) -> M4 {
 #[inline]
 pub fn exactly_symmetric(m: &M4) -> bool {
     let lim = f64::MAX / 2.0;
-    let eq = |a: usize, b: usize| m[a].to_bits() == m[b].to_bits();
-    eq(1, 4)
-        && eq(2, 8)
-        && eq(3, 12)
-        && eq(6, 9)
-        && eq(7, 13)
-        && eq(11, 14)
-        && m[1].abs() <= lim
-        && m[2].abs() <= lim
-        && m[3].abs() <= lim
-        && m[6].abs() <= lim
-        && m[7].abs() <= lim
-        && m[11].abs() <= lim
+    // upper and lower triangle entries, pairwise; no early exits
+    const UP: [usize; 6] = [1, 2, 3, 6, 7, 11];
+    const LO: [usize; 6] = [4, 8, 12, 9, 13, 14];
+    UP.iter().zip(LO).fold(true, |a, (&u, l)| {
+        a & (m[u].to_bits() == m[l].to_bits()) & (m[u].abs() <= lim)
+    })
 }
 
 /// Largest relative asymmetry |m_rc - m_cr| / max|m|.
@@ -118,7 +111,9 @@ pub fn is_pd(m: &M4) -> bool {
     if !axis_separable(m) {
         return cholesky(m).is_some();
     }
-    let ok = |d: f64| !(d.is_nan() || d <= 0.0 || !d.is_finite());
+    // !(d.is_nan() || d <= 0.0 || !d.is_finite()), as cholesky tests it
+    // (NaN fails both comparisons)
+    let ok = |d: f64| d > 0.0 && d < f64::INFINITY;
     // Pivots 0 and 1: m00, m11 (l10 = m10 / l00 = 0).
     if !(ok(m[0]) && ok(m[5])) {
         return false;
@@ -249,7 +244,8 @@ pub fn trace_pos(m: &M4) -> f64 {
 /// True if every entry is finite.
 #[inline]
 pub fn all_finite(m: &[f64]) -> bool {
-    m.iter().all(|v| v.is_finite())
+    // no early exit: a branch-free fold the compiler vectorises
+    m.iter().fold(true, |a, v| a & v.is_finite())
 }
 
 /// Repairs a symmetric matrix to be positive definite by clamping its

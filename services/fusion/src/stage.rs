@@ -13,7 +13,7 @@ use crate::config::{
 };
 use crate::error::FusionError;
 use crate::fuser::{self, FuseInput, Fuser};
-use crate::gate::{AssocItem, Gate, TrackClass};
+use crate::gate::{AssocItem, Gate, Pair, PairScratch, TrackClass};
 use crate::linalg::{self, M4, V4};
 
 /// `sub_source` of a CAM track (`cam` option): the transmitter's own reported
@@ -137,6 +137,21 @@ pub struct Reasons {
     /// Fusion broke down numerically; the member with the smallest position
     /// trace was output instead.
     pub fuse_fallbacks: u32,
+}
+
+impl Reasons {
+    /// Every count multiplied by `k` (`k` identical inputs).
+    fn times(self, k: u32) -> Reasons {
+        Reasons {
+            non_finite: self.non_finite * k,
+            out_of_range: self.out_of_range * k,
+            unknown_frame: self.unknown_frame * k,
+            not_pd_rejected: self.not_pd_rejected * k,
+            asymmetric_repaired: self.asymmetric_repaired * k,
+            not_pd_repaired: self.not_pd_repaired * k,
+            fuse_fallbacks: self.fuse_fallbacks * k,
+        }
+    }
 }
 
 /// Reference from an output track of [`Fusion::fuse_own_sensors_with_members`]
@@ -268,6 +283,14 @@ pub struct Fusion {
     raw_subs: Vec<(u32, u32)>,
     fill: Vec<u32>,
     rank_start: Vec<u32>,
+    pair_buf: Vec<Pair>,
+    pair_scratch: PairScratch,
+    rep_buf: Vec<u32>,
+    /// Own fusion of identical lists without associating the copies
+    /// ([`Fusion::identical_lists`]); off only to test it.
+    shortcuts: bool,
+    /// Calls answered by that shortcut.
+    identical_calls: u64,
     /// Take the previous (reference) code paths: for the equivalence test
     /// and the benchmark baseline.
     reference: bool,
@@ -331,6 +354,11 @@ impl Fusion {
             raw_subs: Vec::new(),
             fill: Vec::new(),
             rank_start: Vec::new(),
+            pair_buf: Vec::new(),
+            pair_scratch: PairScratch::default(),
+            rep_buf: Vec::new(),
+            shortcuts: !reference,
+            identical_calls: 0,
             reference,
         })
     }
@@ -348,6 +376,20 @@ impl Fusion {
     /// Counters of the last call.
     pub fn last_counters(&self) -> FusionCounters {
         self.counters
+    }
+
+    /// The stage without the identical-lists shortcut of the own fusion
+    /// (the same results): the oracle of its equivalence test.
+    #[doc(hidden)]
+    pub fn without_shortcuts(mut self) -> Fusion {
+        self.shortcuts = false;
+        self
+    }
+
+    /// Own-fusion calls since the stage was built whose lists were all the
+    /// same and were fused without associating the copies (diagnostics).
+    pub fn identical_list_calls(&self) -> u64 {
+        self.identical_calls
     }
 
     /// Since the stage was built: multi-track clusters whose fusion had a
@@ -386,14 +428,20 @@ impl Fusion {
         temporal: bool,
         input: InputRef,
     ) {
-        if !linalg::all_finite(&t.state) || !linalg::all_finite(&t.cov) || !t.time_s.is_finite() {
+        // The checks without early exits (branch-free folds the compiler
+        // vectorises; the same answers as `all`/`any`).
+        let finite =
+            linalg::all_finite(&t.state) & linalg::all_finite(&t.cov) & t.time_s.is_finite();
+        if !finite {
             self.reasons.non_finite += 1;
             return self.reject();
         }
-        let lim = self.cfg.max_abs_state;
-        if t.state.iter().any(|v| v.abs() > lim)
-            || (0..4).any(|k| t.cov[k * 5] > self.cfg.max_variance)
-        {
+        let (lim, max_var) = (self.cfg.max_abs_state, self.cfg.max_variance);
+        let too_big = t.state.iter().fold(false, |a, v| a | (v.abs() > lim))
+            | [0, 5, 10, 15]
+                .iter()
+                .fold(false, |a, &k| a | (t.cov[k] > max_var));
+        if too_big {
             self.reasons.out_of_range += 1;
             return self.reject();
         }
@@ -946,6 +994,15 @@ impl Fusion {
         self.begin(sim_time_s);
         self.counters.input_sources = lists.len() as u32;
         let use_index = duplicate_sensor_indices(lists);
+        if self.shortcuts {
+            if self.identical_lists(lists, use_index) {
+                self.identical_calls += 1;
+                return;
+            }
+            // declined: start the intake over
+            self.begin(sim_time_s);
+            self.counters.input_sources = lists.len() as u32;
+        }
         for (li, list) in lists.iter().enumerate() {
             let tracks = list.tracks();
             self.counters.input_tracks += tracks.len() as u32;
@@ -974,6 +1031,162 @@ impl Fusion {
             }
         }
         self.run();
+    }
+
+    /// Own fusion of lists that are all the same, bit for bit (a vehicle's
+    /// sensors at one mount without measurement noise: the same detections,
+    /// the same filter arithmetic, the same track ids; MODEL.md §2-§3), with
+    /// the greedy association: the result of [`Fusion::run`] without
+    /// associating all copies. Intake is per track and deterministic, so
+    /// every list yields the same accepted tracks; the copies of one track
+    /// are pairs of cost 0 (inside every gate) from distinct sources, and
+    /// when every pair of distinct tracks of one list costs more than 0,
+    /// the greedy visits all cost-0 pairs first and so clusters exactly the
+    /// copies of each track (every cluster then holds every source, and no
+    /// later pair may join or merge). Clusters come out in the canonical
+    /// order of their copies in the first-ranked list, members by source
+    /// rank; each is fused by the configured fuser as usual. `false` when a
+    /// condition does not hold (the intake state is then partial: the caller
+    /// starts over).
+    fn identical_lists(&mut self, lists: &[&TrackList], use_index: bool) -> bool {
+        if lists.len() < 2 || self.associator.name() != "greedy" {
+            return false;
+        }
+        let first = lists[0];
+        fn bytes(l: &TrackList) -> &[u8] {
+            bytemuck::cast_slice::<Track, u8>(l.tracks())
+        }
+        if first.frame != PositionFrame::HostRelative as u32
+            || lists[1..]
+                .iter()
+                .any(|l| l.frame != first.frame || bytes(l) != bytes(first))
+        {
+            return false;
+        }
+        // Intake of the first list.
+        let place = Placement {
+            offset: [0.0; 2],
+            extra_var: 0.0,
+            origin_vel: [0.0; 2],
+        };
+        let sid = |li: usize, l: &TrackList| {
+            if use_index {
+                li as u32
+            } else {
+                l.header.sensor_index
+            }
+        };
+        let src = self.add_source(SourceKind::OnboardSensor as u32, sid(0, first), 0);
+        for (ti, t) in first.tracks().iter().enumerate() {
+            let r = InputRef {
+                list: 0,
+                index: ti as u32,
+            };
+            self.add_track(src, TrackClass::Onboard, t, &place, false, r);
+        }
+        // Each copy pair must pass the gate at cost 0; distinct tracks must
+        // cost more than 0 (then all cost-0 pairs are the copy pairs).
+        let gate = self.ctx.gate;
+        let fis = &self.fis;
+        if fis.iter().any(|f| {
+            let (p, c) = ([f.state[0], f.state[1]], [f.cov[0], f.cov[1], f.cov[5]]);
+            gate.cost(p, c, p, c) != Some(0.0)
+        }) {
+            return false;
+        }
+        self.assoc_items.clear();
+        self.assoc_items.extend(fis.iter().map(|f| AssocItem {
+            pos: [f.state[0], f.state[1]],
+            pos_cov: [f.cov[0], f.cov[1], f.cov[5]],
+            source: 0,
+            class: TrackClass::Cpm,
+        }));
+        // Distinct-source copies of the one list, so every pair is a
+        // candidate (same positions and covariances as across the lists).
+        for (k, it) in self.assoc_items.iter_mut().enumerate() {
+            it.source = k as u32;
+        }
+        let mut pairs = std::mem::take(&mut self.pair_buf);
+        crate::gate::candidate_pairs(
+            &self.assoc_items,
+            &gate,
+            self.ctx.search,
+            &mut self.pair_scratch,
+            &mut pairs,
+        );
+        let zero_pair = pairs.iter().any(|p| p.cost <= 0.0);
+        self.pair_buf = pairs;
+        if zero_pair {
+            return false;
+        }
+        // Sources by key (all distinct here: distinct sensor indices, or
+        // list positions), the first-ranked list's tracks in canonical
+        // order (track id, then index).
+        let n_lists = lists.len();
+        self.src_order.clear();
+        self.src_order.extend(0..n_lists as u32);
+        self.src_order
+            .sort_unstable_by_key(|&li| (sid(li as usize, lists[li as usize]), li));
+        let per = self.items.len();
+        for li in 1..n_lists {
+            let src = self.add_source(SourceKind::OnboardSensor as u32, sid(li, lists[li]), 0);
+            for k in 0..per {
+                let mut it = self.items[k];
+                it.src = src;
+                it.input.list = li as u32;
+                self.items.push(it);
+            }
+        }
+        let tracks_in = first.tracks().len() as u32;
+        self.counters.input_tracks = tracks_in * n_lists as u32;
+        let rejected = self.counters.rejected_tracks;
+        self.counters.rejected_tracks = rejected * n_lists as u32;
+        self.reasons = self.reasons.times(n_lists as u32);
+        self.counters.repaired_covariances *= n_lists as u32;
+        self.canon.clear();
+        self.canon
+            .extend((0..per).map(|k| ((self.items[k].track_id as u64) << 32 | k as u64, k as u32)));
+        if !self.canon.is_sorted() {
+            self.canon.sort_unstable();
+        }
+        self.out.clear();
+        self.cl_members.clear();
+        for c in 0..per {
+            let k = self.canon[c].1 as usize;
+            let start = self.cl_members.len();
+            self.cl_members.extend(
+                self.src_order
+                    .iter()
+                    .map(|&li| (li as usize * per + k) as u32),
+            );
+            let len = self.cl_members.len() - start;
+            // the copies' state and covariance: entry k, n_lists times
+            self.rep_buf.clear();
+            self.rep_buf.resize(len, k as u32);
+            let fused = self
+                .fuser
+                .fuse_members(&self.fis, &self.rep_buf)
+                .and_then(|(x, p)| {
+                    let p = linalg::symmetrise(&p);
+                    (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
+                        .then_some((x, p))
+                });
+            let (state, cov) = match fused {
+                Some(v) => v,
+                None => {
+                    self.reasons.fuse_fallbacks += 1;
+                    (self.fis[k].state, self.fis[k].cov)
+                }
+            };
+            self.out.push(OutCluster {
+                state,
+                cov,
+                start: start as u32,
+                len: len as u32,
+            });
+        }
+        self.counters.clusters = per as u32;
+        true
     }
 
     /// Writes `self.out` as a track list; returns the number written.

@@ -564,3 +564,87 @@ fn over_capacity_keeps_the_nearest_clusters() {
     let want: Vec<f64> = (1..=MAX_CLUSTERS).map(|k| 10.0 * k as f64).collect();
     assert!(xs.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-9));
 }
+
+/// Own fusion of identical lists (sensors at one mount without noise): the
+/// shortcut gives the general path's output bit for bit (tracks, members,
+/// counters, reasons), and takes the general path when its conditions fail
+/// (two tracks at one position, lists that differ, another associator).
+#[test]
+fn identical_own_lists_equal_the_general_path() {
+    let mut r = Lcg(17);
+    let mut taken_cases = 0;
+    for case in 0..60 {
+        let n = 1 + case % 25;
+        let mut tracks: Vec<Track> = (0..n)
+            .map(|k| {
+                let x = -200.0 + 400.0 * r.uniform();
+                let var = 0.01 + r.uniform();
+                let mut t = track(1000 - 7 * k as u32, x, -5.25 + 3.5 * (k % 4) as f64, var);
+                t.cov[2] = 0.3 * var;
+                t.cov[8] = 0.3 * var;
+                t
+            })
+            .collect();
+        if n > 3 {
+            // a neighbour 1.5 m ahead of track 0
+            let mut t = tracks[0];
+            t.track_id = 5;
+            t.state[0] += 1.5;
+            tracks.push(t);
+        }
+        match case % 6 {
+            1 => tracks[0].state[1] = f64::NAN,
+            2 => tracks[0].cov[4] += 1e-3,
+            3 => tracks[0].cov[10] = -1.0,
+            _ => {}
+        }
+        let twin = case % 12 == 6 && n > 1;
+        if twin {
+            tracks[1].state[0] = tracks[0].state[0];
+            tracks[1].state[1] = tracks[0].state[1];
+        }
+        let lists: Vec<Box<TrackList>> = (0..5)
+            .map(|s| list(if case % 7 == 5 { 0 } else { 4 - s }, &tracks))
+            .collect();
+        let mut refs: Vec<&TrackList> = lists.iter().map(|b| &**b).collect();
+        let mut other = list(9, &tracks);
+        if case % 11 == 3 {
+            other.tracks[0].state[0] += 1e-9;
+            refs[2] = &other;
+        }
+        for assoc in ["greedy", "hungarian"] {
+            let cfg = FusionConfig {
+                association: assoc.into(),
+                ..FusionConfig::default()
+            };
+            let mut fast = Fusion::new(&cfg).unwrap();
+            let mut slow = Fusion::new(&cfg).unwrap().without_shortcuts();
+            let (mut a, mut b) = (
+                bytemuck::zeroed_box::<TrackList>(),
+                bytemuck::zeroed_box::<TrackList>(),
+            );
+            let (mut ma, mut mb) = (ClusterMembers::default(), ClusterMembers::default());
+            fast.fuse_own_sensors_with_members(7, 10, 1.0, &refs, &mut a, &mut ma);
+            slow.fuse_own_sensors_with_members(7, 10, 1.0, &refs, &mut b, &mut mb);
+            assert!(
+                bytemuck::bytes_of(&*a) == bytemuck::bytes_of(&*b),
+                "case {case} {assoc}: lists differ ({} vs {} tracks)",
+                a.count,
+                b.count
+            );
+            let all =
+                |m: &ClusterMembers| (0..m.len()).map(|k| m.of(k).to_vec()).collect::<Vec<_>>();
+            assert_eq!(all(&ma), all(&mb), "case {case}");
+            assert_eq!(fast.last_counters(), slow.last_counters(), "case {case}");
+            assert_eq!(fast.last_reasons(), slow.last_reasons(), "case {case}");
+            let expect = assoc == "greedy" && !twin && case % 11 != 3;
+            assert_eq!(
+                fast.identical_list_calls(),
+                expect as u64,
+                "case {case} {assoc}"
+            );
+            taken_cases += fast.identical_list_calls();
+        }
+    }
+    assert!(taken_cases > 40, "{taken_cases}");
+}
