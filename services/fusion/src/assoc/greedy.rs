@@ -17,6 +17,9 @@ use super::{AssocContext, Associator};
 use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs_grouped};
 
 const NONE: u32 = u32::MAX;
+/// Cluster ids at and above this are components of order-free groups
+/// (no [`Cluster`] record).
+const FREE_BASE: u32 = 1 << 31;
 
 #[derive(Debug, Default, Clone)]
 struct Cluster {
@@ -145,9 +148,54 @@ pub struct Greedy {
     /// Per track / per source: the last group (+1) that saw it.
     track_seen: Vec<u32>,
     source_seen: Vec<u32>,
+    /// Union-find parents of the tracks of order-free groups.
+    parent: Vec<u32>,
+    /// Components of order-free groups so far, and their dense labels.
+    free_used: u32,
+    free_remap: Vec<u32>,
 }
 
 impl Greedy {
+    /// An order-free group (see `associate`): its clusters are the connected
+    /// components of its pairs, found by union-find; each component gets a
+    /// fresh id from `FREE_BASE` in `cluster_of`.
+    fn free_components(&mut self, s: usize, e: usize) {
+        fn find(parent: &mut [u32], mut t: u32) -> u32 {
+            while parent[t as usize] != t {
+                let up = parent[parent[t as usize] as usize];
+                parent[t as usize] = up;
+                t = up;
+            }
+            t
+        }
+        for p in &self.pairs[s..e] {
+            for t in [p.a, p.b] {
+                self.parent[t as usize] = t;
+            }
+        }
+        for k in s..e {
+            let Pair { a, b, .. } = self.pairs[k];
+            let (ra, rb) = (find(&mut self.parent, a), find(&mut self.parent, b));
+            if ra != rb {
+                self.parent[ra.max(rb) as usize] = ra.min(rb);
+            }
+        }
+        for k in s..e {
+            let Pair { a, b, .. } = self.pairs[k];
+            for t in [a, b] {
+                if self.cluster_of[t as usize] != NONE {
+                    continue;
+                }
+                let r = find(&mut self.parent, t);
+                if self.cluster_of[r as usize] == NONE {
+                    self.cluster_of[r as usize] = FREE_BASE + self.free_used;
+                    self.free_used += 1;
+                }
+                self.cluster_of[t as usize] = self.cluster_of[r as usize];
+            }
+        }
+    }
+
     /// Does the order of `pairs[s..e]` not matter (distinct sources, no ego
     /// conflict)? `stamp` is unique to the group and non-zero.
     fn free_order(
@@ -281,14 +329,20 @@ impl Associator for Greedy {
         // does not hold the ego track together with an onboard or CAM
         // track, needs no sort: there every pair joins its two tracks'
         // clusters (no `accepts` or merge check can fail), so in any
-        // visiting order the clusters are the group's connected components.
+        // visiting order the clusters are the group's connected components,
+        // found by union-find (`free_components`) without visiting pairs.
         self.order.clear();
+        self.cluster_of.clear();
+        self.cluster_of.resize(items.len(), NONE);
+        self.parent.resize(items.len(), 0);
+        self.free_used = 0;
         self.track_seen.clear();
         self.track_seen.resize(items.len(), 0);
         let max_source = items.iter().map(|it| it.source).max().unwrap_or(0);
         self.source_seen.clear();
         self.source_seen.resize(max_source as usize + 1, 0);
-        for (g, w) in self.groups.windows(2).enumerate() {
+        let groups = std::mem::take(&mut self.groups);
+        for (g, w) in groups.windows(2).enumerate() {
             let (s, e) = (w[0] as usize, w[1] as usize);
             if Greedy::free_order(
                 &self.pairs[s..e],
@@ -297,14 +351,13 @@ impl Associator for Greedy {
                 &mut self.source_seen,
                 g as u32 + 1,
             ) {
-                self.order.extend(s as u32..e as u32);
+                self.free_components(s, e);
             } else {
                 sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
             }
         }
+        self.groups = groups;
         let wide = items.iter().any(|it| it.source >= 128);
-        self.cluster_of.clear();
-        self.cluster_of.resize(items.len(), NONE);
         self.used = 0;
         let order = std::mem::take(&mut self.order);
         for &k in &order {
@@ -337,6 +390,8 @@ impl Associator for Greedy {
         labels.resize(items.len(), NONE);
         self.remap.clear();
         self.remap.resize(self.used, NONE);
+        self.free_remap.clear();
+        self.free_remap.resize(self.free_used as usize, NONE);
         let mut next = 0u32;
         for i in 0..items.len() {
             let c = self.cluster_of[i];
@@ -344,11 +399,16 @@ impl Associator for Greedy {
                 labels[i] = next;
                 next += 1;
             } else {
-                if self.remap[c as usize] == NONE {
-                    self.remap[c as usize] = next;
+                let r = if c >= FREE_BASE {
+                    &mut self.free_remap[(c - FREE_BASE) as usize]
+                } else {
+                    &mut self.remap[c as usize]
+                };
+                if *r == NONE {
+                    *r = next;
                     next += 1;
                 }
-                labels[i] = self.remap[c as usize];
+                labels[i] = *r;
             }
         }
         next as usize
