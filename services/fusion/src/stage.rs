@@ -244,6 +244,18 @@ struct OutCluster {
     len: u32,
 }
 
+/// What the intake makes of a covariance where nothing else decides (no
+/// late prediction; `extra_var` added to the position variances): the
+/// covariance part of [`Fusion::add_track`], memoised across a vehicle's
+/// sensor lists, whose tracks of one object carry the same covariance.
+#[derive(Debug, Clone, Copy)]
+enum CovOutcome {
+    NonFinite,
+    OutOfRange,
+    Rejected { asym: bool },
+    Accepted { cov: M4, asym: bool, repaired: bool },
+}
+
 /// Alignment of one list: offset added to positions, variance added to the
 /// position diagonal, velocity of the list's frame origin (late prediction).
 #[derive(Debug, Clone, Copy)]
@@ -286,6 +298,7 @@ pub struct Fusion {
     pair_buf: Vec<Pair>,
     pair_scratch: PairScratch,
     rep_buf: Vec<u32>,
+    cov_memo: Vec<(M4, Option<CovOutcome>)>,
     /// Own fusion of identical lists without associating the copies
     /// ([`Fusion::identical_lists`]); off only to test it.
     shortcuts: bool,
@@ -357,6 +370,7 @@ impl Fusion {
             pair_buf: Vec::new(),
             pair_scratch: PairScratch::default(),
             rep_buf: Vec::new(),
+            cov_memo: Vec::new(),
             shortcuts: !reference,
             identical_calls: 0,
             reference,
@@ -378,8 +392,9 @@ impl Fusion {
         self.counters
     }
 
-    /// The stage without the identical-lists shortcut of the own fusion
-    /// (the same results): the oracle of its equivalence test.
+    /// The stage without the own fusion's shortcuts (the identical-lists
+    /// path and the covariance memo; the same results): the oracle of their
+    /// equivalence tests.
     #[doc(hidden)]
     pub fn without_shortcuts(mut self) -> Fusion {
         self.shortcuts = false;
@@ -511,6 +526,116 @@ impl Fusion {
             src,
             track_id: t.track_id,
             class,
+            input,
+        });
+        self.fis.push(FuseInput { state, cov });
+    }
+
+    /// [`CovOutcome`] of `c`: the same checks, in the same order, with the
+    /// same arithmetic as [`Fusion::add_track`] without late prediction.
+    fn cov_outcome(&self, c: &M4, extra_var: f64) -> CovOutcome {
+        if !linalg::all_finite(c) {
+            return CovOutcome::NonFinite;
+        }
+        let max_var = self.cfg.max_variance;
+        if [0, 5, 10, 15]
+            .iter()
+            .fold(false, |a, &k| a | (c[k] > max_var))
+        {
+            return CovOutcome::OutOfRange;
+        }
+        let (mut cov, asym) = if linalg::exactly_symmetric(c) {
+            (*c, false)
+        } else {
+            let asym = linalg::asymmetry(c) > ipc_types::validate::SYMMETRY_TOLERANCE;
+            (linalg::symmetrise(c), asym)
+        };
+        cov[0] += extra_var;
+        cov[5] += extra_var;
+        if linalg::is_pd(&cov) {
+            return CovOutcome::Accepted {
+                cov,
+                asym,
+                repaired: false,
+            };
+        }
+        match self.non_pd {
+            NonPdPolicy::Reject => CovOutcome::Rejected { asym },
+            NonPdPolicy::Repair => {
+                match linalg::clamp_eigenvalues(&cov, self.cfg.repair_min_eigenvalue) {
+                    Some(cov) => CovOutcome::Accepted {
+                        cov,
+                        asym,
+                        repaired: true,
+                    },
+                    None => CovOutcome::Rejected { asym },
+                }
+            }
+        }
+    }
+
+    /// [`Fusion::add_track`] for a list in place (no offset, no variance
+    /// added, no late prediction: a vehicle's own sensors), with the
+    /// covariance's outcome taken from `memo` when it holds the same
+    /// covariance bit for bit (else computed and stored there). Same items,
+    /// counters and reasons as `add_track` (test
+    /// `own_intake_memo_equals_add_track`). The outcome is a function of the
+    /// covariance and the configuration alone, so the memo never goes stale.
+    fn add_own_track(
+        &mut self,
+        src: u32,
+        t: &Track,
+        input: InputRef,
+        memo: &mut (M4, Option<CovOutcome>),
+    ) {
+        let hit = memo.1.is_some() && bytemuck::bytes_of(&memo.0) == bytemuck::bytes_of(&t.cov);
+        let outcome = if hit {
+            memo.1.unwrap_or(CovOutcome::NonFinite)
+        } else {
+            let o = self.cov_outcome(&t.cov, 0.0);
+            *memo = (t.cov, Some(o));
+            o
+        };
+        let state_finite = linalg::all_finite(&t.state) & t.time_s.is_finite();
+        if !state_finite || matches!(outcome, CovOutcome::NonFinite) {
+            self.reasons.non_finite += 1;
+            return self.reject();
+        }
+        let lim = self.cfg.max_abs_state;
+        if t.state.iter().fold(false, |a, v| a | (v.abs() > lim))
+            || matches!(outcome, CovOutcome::OutOfRange)
+        {
+            self.reasons.out_of_range += 1;
+            return self.reject();
+        }
+        let (cov, asym, repaired) = match outcome {
+            CovOutcome::Accepted {
+                cov,
+                asym,
+                repaired,
+            } => (Some(cov), asym, repaired),
+            CovOutcome::Rejected { asym } => (None, asym, false),
+            CovOutcome::NonFinite | CovOutcome::OutOfRange => unreachable!("handled above"),
+        };
+        if asym {
+            self.reasons.asymmetric_repaired += 1;
+            self.counters.repaired_covariances += 1;
+        }
+        let Some(cov) = cov else {
+            self.reasons.not_pd_rejected += 1;
+            return self.reject();
+        };
+        if repaired {
+            self.reasons.not_pd_repaired += 1;
+            self.counters.repaired_covariances += 1;
+        }
+        let mut state = t.state;
+        state[0] += 0.0;
+        state[1] += 0.0;
+        self.items.push(Item {
+            src,
+            track_id: t.track_id,
+            class: TrackClass::Onboard,
             input,
         });
         self.fis.push(FuseInput { state, cov });
@@ -1022,13 +1147,31 @@ impl Fusion {
                 extra_var: 0.0,
                 origin_vel: [0.0; 2],
             };
+            if self.reference || !self.shortcuts {
+                for (ti, t) in tracks.iter().enumerate() {
+                    let r = InputRef {
+                        list: li as u32,
+                        index: ti as u32,
+                    };
+                    self.add_track(src, TrackClass::Onboard, t, &place, false, r);
+                }
+                continue;
+            }
+            // The sensors' lists hold one object's tracks at the same
+            // position (the same births, MODEL.md §3), with the same
+            // covariance when the sensors share a mount: memo by position.
+            let mut memo = std::mem::take(&mut self.cov_memo);
+            if memo.len() < tracks.len() {
+                memo.resize(tracks.len(), ([0.0; 16], None));
+            }
             for (ti, t) in tracks.iter().enumerate() {
                 let r = InputRef {
                     list: li as u32,
                     index: ti as u32,
                 };
-                self.add_track(src, TrackClass::Onboard, t, &place, false, r);
+                self.add_own_track(src, t, r, &mut memo[ti]);
             }
+            self.cov_memo = memo;
         }
         self.run();
     }

@@ -648,3 +648,85 @@ fn identical_own_lists_equal_the_general_path() {
     }
     assert!(taken_cases > 40, "{taken_cases}");
 }
+
+/// The own fusion's covariance memo (one object's tracks in every sensor
+/// list at the same position, with the same covariance) changes nothing:
+/// the same output, members, counters and reasons as the intake without it,
+/// on lists whose states differ but whose covariances repeat by position,
+/// with asymmetric, non-positive-definite, non-finite, out-of-range and
+/// signed-zero covariances, under both non-PD policies.
+#[test]
+fn own_intake_memo_equals_add_track() {
+    let mut r = Lcg(29);
+    for case in 0..80 {
+        let n = 1 + case % 20;
+        let covs: Vec<[f64; 16]> = (0..n)
+            .map(|k| {
+                let v = 0.01 + r.uniform();
+                let mut c = linalg::diag([v, v, 0.02, 0.02]);
+                c[2] = 0.3 * v;
+                c[8] = 0.3 * v;
+                match (case + k) % 9 {
+                    1 => c[4] = 1e-3,
+                    2 => c[10] = -1.0,
+                    3 => c[15] = f64::INFINITY,
+                    4 => c[0] = 1e12,
+                    5 => c[1] = -0.0,
+                    _ => {}
+                }
+                c
+            })
+            .collect();
+        let lists: Vec<Box<TrackList>> = (0..5)
+            .map(|s| {
+                let tracks: Vec<Track> = covs
+                    .iter()
+                    .enumerate()
+                    .map(|(k, c)| {
+                        let mut t = track(k as u32, 10.0 * k as f64 + r.normal(), r.normal(), 1.0);
+                        t.cov = if (s + k) % 4 == 3 {
+                            linalg::diag([2.0; 4])
+                        } else {
+                            *c
+                        };
+                        if (case + s + k) % 13 == 0 {
+                            t.state[2] = f64::NAN;
+                        }
+                        t
+                    })
+                    .collect();
+                list(s as u32, &tracks)
+            })
+            .collect();
+        let refs: Vec<&TrackList> = lists.iter().map(|b| &**b).collect();
+        for non_pd in ["repair", "reject"] {
+            let cfg = FusionConfig {
+                non_pd: non_pd.into(),
+                ..FusionConfig::default()
+            };
+            let mut fast = Fusion::new(&cfg).unwrap();
+            let mut slow = Fusion::new(&cfg).unwrap().without_shortcuts();
+            let (mut a, mut b) = (
+                bytemuck::zeroed_box::<TrackList>(),
+                bytemuck::zeroed_box::<TrackList>(),
+            );
+            let (mut ma, mut mb) = (ClusterMembers::default(), ClusterMembers::default());
+            // twice: the memo carried over from the first call must not matter
+            for _ in 0..2 {
+                fast.fuse_own_sensors_with_members(7, 10, 1.0, &refs, &mut a, &mut ma);
+                slow.fuse_own_sensors_with_members(7, 10, 1.0, &refs, &mut b, &mut mb);
+                assert!(
+                    bytemuck::bytes_of(&*a) == bytemuck::bytes_of(&*b),
+                    "case {case} {non_pd}: lists differ ({} vs {} tracks)",
+                    a.count,
+                    b.count
+                );
+                let all =
+                    |m: &ClusterMembers| (0..m.len()).map(|k| m.of(k).to_vec()).collect::<Vec<_>>();
+                assert_eq!(all(&ma), all(&mb), "case {case}");
+                assert_eq!(fast.last_counters(), slow.last_counters(), "case {case}");
+                assert_eq!(fast.last_reasons(), slow.last_reasons(), "case {case}");
+            }
+        }
+    }
+}
