@@ -86,8 +86,15 @@ fn exact_key(p: &Pair) -> u128 {
     (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128
 }
 
+/// Reusable buffers of [`sort_group`].
+#[derive(Debug, Default, Clone)]
+struct SortScratch {
+    keys: Vec<u64>,
+}
+
 /// Appends the indices of `pairs[s..e]` to `order` in exact key order.
-fn sort_group(pairs: &[Pair], s: usize, e: usize, keys: &mut Vec<u64>, order: &mut Vec<u32>) {
+fn sort_group(pairs: &[Pair], s: usize, e: usize, scratch: &mut SortScratch, order: &mut Vec<u32>) {
+    let keys = &mut scratch.keys;
     let len = e - s;
     if len <= 1 || len > LOCAL_MASK as usize + 1 {
         let start = order.len();
@@ -136,7 +143,7 @@ fn disjoint(a: &[u32], b: &[u32]) -> bool {
 #[derive(Debug, Default, Clone)]
 pub struct Greedy {
     pairs: Vec<Pair>,
-    keys64: Vec<u64>,
+    sort: SortScratch,
     order: Vec<u32>,
     groups: Vec<u32>,
     scratch: PairScratch,
@@ -353,7 +360,7 @@ impl Associator for Greedy {
             ) {
                 self.free_components(s, e);
             } else {
-                sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
+                sort_group(&self.pairs, s, e, &mut self.sort, &mut self.order);
             }
         }
         self.groups = groups;
@@ -521,30 +528,39 @@ mod tests {
             3.5,
             0.0,
         ];
-        let mut pairs = Vec::new();
-        let mut s = 3u32;
-        for (k, &cost) in costs.iter().cycle().take(60).enumerate() {
-            s = s.wrapping_mul(1103515245).wrapping_add(12345);
-            let a = (s >> 8) % 50;
-            pairs.push(Pair {
-                cost,
-                a,
-                b: a + 1 + (k as u32 % 7),
-            });
+        // Small and large groups, random costs in [0, 25) among the
+        // special ones.
+        for size in [60, 300, 3000] {
+            let mut pairs = Vec::new();
+            let mut s = 3u32;
+            for k in 0..size {
+                s = s.wrapping_mul(1103515245).wrapping_add(12345);
+                let cost = if k % 2 == 0 {
+                    costs[(k / 2) % costs.len()]
+                } else {
+                    (s >> 8) as f64 / (1u32 << 24) as f64 * 25.0
+                };
+                let a = (s >> 8) % 50;
+                pairs.push(Pair {
+                    cost,
+                    a,
+                    b: a + 1 + (k as u32 % 7),
+                });
+            }
+            let (mut scratch, mut order) = (SortScratch::default(), Vec::new());
+            sort_group(&pairs, 0, pairs.len(), &mut scratch, &mut order);
+            let mut want: Vec<u32> = (0..pairs.len() as u32).collect();
+            want.sort_by_key(|&k| exact_key(&pairs[k as usize]));
+            let got: Vec<u128> = order
+                .iter()
+                .map(|&k| exact_key(&pairs[k as usize]))
+                .collect();
+            let exp: Vec<u128> = want
+                .iter()
+                .map(|&k| exact_key(&pairs[k as usize]))
+                .collect();
+            assert_eq!(got, exp, "size {size}");
         }
-        let (mut keys, mut order) = (Vec::new(), Vec::new());
-        sort_group(&pairs, 0, pairs.len(), &mut keys, &mut order);
-        let mut want: Vec<u32> = (0..pairs.len() as u32).collect();
-        want.sort_by_key(|&k| exact_key(&pairs[k as usize]));
-        let got: Vec<u128> = order
-            .iter()
-            .map(|&k| exact_key(&pairs[k as usize]))
-            .collect();
-        let exp: Vec<u128> = want
-            .iter()
-            .map(|&k| exact_key(&pairs[k as usize]))
-            .collect();
-        assert_eq!(got, exp);
     }
 
     #[test]
