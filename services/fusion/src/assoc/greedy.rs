@@ -90,44 +90,28 @@ fn exact_key(p: &Pair) -> u128 {
 #[derive(Debug, Default, Clone)]
 struct SortScratch {
     keys: Vec<u64>,
-    /// Pair indices of a group, then grouped by component.
-    idx: Vec<u32>,
-    by_comp: Vec<u32>,
-    /// Per root track: its component's pair count, then its next slot in
-    /// `by_comp`; and a mark (`stamp`: counted; `stamp | 1 << 31`: slot set).
-    comp_start: Vec<u32>,
-    comp_fill: Vec<u32>,
 }
 
-/// Union-find root of `t` (path halving).
-#[inline]
-fn find(parent: &mut [u32], mut t: u32) -> u32 {
-    while parent[t as usize] != t {
-        let up = parent[parent[t as usize] as usize];
-        parent[t as usize] = up;
-        t = up;
-    }
-    t
-}
-
-/// Appends the pair indices `idx` to `order` in exact key order.
-fn sort_group(pairs: &[Pair], idx: &[u32], keys: &mut Vec<u64>, order: &mut Vec<u32>) {
-    let len = idx.len();
+/// Appends the indices of `pairs[s..e]` to `order` in exact key order.
+fn sort_group(pairs: &[Pair], s: usize, e: usize, scratch: &mut SortScratch, order: &mut Vec<u32>) {
+    let keys = &mut scratch.keys;
+    let len = e - s;
     if len <= 1 || len > LOCAL_MASK as usize + 1 {
         let start = order.len();
-        order.extend_from_slice(idx);
+        order.extend(s as u32..e as u32);
         order[start..].sort_unstable_by_key(|&k| exact_key(&pairs[k as usize]));
         return;
     }
     keys.clear();
     keys.extend(
-        idx.iter()
+        pairs[s..e]
+            .iter()
             .enumerate()
-            .map(|(j, &k)| ((pairs[k as usize].cost + 0.0).to_bits() & !LOCAL_MASK) | j as u64),
+            .map(|(j, p)| ((p.cost + 0.0).to_bits() & !LOCAL_MASK) | j as u64),
     );
     keys.sort_unstable();
     let start = order.len();
-    order.extend(keys.iter().map(|&k| idx[(k & LOCAL_MASK) as usize]));
+    order.extend(keys.iter().map(|&k| s as u32 + (k & LOCAL_MASK) as u32));
     // Runs whose costs agree above the local bits: exact order.
     let mut i = 0;
     while i < len {
@@ -179,28 +163,32 @@ pub struct Greedy {
 }
 
 impl Greedy {
-    /// Union-find over the pairs `idx` (their tracks' parents reset first).
-    fn unite(&mut self, idx: &[u32]) {
-        for &k in idx {
-            let p = self.pairs[k as usize];
-            self.parent[p.a as usize] = p.a;
-            self.parent[p.b as usize] = p.b;
+    /// An order-free group (see `associate`): its clusters are the connected
+    /// components of its pairs, found by union-find; each component gets a
+    /// fresh id from `FREE_BASE` in `cluster_of`.
+    fn free_components(&mut self, s: usize, e: usize) {
+        fn find(parent: &mut [u32], mut t: u32) -> u32 {
+            while parent[t as usize] != t {
+                let up = parent[parent[t as usize] as usize];
+                parent[t as usize] = up;
+                t = up;
+            }
+            t
         }
-        for &k in idx {
-            let Pair { a, b, .. } = self.pairs[k as usize];
+        for p in &self.pairs[s..e] {
+            for t in [p.a, p.b] {
+                self.parent[t as usize] = t;
+            }
+        }
+        for k in s..e {
+            let Pair { a, b, .. } = self.pairs[k];
             let (ra, rb) = (find(&mut self.parent, a), find(&mut self.parent, b));
             if ra != rb {
                 self.parent[ra.max(rb) as usize] = ra.min(rb);
             }
         }
-    }
-
-    /// An order-free set of pairs (see `associate`) after [`Greedy::unite`]:
-    /// its clusters are the connected components; each gets a fresh id from
-    /// `FREE_BASE` in `cluster_of`.
-    fn free_components(&mut self, idx: &[u32]) {
-        for &k in idx {
-            let Pair { a, b, .. } = self.pairs[k as usize];
+        for k in s..e {
+            let Pair { a, b, .. } = self.pairs[k];
             for t in [a, b] {
                 if self.cluster_of[t as usize] != NONE {
                     continue;
@@ -215,18 +203,17 @@ impl Greedy {
         }
     }
 
-    /// Does the visiting order of the pairs `idx` not matter (distinct
-    /// sources, no ego conflict)? `stamp` is unique to the call and non-zero.
+    /// Does the order of `pairs[s..e]` not matter (distinct sources, no ego
+    /// conflict)? `stamp` is unique to the group and non-zero.
     fn free_order(
         pairs: &[Pair],
-        idx: &[u32],
         items: &[AssocItem],
         track_seen: &mut [u32],
         source_seen: &mut [u32],
         stamp: u32,
     ) -> bool {
         let (mut ego, mut not_ego) = (false, false);
-        for p in idx.iter().map(|&k| &pairs[k as usize]) {
+        for p in pairs {
             for t in [p.a, p.b] {
                 let seen = &mut track_seen[t as usize];
                 if *seen == stamp {
@@ -362,95 +349,20 @@ impl Associator for Greedy {
         self.source_seen.clear();
         self.source_seen.resize(max_source as usize + 1, 0);
         let groups = std::mem::take(&mut self.groups);
-        let mut sc = std::mem::take(&mut self.sort);
-        sc.comp_start.resize(items.len(), 0);
-        // stamps restart at 1 every call: no stale marks
-        sc.comp_fill.clear();
-        sc.comp_fill.resize(items.len(), 0);
-        let mut stamp = 0u32;
-        for w in groups.windows(2) {
+        for (g, w) in groups.windows(2).enumerate() {
             let (s, e) = (w[0] as usize, w[1] as usize);
-            sc.idx.clear();
-            sc.idx.extend(s as u32..e as u32);
-            stamp += 1;
-            let free = Greedy::free_order(
-                &self.pairs,
-                &sc.idx,
+            if Greedy::free_order(
+                &self.pairs[s..e],
                 items,
                 &mut self.track_seen,
                 &mut self.source_seen,
-                stamp,
-            );
-            self.unite(&sc.idx);
-            if free {
-                self.free_components(&sc.idx);
-                continue;
+                g as u32 + 1,
+            ) {
+                self.free_components(s, e);
+            } else {
+                sort_group(&self.pairs, s, e, &mut self.sort, &mut self.order);
             }
-            // Split the group into its connected components (pairs by the
-            // root of their first track, a counting sort); each component is
-            // order-free or sorted on its own, with the same result: a
-            // cluster grows only along pairs, so it lies in one component.
-            let mut roots = 0u32;
-            for &k in &sc.idx {
-                let r = find(&mut self.parent, self.pairs[k as usize].a) as usize;
-                if sc.comp_fill[r] != stamp {
-                    sc.comp_fill[r] = stamp;
-                    sc.comp_start[r] = 0;
-                    roots += 1;
-                }
-                sc.comp_start[r] += 1;
-            }
-            if roots == 1 {
-                sort_group(&self.pairs, &sc.idx, &mut sc.keys, &mut self.order);
-                continue;
-            }
-            // offsets per root, in order of first appearance
-            let mut at = 0u32;
-            for &k in &sc.idx {
-                let r = find(&mut self.parent, self.pairs[k as usize].a) as usize;
-                if sc.comp_fill[r] == stamp {
-                    let n = sc.comp_start[r];
-                    sc.comp_start[r] = at;
-                    sc.comp_fill[r] = stamp | 1 << 31;
-                    at += n;
-                }
-            }
-            sc.by_comp.clear();
-            sc.by_comp.resize(sc.idx.len(), 0);
-            for &k in &sc.idx {
-                let r = find(&mut self.parent, self.pairs[k as usize].a) as usize;
-                sc.by_comp[sc.comp_start[r] as usize] = k;
-                sc.comp_start[r] += 1;
-            }
-            let by_comp = std::mem::take(&mut sc.by_comp);
-            let mut c0 = 0;
-            while c0 < by_comp.len() {
-                let r0 = find(&mut self.parent, self.pairs[by_comp[c0] as usize].a);
-                let mut c1 = c0 + 1;
-                while c1 < by_comp.len()
-                    && find(&mut self.parent, self.pairs[by_comp[c1] as usize].a) == r0
-                {
-                    c1 += 1;
-                }
-                let comp = &by_comp[c0..c1];
-                stamp += 1;
-                if Greedy::free_order(
-                    &self.pairs,
-                    comp,
-                    items,
-                    &mut self.track_seen,
-                    &mut self.source_seen,
-                    stamp,
-                ) {
-                    self.free_components(comp);
-                } else {
-                    sort_group(&self.pairs, comp, &mut sc.keys, &mut self.order);
-                }
-                c0 = c1;
-            }
-            sc.by_comp = by_comp;
         }
-        self.sort = sc;
         self.groups = groups;
         let wide = items.iter().any(|it| it.source >= 128);
         self.used = 0;
@@ -635,9 +547,8 @@ mod tests {
                     b: a + 1 + (k as u32 % 7),
                 });
             }
-            let (mut keys, mut order) = (Vec::new(), Vec::new());
-            let idx: Vec<u32> = (0..pairs.len() as u32).collect();
-            sort_group(&pairs, &idx, &mut keys, &mut order);
+            let (mut scratch, mut order) = (SortScratch::default(), Vec::new());
+            sort_group(&pairs, 0, pairs.len(), &mut scratch, &mut order);
             let mut want: Vec<u32> = (0..pairs.len() as u32).collect();
             want.sort_by_key(|&k| exact_key(&pairs[k as usize]));
             let got: Vec<u128> = order
@@ -661,64 +572,5 @@ mod tests {
         // ego-cpm (0.2) pair first; the onboard track (0.3 from the cpm) may
         // not join a cluster holding the ego.
         assert_eq!(run(&items), vec![vec![0, 2], vec![1]]);
-    }
-}
-
-#[cfg(test)]
-mod component_tests {
-    use super::*;
-    use crate::assoc::GreedyReference;
-    use crate::config::CandidateSearch;
-    use crate::gate::Gate;
-
-    /// Sweep groups that hold several components (vehicles side by side in
-    /// lanes too far apart to pair, seen by the same sources), some of them
-    /// order-free and some not (a source with two tracks inside the gate,
-    /// the ego track next to onboard tracks): the same labels as the
-    /// reference greedy.
-    #[test]
-    fn groups_split_into_components_equal_the_reference() {
-        let ctx = AssocContext {
-            gate: Gate::euclidean(5.0),
-            search: CandidateSearch::Sweep,
-        };
-        let mut s = 9u64;
-        let mut u = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
-        for case in 0..200 {
-            let mut items = Vec::new();
-            for obj in 0..(2 + case % 6) {
-                let (x, y) = (3.0 * obj as f64 + u(), [-5.25, 5.25, 1.75][obj % 3]);
-                for src in 0..(2 + (case + obj) % 5) as u32 {
-                    let class = if src == 0 && case % 4 == 1 {
-                        TrackClass::Ego
-                    } else if src % 2 == 0 {
-                        TrackClass::Cpm
-                    } else {
-                        TrackClass::Onboard
-                    };
-                    items.push(AssocItem {
-                        pos: [x + u() - 0.5, y + u() - 0.5],
-                        pos_cov: [1.0, 0.0, 1.0],
-                        source: src + if class == TrackClass::Ego { 100 } else { 0 },
-                        class,
-                    });
-                    if (case + obj + src as usize) % 7 == 0 {
-                        // a second track of this source near the first
-                        let mut dup = *items.last().unwrap();
-                        dup.pos[0] += 1.0 + u();
-                        items.push(dup);
-                    }
-                }
-            }
-            let (mut a, mut b) = (Vec::new(), Vec::new());
-            let na = Greedy::default().associate(&items, &ctx, &mut a);
-            let nb = GreedyReference::default().associate(&items, &ctx, &mut b);
-            assert_eq!((na, &a), (nb, &b), "case {case}");
-        }
     }
 }
