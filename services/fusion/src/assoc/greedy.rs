@@ -574,3 +574,62 @@ mod tests {
         assert_eq!(run(&items), vec![vec![0, 2], vec![1]]);
     }
 }
+
+#[cfg(test)]
+mod component_tests {
+    use super::*;
+    use crate::assoc::GreedyReference;
+    use crate::config::CandidateSearch;
+    use crate::gate::Gate;
+
+    /// Sweep groups that hold several components (vehicles side by side in
+    /// lanes too far apart to pair, seen by the same sources), some of them
+    /// order-free and some not (a source with two tracks inside the gate,
+    /// the ego track next to onboard tracks): the same labels as the
+    /// reference greedy.
+    #[test]
+    fn groups_split_into_components_equal_the_reference() {
+        let ctx = AssocContext {
+            gate: Gate::euclidean(5.0),
+            search: CandidateSearch::Sweep,
+        };
+        let mut s = 9u64;
+        let mut u = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..200 {
+            let mut items = Vec::new();
+            for obj in 0..(2 + case % 6) {
+                let (x, y) = (3.0 * obj as f64 + u(), [-5.25, 5.25, 1.75][obj % 3]);
+                for src in 0..(2 + (case + obj) % 5) as u32 {
+                    let class = if src == 0 && case % 4 == 1 {
+                        TrackClass::Ego
+                    } else if src % 2 == 0 {
+                        TrackClass::Cpm
+                    } else {
+                        TrackClass::Onboard
+                    };
+                    items.push(AssocItem {
+                        pos: [x + u() - 0.5, y + u() - 0.5],
+                        pos_cov: [1.0, 0.0, 1.0],
+                        source: src + if class == TrackClass::Ego { 100 } else { 0 },
+                        class,
+                    });
+                    if (case + obj + src as usize) % 7 == 0 {
+                        // a second track of this source near the first
+                        let mut dup = *items.last().unwrap();
+                        dup.pos[0] += 1.0 + u();
+                        items.push(dup);
+                    }
+                }
+            }
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            let na = Greedy::default().associate(&items, &ctx, &mut a);
+            let nb = GreedyReference::default().associate(&items, &ctx, &mut b);
+            assert_eq!((na, &a), (nb, &b), "case {case}");
+        }
+    }
+}
