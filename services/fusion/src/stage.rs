@@ -13,7 +13,7 @@ use crate::config::{
 };
 use crate::error::FusionError;
 use crate::fuser::{self, FuseInput, Fuser};
-use crate::gate::{AssocItem, Gate, TrackClass};
+use crate::gate::{AssocItem, Gate, Pair, PairScratch, TrackClass};
 use crate::linalg::{self, M4, V4};
 
 /// `sub_source` of a CAM track (`cam` option): the transmitter's own reported
@@ -139,6 +139,21 @@ pub struct Reasons {
     pub fuse_fallbacks: u32,
 }
 
+impl Reasons {
+    /// Every count multiplied by `k` (`k` identical inputs).
+    fn times(self, k: u32) -> Reasons {
+        Reasons {
+            non_finite: self.non_finite * k,
+            out_of_range: self.out_of_range * k,
+            unknown_frame: self.unknown_frame * k,
+            not_pd_rejected: self.not_pd_rejected * k,
+            asymmetric_repaired: self.asymmetric_repaired * k,
+            not_pd_repaired: self.not_pd_repaired * k,
+            fuse_fallbacks: self.fuse_fallbacks * k,
+        }
+    }
+}
+
 /// Reference from an output track of [`Fusion::fuse_own_sensors_with_members`]
 /// to one input track.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -210,10 +225,11 @@ struct SourceKey {
     sub: u32,
 }
 
+/// A track's metadata; its state and covariance are the entry of the same
+/// index in `Fusion::fis` (one contiguous list the fuser reads clusters
+/// from, [`Fuser::fuse_members`]).
 #[derive(Debug, Clone, Copy)]
 struct Item {
-    state: V4,
-    cov: M4,
     src: u32,
     track_id: u32,
     class: TrackClass,
@@ -226,6 +242,18 @@ struct OutCluster {
     cov: M4,
     start: u32,
     len: u32,
+}
+
+/// What the intake makes of a covariance where nothing else decides (no
+/// late prediction; `extra_var` added to the position variances): the
+/// covariance part of [`Fusion::add_track`], memoised across a vehicle's
+/// sensor lists, whose tracks of one object carry the same covariance.
+#[derive(Debug, Clone, Copy)]
+enum CovOutcome {
+    NonFinite,
+    OutOfRange,
+    Rejected { asym: bool },
+    Accepted { cov: M4, asym: bool, repaired: bool },
 }
 
 /// Alignment of one list: offset added to positions, variance added to the
@@ -256,6 +284,7 @@ pub struct Fusion {
     src_rank: Vec<u32>,
     src_order: Vec<u32>,
     items: Vec<Item>,
+    fis: Vec<FuseInput>,
     canon: Vec<(u64, u32)>,
     assoc_items: Vec<AssocItem>,
     labels: Vec<u32>,
@@ -263,10 +292,18 @@ pub struct Fusion {
     cl_offsets: Vec<u32>,
     cl_members: Vec<u32>,
     out: Vec<OutCluster>,
-    fuse_buf: Vec<FuseInput>,
     raw_subs: Vec<(u32, u32)>,
     fill: Vec<u32>,
     rank_start: Vec<u32>,
+    pair_buf: Vec<Pair>,
+    pair_scratch: PairScratch,
+    rep_buf: Vec<u32>,
+    cov_memo: Vec<(M4, Option<CovOutcome>)>,
+    /// Own fusion of identical lists without associating the copies
+    /// ([`Fusion::identical_lists`]); off only to test it.
+    shortcuts: bool,
+    /// Calls answered by that shortcut.
+    identical_calls: u64,
     /// Take the previous (reference) code paths: for the equivalence test
     /// and the benchmark baseline.
     reference: bool,
@@ -319,6 +356,7 @@ impl Fusion {
             src_rank: Vec::new(),
             src_order: Vec::new(),
             items: Vec::new(),
+            fis: Vec::new(),
             canon: Vec::new(),
             assoc_items: Vec::new(),
             labels: Vec::new(),
@@ -326,10 +364,15 @@ impl Fusion {
             cl_offsets: Vec::new(),
             cl_members: Vec::new(),
             out: Vec::new(),
-            fuse_buf: Vec::new(),
             raw_subs: Vec::new(),
             fill: Vec::new(),
             rank_start: Vec::new(),
+            pair_buf: Vec::new(),
+            pair_scratch: PairScratch::default(),
+            rep_buf: Vec::new(),
+            cov_memo: Vec::new(),
+            shortcuts: !reference,
+            identical_calls: 0,
             reference,
         })
     }
@@ -349,6 +392,21 @@ impl Fusion {
         self.counters
     }
 
+    /// The stage without the own fusion's shortcuts (the identical-lists
+    /// path and the covariance memo; the same results): the oracle of their
+    /// equivalence tests.
+    #[doc(hidden)]
+    pub fn without_shortcuts(mut self) -> Fusion {
+        self.shortcuts = false;
+        self
+    }
+
+    /// Own-fusion calls since the stage was built whose lists were all the
+    /// same and were fused without associating the copies (diagnostics).
+    pub fn identical_list_calls(&self) -> u64 {
+        self.identical_calls
+    }
+
     /// Since the stage was built: multi-track clusters whose fusion had a
     /// closed-form answer (CI's face check) and clusters that ran the
     /// iterative weight optimiser ([`Fuser::paths`]).
@@ -362,6 +420,7 @@ impl Fusion {
         self.reasons = Reasons::default();
         self.src_keys.clear();
         self.items.clear();
+        self.fis.clear();
     }
 
     fn add_source(&mut self, kind: u32, id: u32, sub: u32) -> u32 {
@@ -384,14 +443,20 @@ impl Fusion {
         temporal: bool,
         input: InputRef,
     ) {
-        if !linalg::all_finite(&t.state) || !linalg::all_finite(&t.cov) || !t.time_s.is_finite() {
+        // The checks without early exits (branch-free folds the compiler
+        // vectorises; the same answers as `all`/`any`).
+        let finite =
+            linalg::all_finite(&t.state) & linalg::all_finite(&t.cov) & t.time_s.is_finite();
+        if !finite {
             self.reasons.non_finite += 1;
             return self.reject();
         }
-        let lim = self.cfg.max_abs_state;
-        if t.state.iter().any(|v| v.abs() > lim)
-            || (0..4).any(|k| t.cov[k * 5] > self.cfg.max_variance)
-        {
+        let (lim, max_var) = (self.cfg.max_abs_state, self.cfg.max_variance);
+        let too_big = t.state.iter().fold(false, |a, v| a | (v.abs() > lim))
+            | [0, 5, 10, 15]
+                .iter()
+                .fold(false, |a, &k| a | (t.cov[k] > max_var));
+        if too_big {
             self.reasons.out_of_range += 1;
             return self.reject();
         }
@@ -458,13 +523,122 @@ impl Fusion {
             }
         }
         self.items.push(Item {
-            state,
-            cov,
             src,
             track_id: t.track_id,
             class,
             input,
         });
+        self.fis.push(FuseInput { state, cov });
+    }
+
+    /// [`CovOutcome`] of `c`: the same checks, in the same order, with the
+    /// same arithmetic as [`Fusion::add_track`] without late prediction.
+    fn cov_outcome(&self, c: &M4, extra_var: f64) -> CovOutcome {
+        if !linalg::all_finite(c) {
+            return CovOutcome::NonFinite;
+        }
+        let max_var = self.cfg.max_variance;
+        if [0, 5, 10, 15]
+            .iter()
+            .fold(false, |a, &k| a | (c[k] > max_var))
+        {
+            return CovOutcome::OutOfRange;
+        }
+        let (mut cov, asym) = if linalg::exactly_symmetric(c) {
+            (*c, false)
+        } else {
+            let asym = linalg::asymmetry(c) > ipc_types::validate::SYMMETRY_TOLERANCE;
+            (linalg::symmetrise(c), asym)
+        };
+        cov[0] += extra_var;
+        cov[5] += extra_var;
+        if linalg::is_pd(&cov) {
+            return CovOutcome::Accepted {
+                cov,
+                asym,
+                repaired: false,
+            };
+        }
+        match self.non_pd {
+            NonPdPolicy::Reject => CovOutcome::Rejected { asym },
+            NonPdPolicy::Repair => {
+                match linalg::clamp_eigenvalues(&cov, self.cfg.repair_min_eigenvalue) {
+                    Some(cov) => CovOutcome::Accepted {
+                        cov,
+                        asym,
+                        repaired: true,
+                    },
+                    None => CovOutcome::Rejected { asym },
+                }
+            }
+        }
+    }
+
+    /// [`Fusion::add_track`] for a list in place (no offset, no variance
+    /// added, no late prediction: a vehicle's own sensors), with the
+    /// covariance's outcome taken from `memo` when it holds the same
+    /// covariance bit for bit (else computed and stored there). Same items,
+    /// counters and reasons as `add_track` (test
+    /// `own_intake_memo_equals_add_track`). The outcome is a function of the
+    /// covariance and the configuration alone, so the memo never goes stale.
+    fn add_own_track(
+        &mut self,
+        src: u32,
+        t: &Track,
+        input: InputRef,
+        memo: &mut (M4, Option<CovOutcome>),
+    ) {
+        let hit = memo.1.is_some() && bytemuck::bytes_of(&memo.0) == bytemuck::bytes_of(&t.cov);
+        let outcome = if hit {
+            memo.1.unwrap_or(CovOutcome::NonFinite)
+        } else {
+            let o = self.cov_outcome(&t.cov, 0.0);
+            *memo = (t.cov, Some(o));
+            o
+        };
+        let state_finite = linalg::all_finite(&t.state) & t.time_s.is_finite();
+        if !state_finite || matches!(outcome, CovOutcome::NonFinite) {
+            self.reasons.non_finite += 1;
+            return self.reject();
+        }
+        let lim = self.cfg.max_abs_state;
+        if t.state.iter().fold(false, |a, v| a | (v.abs() > lim))
+            || matches!(outcome, CovOutcome::OutOfRange)
+        {
+            self.reasons.out_of_range += 1;
+            return self.reject();
+        }
+        let (cov, asym, repaired) = match outcome {
+            CovOutcome::Accepted {
+                cov,
+                asym,
+                repaired,
+            } => (Some(cov), asym, repaired),
+            CovOutcome::Rejected { asym } => (None, asym, false),
+            CovOutcome::NonFinite | CovOutcome::OutOfRange => unreachable!("handled above"),
+        };
+        if asym {
+            self.reasons.asymmetric_repaired += 1;
+            self.counters.repaired_covariances += 1;
+        }
+        let Some(cov) = cov else {
+            self.reasons.not_pd_rejected += 1;
+            return self.reject();
+        };
+        if repaired {
+            self.reasons.not_pd_repaired += 1;
+            self.counters.repaired_covariances += 1;
+        }
+        let mut state = t.state;
+        state[0] += 0.0;
+        state[1] += 0.0;
+        self.items.push(Item {
+            src,
+            track_id: t.track_id,
+            class: TrackClass::Onboard,
+            input,
+        });
+        self.fis.push(FuseInput { state, cov });
     }
 
     fn push_synthetic(&mut self, src: u32, class: TrackClass, id: u32, state: V4, cov: M4) {
@@ -473,8 +647,6 @@ impl Fusion {
             && linalg::cholesky(&cov).is_some()
         {
             self.items.push(Item {
-                state,
-                cov,
                 src,
                 track_id: id,
                 class,
@@ -483,6 +655,7 @@ impl Fusion {
                     index: 0,
                 },
             });
+            self.fis.push(FuseInput { state, cov });
         }
     }
 
@@ -544,10 +717,10 @@ impl Fusion {
         }
         self.assoc_items.clear();
         for &(key, i) in &self.canon {
-            let it = &self.items[i as usize];
+            let (it, fi) = (&self.items[i as usize], &self.fis[i as usize]);
             self.assoc_items.push(AssocItem {
-                pos: [it.state[0], it.state[1]],
-                pos_cov: [it.cov[0], it.cov[1], it.cov[5]],
+                pos: [fi.state[0], fi.state[1]],
+                pos_cov: [fi.cov[0], fi.cov[1], fi.cov[5]],
                 source: (key >> 32) as u32,
                 class: it.class,
             });
@@ -599,34 +772,29 @@ impl Fusion {
                 continue;
             }
             let (state, cov) = if members.len() == 1 {
-                let it = &self.items[members[0] as usize];
-                (it.state, it.cov)
+                let fi = &self.fis[members[0] as usize];
+                (fi.state, fi.cov)
             } else {
-                self.fuse_buf.clear();
-                for &i in members {
-                    let it = &self.items[i as usize];
-                    self.fuse_buf.push(FuseInput {
-                        state: it.state,
-                        cov: it.cov,
+                let fused = self
+                    .fuser
+                    .fuse_members(&self.fis, members)
+                    .and_then(|(x, p)| {
+                        let p = linalg::symmetrise(&p);
+                        (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
+                            .then_some((x, p))
                     });
-                }
-                let fused = self.fuser.fuse(&self.fuse_buf).and_then(|(x, p)| {
-                    let p = linalg::symmetrise(&p);
-                    (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
-                        .then_some((x, p))
-                });
                 match fused {
                     Some(v) => v,
                     None => {
                         self.reasons.fuse_fallbacks += 1;
-                        let best = self
-                            .fuse_buf
+                        let fis = &self.fis;
+                        let best = members
                             .iter()
+                            .map(|&i| fis[i as usize])
                             .min_by(|a, b| {
                                 linalg::trace_pos(&a.cov).total_cmp(&linalg::trace_pos(&b.cov))
                             })
-                            .copied()
-                            .unwrap_or(self.fuse_buf[0]);
+                            .unwrap_or(fis[members[0] as usize]);
                         (best.state, best.cov)
                     }
                 }
@@ -951,6 +1119,15 @@ impl Fusion {
         self.begin(sim_time_s);
         self.counters.input_sources = lists.len() as u32;
         let use_index = duplicate_sensor_indices(lists);
+        if self.shortcuts {
+            if self.identical_lists(lists, use_index) {
+                self.identical_calls += 1;
+                return;
+            }
+            // declined: start the intake over
+            self.begin(sim_time_s);
+            self.counters.input_sources = lists.len() as u32;
+        }
         for (li, list) in lists.iter().enumerate() {
             let tracks = list.tracks();
             self.counters.input_tracks += tracks.len() as u32;
@@ -970,15 +1147,189 @@ impl Fusion {
                 extra_var: 0.0,
                 origin_vel: [0.0; 2],
             };
+            if self.reference || !self.shortcuts {
+                for (ti, t) in tracks.iter().enumerate() {
+                    let r = InputRef {
+                        list: li as u32,
+                        index: ti as u32,
+                    };
+                    self.add_track(src, TrackClass::Onboard, t, &place, false, r);
+                }
+                continue;
+            }
+            // The sensors' lists hold one object's tracks at the same
+            // position (the same births, MODEL.md §3), with the same
+            // covariance when the sensors share a mount: memo by position.
+            let mut memo = std::mem::take(&mut self.cov_memo);
+            if memo.len() < tracks.len() {
+                memo.resize(tracks.len(), ([0.0; 16], None));
+            }
             for (ti, t) in tracks.iter().enumerate() {
                 let r = InputRef {
                     list: li as u32,
                     index: ti as u32,
                 };
-                self.add_track(src, TrackClass::Onboard, t, &place, false, r);
+                self.add_own_track(src, t, r, &mut memo[ti]);
             }
+            self.cov_memo = memo;
         }
         self.run();
+    }
+
+    /// Own fusion of lists that are all the same, bit for bit (a vehicle's
+    /// sensors at one mount without measurement noise: the same detections,
+    /// the same filter arithmetic, the same track ids; MODEL.md §2-§3), with
+    /// the greedy association: the result of [`Fusion::run`] without
+    /// associating all copies. Intake is per track and deterministic, so
+    /// every list yields the same accepted tracks; the copies of one track
+    /// are pairs of cost 0 (inside every gate) from distinct sources, and
+    /// when every pair of distinct tracks of one list costs more than 0,
+    /// the greedy visits all cost-0 pairs first and so clusters exactly the
+    /// copies of each track (every cluster then holds every source, and no
+    /// later pair may join or merge). Clusters come out in the canonical
+    /// order of their copies in the first-ranked list, members by source
+    /// rank; each is fused by the configured fuser as usual. `false` when a
+    /// condition does not hold (the intake state is then partial: the caller
+    /// starts over).
+    fn identical_lists(&mut self, lists: &[&TrackList], use_index: bool) -> bool {
+        if lists.len() < 2 || self.associator.name() != "greedy" {
+            return false;
+        }
+        let first = lists[0];
+        fn bytes(l: &TrackList) -> &[u8] {
+            bytemuck::cast_slice::<Track, u8>(l.tracks())
+        }
+        if first.frame != PositionFrame::HostRelative as u32
+            || lists[1..]
+                .iter()
+                .any(|l| l.frame != first.frame || bytes(l) != bytes(first))
+        {
+            return false;
+        }
+        // Intake of the first list.
+        let place = Placement {
+            offset: [0.0; 2],
+            extra_var: 0.0,
+            origin_vel: [0.0; 2],
+        };
+        let sid = |li: usize, l: &TrackList| {
+            if use_index {
+                li as u32
+            } else {
+                l.header.sensor_index
+            }
+        };
+        let src = self.add_source(SourceKind::OnboardSensor as u32, sid(0, first), 0);
+        for (ti, t) in first.tracks().iter().enumerate() {
+            let r = InputRef {
+                list: 0,
+                index: ti as u32,
+            };
+            self.add_track(src, TrackClass::Onboard, t, &place, false, r);
+        }
+        // Each copy pair must pass the gate at cost 0; distinct tracks must
+        // cost more than 0 (then all cost-0 pairs are the copy pairs).
+        let gate = self.ctx.gate;
+        let fis = &self.fis;
+        if fis.iter().any(|f| {
+            let (p, c) = ([f.state[0], f.state[1]], [f.cov[0], f.cov[1], f.cov[5]]);
+            gate.cost(p, c, p, c) != Some(0.0)
+        }) {
+            return false;
+        }
+        self.assoc_items.clear();
+        self.assoc_items.extend(fis.iter().map(|f| AssocItem {
+            pos: [f.state[0], f.state[1]],
+            pos_cov: [f.cov[0], f.cov[1], f.cov[5]],
+            source: 0,
+            class: TrackClass::Cpm,
+        }));
+        // Distinct-source copies of the one list, so every pair is a
+        // candidate (same positions and covariances as across the lists).
+        for (k, it) in self.assoc_items.iter_mut().enumerate() {
+            it.source = k as u32;
+        }
+        let mut pairs = std::mem::take(&mut self.pair_buf);
+        crate::gate::candidate_pairs(
+            &self.assoc_items,
+            &gate,
+            self.ctx.search,
+            &mut self.pair_scratch,
+            &mut pairs,
+        );
+        let zero_pair = pairs.iter().any(|p| p.cost <= 0.0);
+        self.pair_buf = pairs;
+        if zero_pair {
+            return false;
+        }
+        // Sources by key (all distinct here: distinct sensor indices, or
+        // list positions), the first-ranked list's tracks in canonical
+        // order (track id, then index).
+        let n_lists = lists.len();
+        self.src_order.clear();
+        self.src_order.extend(0..n_lists as u32);
+        self.src_order
+            .sort_unstable_by_key(|&li| (sid(li as usize, lists[li as usize]), li));
+        let per = self.items.len();
+        for li in 1..n_lists {
+            let src = self.add_source(SourceKind::OnboardSensor as u32, sid(li, lists[li]), 0);
+            for k in 0..per {
+                let mut it = self.items[k];
+                it.src = src;
+                it.input.list = li as u32;
+                self.items.push(it);
+            }
+        }
+        let tracks_in = first.tracks().len() as u32;
+        self.counters.input_tracks = tracks_in * n_lists as u32;
+        let rejected = self.counters.rejected_tracks;
+        self.counters.rejected_tracks = rejected * n_lists as u32;
+        self.reasons = self.reasons.times(n_lists as u32);
+        self.counters.repaired_covariances *= n_lists as u32;
+        self.canon.clear();
+        self.canon
+            .extend((0..per).map(|k| ((self.items[k].track_id as u64) << 32 | k as u64, k as u32)));
+        if !self.canon.is_sorted() {
+            self.canon.sort_unstable();
+        }
+        self.out.clear();
+        self.cl_members.clear();
+        for c in 0..per {
+            let k = self.canon[c].1 as usize;
+            let start = self.cl_members.len();
+            self.cl_members.extend(
+                self.src_order
+                    .iter()
+                    .map(|&li| (li as usize * per + k) as u32),
+            );
+            let len = self.cl_members.len() - start;
+            // the copies' state and covariance: entry k, n_lists times
+            self.rep_buf.clear();
+            self.rep_buf.resize(len, k as u32);
+            let fused = self
+                .fuser
+                .fuse_members(&self.fis, &self.rep_buf)
+                .and_then(|(x, p)| {
+                    let p = linalg::symmetrise(&p);
+                    (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
+                        .then_some((x, p))
+                });
+            let (state, cov) = match fused {
+                Some(v) => v,
+                None => {
+                    self.reasons.fuse_fallbacks += 1;
+                    (self.fis[k].state, self.fis[k].cov)
+                }
+            };
+            self.out.push(OutCluster {
+                state,
+                cov,
+                start: start as u32,
+                len: len as u32,
+            });
+        }
+        self.counters.clusters = per as u32;
+        true
     }
 
     /// Writes `self.out` as a track list; returns the number written.

@@ -17,6 +17,9 @@ use super::{AssocContext, Associator};
 use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs_grouped};
 
 const NONE: u32 = u32::MAX;
+/// Cluster ids at and above this are components of order-free groups
+/// (no [`Cluster`] record).
+const FREE_BASE: u32 = 1 << 31;
 
 #[derive(Debug, Default, Clone)]
 struct Cluster {
@@ -83,8 +86,15 @@ fn exact_key(p: &Pair) -> u128 {
     (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128
 }
 
+/// Reusable buffers of [`sort_group`].
+#[derive(Debug, Default, Clone)]
+struct SortScratch {
+    keys: Vec<u64>,
+}
+
 /// Appends the indices of `pairs[s..e]` to `order` in exact key order.
-fn sort_group(pairs: &[Pair], s: usize, e: usize, keys: &mut Vec<u64>, order: &mut Vec<u32>) {
+fn sort_group(pairs: &[Pair], s: usize, e: usize, scratch: &mut SortScratch, order: &mut Vec<u32>) {
+    let keys = &mut scratch.keys;
     let len = e - s;
     if len <= 1 || len > LOCAL_MASK as usize + 1 {
         let start = order.len();
@@ -133,7 +143,7 @@ fn disjoint(a: &[u32], b: &[u32]) -> bool {
 #[derive(Debug, Default, Clone)]
 pub struct Greedy {
     pairs: Vec<Pair>,
-    keys64: Vec<u64>,
+    sort: SortScratch,
     order: Vec<u32>,
     groups: Vec<u32>,
     scratch: PairScratch,
@@ -145,9 +155,54 @@ pub struct Greedy {
     /// Per track / per source: the last group (+1) that saw it.
     track_seen: Vec<u32>,
     source_seen: Vec<u32>,
+    /// Union-find parents of the tracks of order-free groups.
+    parent: Vec<u32>,
+    /// Components of order-free groups so far, and their dense labels.
+    free_used: u32,
+    free_remap: Vec<u32>,
 }
 
 impl Greedy {
+    /// An order-free group (see `associate`): its clusters are the connected
+    /// components of its pairs, found by union-find; each component gets a
+    /// fresh id from `FREE_BASE` in `cluster_of`.
+    fn free_components(&mut self, s: usize, e: usize) {
+        fn find(parent: &mut [u32], mut t: u32) -> u32 {
+            while parent[t as usize] != t {
+                let up = parent[parent[t as usize] as usize];
+                parent[t as usize] = up;
+                t = up;
+            }
+            t
+        }
+        for p in &self.pairs[s..e] {
+            for t in [p.a, p.b] {
+                self.parent[t as usize] = t;
+            }
+        }
+        for k in s..e {
+            let Pair { a, b, .. } = self.pairs[k];
+            let (ra, rb) = (find(&mut self.parent, a), find(&mut self.parent, b));
+            if ra != rb {
+                self.parent[ra.max(rb) as usize] = ra.min(rb);
+            }
+        }
+        for k in s..e {
+            let Pair { a, b, .. } = self.pairs[k];
+            for t in [a, b] {
+                if self.cluster_of[t as usize] != NONE {
+                    continue;
+                }
+                let r = find(&mut self.parent, t);
+                if self.cluster_of[r as usize] == NONE {
+                    self.cluster_of[r as usize] = FREE_BASE + self.free_used;
+                    self.free_used += 1;
+                }
+                self.cluster_of[t as usize] = self.cluster_of[r as usize];
+            }
+        }
+    }
+
     /// Does the order of `pairs[s..e]` not matter (distinct sources, no ego
     /// conflict)? `stamp` is unique to the group and non-zero.
     fn free_order(
@@ -281,14 +336,20 @@ impl Associator for Greedy {
         // does not hold the ego track together with an onboard or CAM
         // track, needs no sort: there every pair joins its two tracks'
         // clusters (no `accepts` or merge check can fail), so in any
-        // visiting order the clusters are the group's connected components.
+        // visiting order the clusters are the group's connected components,
+        // found by union-find (`free_components`) without visiting pairs.
         self.order.clear();
+        self.cluster_of.clear();
+        self.cluster_of.resize(items.len(), NONE);
+        self.parent.resize(items.len(), 0);
+        self.free_used = 0;
         self.track_seen.clear();
         self.track_seen.resize(items.len(), 0);
         let max_source = items.iter().map(|it| it.source).max().unwrap_or(0);
         self.source_seen.clear();
         self.source_seen.resize(max_source as usize + 1, 0);
-        for (g, w) in self.groups.windows(2).enumerate() {
+        let groups = std::mem::take(&mut self.groups);
+        for (g, w) in groups.windows(2).enumerate() {
             let (s, e) = (w[0] as usize, w[1] as usize);
             if Greedy::free_order(
                 &self.pairs[s..e],
@@ -297,14 +358,13 @@ impl Associator for Greedy {
                 &mut self.source_seen,
                 g as u32 + 1,
             ) {
-                self.order.extend(s as u32..e as u32);
+                self.free_components(s, e);
             } else {
-                sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
+                sort_group(&self.pairs, s, e, &mut self.sort, &mut self.order);
             }
         }
+        self.groups = groups;
         let wide = items.iter().any(|it| it.source >= 128);
-        self.cluster_of.clear();
-        self.cluster_of.resize(items.len(), NONE);
         self.used = 0;
         let order = std::mem::take(&mut self.order);
         for &k in &order {
@@ -337,6 +397,8 @@ impl Associator for Greedy {
         labels.resize(items.len(), NONE);
         self.remap.clear();
         self.remap.resize(self.used, NONE);
+        self.free_remap.clear();
+        self.free_remap.resize(self.free_used as usize, NONE);
         let mut next = 0u32;
         for i in 0..items.len() {
             let c = self.cluster_of[i];
@@ -344,11 +406,16 @@ impl Associator for Greedy {
                 labels[i] = next;
                 next += 1;
             } else {
-                if self.remap[c as usize] == NONE {
-                    self.remap[c as usize] = next;
+                let r = if c >= FREE_BASE {
+                    &mut self.free_remap[(c - FREE_BASE) as usize]
+                } else {
+                    &mut self.remap[c as usize]
+                };
+                if *r == NONE {
+                    *r = next;
                     next += 1;
                 }
-                labels[i] = self.remap[c as usize];
+                labels[i] = *r;
             }
         }
         next as usize
@@ -461,30 +528,39 @@ mod tests {
             3.5,
             0.0,
         ];
-        let mut pairs = Vec::new();
-        let mut s = 3u32;
-        for (k, &cost) in costs.iter().cycle().take(60).enumerate() {
-            s = s.wrapping_mul(1103515245).wrapping_add(12345);
-            let a = (s >> 8) % 50;
-            pairs.push(Pair {
-                cost,
-                a,
-                b: a + 1 + (k as u32 % 7),
-            });
+        // Small and large groups, random costs in [0, 25) among the
+        // special ones.
+        for size in [60, 300, 3000] {
+            let mut pairs = Vec::new();
+            let mut s = 3u32;
+            for k in 0..size {
+                s = s.wrapping_mul(1103515245).wrapping_add(12345);
+                let cost = if k % 2 == 0 {
+                    costs[(k / 2) % costs.len()]
+                } else {
+                    (s >> 8) as f64 / (1u32 << 24) as f64 * 25.0
+                };
+                let a = (s >> 8) % 50;
+                pairs.push(Pair {
+                    cost,
+                    a,
+                    b: a + 1 + (k as u32 % 7),
+                });
+            }
+            let (mut scratch, mut order) = (SortScratch::default(), Vec::new());
+            sort_group(&pairs, 0, pairs.len(), &mut scratch, &mut order);
+            let mut want: Vec<u32> = (0..pairs.len() as u32).collect();
+            want.sort_by_key(|&k| exact_key(&pairs[k as usize]));
+            let got: Vec<u128> = order
+                .iter()
+                .map(|&k| exact_key(&pairs[k as usize]))
+                .collect();
+            let exp: Vec<u128> = want
+                .iter()
+                .map(|&k| exact_key(&pairs[k as usize]))
+                .collect();
+            assert_eq!(got, exp, "size {size}");
         }
-        let (mut keys, mut order) = (Vec::new(), Vec::new());
-        sort_group(&pairs, 0, pairs.len(), &mut keys, &mut order);
-        let mut want: Vec<u32> = (0..pairs.len() as u32).collect();
-        want.sort_by_key(|&k| exact_key(&pairs[k as usize]));
-        let got: Vec<u128> = order
-            .iter()
-            .map(|&k| exact_key(&pairs[k as usize]))
-            .collect();
-        let exp: Vec<u128> = want
-            .iter()
-            .map(|&k| exact_key(&pairs[k as usize]))
-            .collect();
-        assert_eq!(got, exp);
     }
 
     #[test]
@@ -496,5 +572,64 @@ mod tests {
         // ego-cpm (0.2) pair first; the onboard track (0.3 from the cpm) may
         // not join a cluster holding the ego.
         assert_eq!(run(&items), vec![vec![0, 2], vec![1]]);
+    }
+}
+
+#[cfg(test)]
+mod component_tests {
+    use super::*;
+    use crate::assoc::GreedyReference;
+    use crate::config::CandidateSearch;
+    use crate::gate::Gate;
+
+    /// Sweep groups that hold several components (vehicles side by side in
+    /// lanes too far apart to pair, seen by the same sources), some of them
+    /// order-free and some not (a source with two tracks inside the gate,
+    /// the ego track next to onboard tracks): the same labels as the
+    /// reference greedy.
+    #[test]
+    fn groups_split_into_components_equal_the_reference() {
+        let ctx = AssocContext {
+            gate: Gate::euclidean(5.0),
+            search: CandidateSearch::Sweep,
+        };
+        let mut s = 9u64;
+        let mut u = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..200 {
+            let mut items = Vec::new();
+            for obj in 0..(2 + case % 6) {
+                let (x, y) = (3.0 * obj as f64 + u(), [-5.25, 5.25, 1.75][obj % 3]);
+                for src in 0..(2 + (case + obj) % 5) as u32 {
+                    let class = if src == 0 && case % 4 == 1 {
+                        TrackClass::Ego
+                    } else if src % 2 == 0 {
+                        TrackClass::Cpm
+                    } else {
+                        TrackClass::Onboard
+                    };
+                    items.push(AssocItem {
+                        pos: [x + u() - 0.5, y + u() - 0.5],
+                        pos_cov: [1.0, 0.0, 1.0],
+                        source: src + if class == TrackClass::Ego { 100 } else { 0 },
+                        class,
+                    });
+                    if (case + obj + src as usize) % 7 == 0 {
+                        // a second track of this source near the first
+                        let mut dup = *items.last().unwrap();
+                        dup.pos[0] += 1.0 + u();
+                        items.push(dup);
+                    }
+                }
+            }
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            let na = Greedy::default().associate(&items, &ctx, &mut a);
+            let nb = GreedyReference::default().associate(&items, &ctx, &mut b);
+            assert_eq!((na, &a), (nb, &b), "case {case}");
+        }
     }
 }
