@@ -617,10 +617,14 @@ fn own_study() {
         let mut hot: Vec<Box<TrackList>> = (0..8).map(|_| bytemuck::zeroed_box()).collect();
         // CPU time of the loop (preemption excluded) minus the same loop
         // without the call.
+        // PASSES passes over the inputs per timing: the thread's CPU time may
+        // be tick-accounted (4 ms steps on this kernel), so each timing spans
+        // ~0.2 s.
+        const PASSES: usize = 25;
         let mut time = |stage: Option<&mut Fusion>| {
             let t0 = thread_cpu_ns();
             let mut stage = stage;
-            for l in &inputs {
+            for l in (0..PASSES).flat_map(|_| inputs.iter()) {
                 for (h, b) in hot.iter_mut().zip(l) {
                     let n = b.count as usize;
                     h.header = b.header;
@@ -636,7 +640,7 @@ fn own_study() {
                 }
                 std::hint::black_box(&hot);
             }
-            (thread_cpu_ns() - t0) as f64 * 1e-9
+            (thread_cpu_ns() - t0) as f64 * 1e-9 / PASSES as f64
         };
         let mut cur = Fusion::new(&fcfg).expect("valid");
         let mut refr = Fusion::new_reference(&fcfg).expect("valid");
@@ -659,7 +663,7 @@ fn own_study() {
         tc -= tb;
         tr -= tb;
         let n = inputs.len() as f64;
-        let identical = cur.identical_list_calls() as f64 / (reps as f64 * n);
+        let identical = cur.identical_list_calls() as f64 / (reps * PASSES) as f64 / n;
         println!(
             "own fusion, {noise:>4} noise: {} calls, {:.1} tracks/call, {:.0} % of calls on identical lists: current {:.2} us/call ({:.0} ns/track), reference {:.2} us/call, {:.2}x",
             inputs.len(),
