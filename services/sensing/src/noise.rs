@@ -3,27 +3,33 @@
 //!
 //! The draws of one perceiving vehicle at one tick come from
 //! `stream_rng(run_seed, Stream::SensingNoise, host_id, tick)`. Within that
-//! stream the four normals of (sensor s, object id) sit at a fixed position,
-//! word `((s << 32) | id) * 8`: the stream is ordered by sensor, then
-//! object id, then component, and each block is reached by seeking. So a
-//! draw depends only on (run seed, host, tick, sensor, object) — not on the
-//! shard layout, on which other perceivers exist, or on which other objects
-//! are visible — and the three noise models (and the visibility rules)
-//! share the same draws (common random numbers, MODEL.md §6). Normals come
-//! from the Box-Muller transform, which uses exactly two 64-bit words per
-//! pair, so a block never spills into the next one.
+//! stream the four normals of (sensor s, object id) start at a fixed
+//! position, word `((id << 16) | s) * 8` (the stream is ordered by object
+//! id, then sensor, then component, and each block is reached by seeking).
+//! So a draw depends only on (run seed, host, tick, sensor, object) — not
+//! on the shard layout, on which other perceivers exist, or on which other
+//! objects are visible — and the three noise models (and the visibility
+//! rules) share the same draws (common random numbers, MODEL.md §6).
+//!
+//! Normals come from `rand_distr`'s [`StandardNormal`] (the ziggurat
+//! method), fed by `BlockRng`: the four 64-bit words of the block first,
+//! and, in the rare case a sample is rejected and the four normals need
+//! more than four words, the words of the key's own overflow region of the
+//! same stream (word `2^64 + ((id << 16) | s) * 2^16`), so blocks never
+//! spill into each other. Sensors are limited to `s < 2^16`
+//! ([`crate::config::MAX_SENSORS`] is far below).
 //!
 //! Implementation: seeking a `rand_chacha` generator refills its whole
-//! four-block (256 byte, 64 word) buffer, which holds the draws of eight
-//! consecutive object ids, for the 32 bytes one (sensor, object) needs.
-//! [`NoiseStream::fill_normals`] draws a sensor's sorted detections in one
-//! pass and seeks only when an id leaves the buffered group, so
-//! neighbouring ids (the world numbers vehicles along their lanes) share a
-//! refill. The words read are the same, so the normals are bit-identical
-//! to one seek per draw, which stays available as
+//! four-block (256 byte, 64 word) buffer, which holds the blocks of eight
+//! consecutive sensors of one object id. [`NoiseStream::fill_normals`]
+//! draws a sensor's detections and [`TickDraws::fill`] draws all sensors
+//! of a perceiver object by object, so one refill serves the (up to eight)
+//! sensors of an object; the words read are the same, so the normals are
+//! bit-identical to one seek per draw, which stays available as
 //! [`NoiseStream::normals_reference`] (tested equal).
 
-use rand::RngCore;
+use rand::{Rng, RngCore};
+use rand_distr::StandardNormal;
 use v2x_common::rng::{ChaCha8Rng, Stream, stream_rng};
 
 /// Draws of one perceiving vehicle at one tick.
@@ -34,6 +40,136 @@ pub struct NoiseStream {
 
 /// 32-bit words in one `rand_chacha` refill (four ChaCha blocks).
 const BUF_WORDS: u128 = 64;
+/// 32-bit words of one (sensor, object) block: four 64-bit words.
+const BLOCK_WORDS: u128 = 8;
+/// Sensor indices per object id in the stream layout.
+const SENSOR_BITS: u32 = 16;
+/// First word of the overflow regions (above every block: the blocks end
+/// below word 2^51).
+const OVERFLOW_BASE: u128 = 1 << 64;
+/// 32-bit words of each key's overflow region.
+const OVERFLOW_WORDS: u128 = 1 << 16;
+
+/// Index of the block of (sensor, object) in the stream.
+#[inline]
+fn block_of(sensor: u32, object_id: u32) -> u128 {
+    assert!(
+        sensor < 1 << SENSOR_BITS,
+        "sensor index {sensor} >= 2^{SENSOR_BITS}"
+    );
+    ((object_id as u128) << SENSOR_BITS) | sensor as u128
+}
+
+/// The uniform source of one (sensor, object): the block's four words,
+/// then, only if the ziggurat rejected a sample, the key's overflow region
+/// (reached by seeking `rng`, whose buffer the caller does not rely on).
+struct BlockRng<'a> {
+    words: [u64; 4],
+    next: usize,
+    block: u128,
+    seeked: bool,
+    rng: &'a mut ChaCha8Rng,
+}
+
+impl<'a> BlockRng<'a> {
+    /// The source of block `block` whose four words are `words`.
+    fn new(words: [u64; 4], block: u128, rng: &'a mut ChaCha8Rng) -> BlockRng<'a> {
+        BlockRng {
+            words,
+            next: 0,
+            block,
+            seeked: false,
+            rng,
+        }
+    }
+
+    /// The four standard normals x, y, vx, vy.
+    #[inline]
+    fn normals(mut self) -> [f64; 4] {
+        let mut out = [0.0; 4];
+        for z in &mut out {
+            *z = self.sample(StandardNormal);
+        }
+        out
+    }
+
+    /// True if the block's four words did not suffice (tests).
+    #[cfg(test)]
+    fn overflowed(&self) -> bool {
+        self.seeked
+    }
+}
+
+impl RngCore for BlockRng<'_> {
+    #[inline]
+    fn next_u64(&mut self) -> u64 {
+        if self.next < 4 {
+            let w = self.words[self.next];
+            self.next += 1;
+            return w;
+        }
+        if !self.seeked {
+            self.rng
+                .set_word_pos(OVERFLOW_BASE + self.block * OVERFLOW_WORDS);
+            self.seeked = true;
+        }
+        self.rng.next_u64()
+    }
+
+    fn next_u32(&mut self) -> u32 {
+        self.next_u64() as u32
+    }
+
+    fn fill_bytes(&mut self, dst: &mut [u8]) {
+        for chunk in dst.chunks_mut(8) {
+            let w = self.next_u64().to_le_bytes();
+            chunk.copy_from_slice(&w[..chunk.len()]);
+        }
+    }
+}
+
+/// The four 64-bit words at 32-bit word offset `o` of a refill buffer.
+#[inline]
+fn words_at(buf: &[u8; 4 * BUF_WORDS as usize], o: usize) -> [u64; 4] {
+    let w = |i: usize| {
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&buf[4 * o + 8 * i..4 * o + 8 * i + 8]);
+        u64::from_le_bytes(b)
+    };
+    [w(0), w(1), w(2), w(3)]
+}
+
+/// One buffered refill of a stream: the 64 words of refill group `group`.
+struct Refill {
+    group: u128,
+    buf: [u8; 4 * BUF_WORDS as usize],
+}
+
+impl Refill {
+    fn new() -> Refill {
+        Refill {
+            group: u128::MAX,
+            buf: [0; 4 * BUF_WORDS as usize],
+        }
+    }
+
+    /// The normals of block `block`, refilling only if it lies outside the
+    /// buffered group.
+    #[inline]
+    fn normals(&mut self, rng: &mut ChaCha8Rng, block: u128) -> [f64; 4] {
+        let word = block * BLOCK_WORDS;
+        let g = word / BUF_WORDS;
+        if g != self.group {
+            // a seek at a buffer boundary refills exactly the buffer,
+            // which the 256-byte read then consumes without a refill
+            rng.set_word_pos(g * BUF_WORDS);
+            rng.fill_bytes(&mut self.buf);
+            self.group = g;
+        }
+        let words = words_at(&self.buf, (word % BUF_WORDS) as usize);
+        BlockRng::new(words, block, rng).normals()
+    }
+}
 
 impl NoiseStream {
     /// The stream of `host_id` at `tick`.
@@ -44,52 +180,31 @@ impl NoiseStream {
     }
 
     /// The four standard normals of (sensor, object), components in the
-    /// order x, y, vx, vy.
+    /// order x, y, vx, vy. Panics if `sensor >= 2^16`.
     pub fn normals(&mut self, sensor: u32, object_id: u32) -> [f64; 4] {
         self.normals_reference(sensor, object_id)
     }
 
     /// [`NoiseStream::normals`] of every id in `object_ids` for `sensor`,
-    /// into `out` (cleared first), aligned with `object_ids`. One seek
-    /// (one 4-block refill) serves every id of the same group of eight
-    /// consecutive ids, so sorted, clustered ids cost up to 8x fewer
-    /// refills than one seek per id; the numbers are the same.
+    /// into `out` (cleared first), aligned with `object_ids`; the numbers
+    /// are the same.
     pub fn fill_normals(&mut self, sensor: u32, object_ids: &[u32], out: &mut Vec<[f64; 4]>) {
         out.clear();
-        let mut group = u128::MAX;
-        let mut buf = [0u8; 4 * BUF_WORDS as usize];
+        let mut refill = Refill::new();
         for &id in object_ids {
-            let word = (((sensor as u128) << 32) | id as u128) * 8;
-            let g = word / BUF_WORDS;
-            if g != group {
-                // a seek at a buffer boundary refills exactly the buffer,
-                // which the 256-byte read then consumes without a refill
-                self.rng.set_word_pos(g * BUF_WORDS);
-                self.rng.fill_bytes(&mut buf);
-                group = g;
-            }
-            let o = (word % BUF_WORDS) as usize * 4;
-            let w = |i: usize| {
-                let mut b = [0u8; 8];
-                b.copy_from_slice(&buf[o + 8 * i..o + 8 * i + 8]);
-                u64::from_le_bytes(b)
-            };
-            let (a, b) = box_muller(w(0), w(1));
-            let (c, d) = box_muller(w(2), w(3));
-            out.push([a, b, c, d]);
+            out.push(refill.normals(&mut self.rng, block_of(sensor, id)));
         }
     }
 
     /// The normals of (sensor, object) by seeking the `rand_chacha`
     /// generator to them and reading them: the original path (one refill
-    /// per draw), the reference [`NoiseStream::fill_normals`] is tested
-    /// against.
+    /// per draw), the reference [`NoiseStream::fill_normals`] and
+    /// [`TickDraws::fill`] are tested against.
     pub fn normals_reference(&mut self, sensor: u32, object_id: u32) -> [f64; 4] {
-        let block = ((sensor as u128) << 32) | object_id as u128;
-        self.rng.set_word_pos(block * 8);
-        let (a, b) = box_muller(self.rng.next_u64(), self.rng.next_u64());
-        let (c, d) = box_muller(self.rng.next_u64(), self.rng.next_u64());
-        [a, b, c, d]
+        let block = block_of(sensor, object_id);
+        self.rng.set_word_pos(block * BLOCK_WORDS);
+        let words = [(); 4].map(|_| self.rng.next_u64());
+        BlockRng::new(words, block, &mut self.rng).normals()
     }
 }
 
@@ -131,10 +246,32 @@ impl TickDraws {
         self.hosts.clear();
         self.ranges.clear();
         self.normals.clear();
+        let mut refill = Refill::new();
         for p in &vis.perceivers {
             let mut rng = NoiseStream::new(run_seed, p.host_id, vis.tick);
             self.hosts
                 .push((p.host_id, self.ranges.len() as u32, p.sensors.len() as u32));
+            let first: &[u32] = p.sensors.first().map_or(&[], |v| &v.visible);
+            let shared = first.windows(2).all(|w| w[0] < w[1])
+                && p.sensors.iter().all(|v| v.visible == first);
+            if shared {
+                // Every sensor detects the same (sorted) ids, the default
+                // with one mount: object by object, so one refill serves
+                // the sensors of an object; sensor-major in `normals`.
+                let (n, base) = (first.len(), self.normals.len());
+                for s in 0..p.sensors.len() {
+                    self.ranges.push(((base + s * n) as u32, n as u32));
+                }
+                self.normals.resize(base + p.sensors.len() * n, [0.0; 4]);
+                refill.group = u128::MAX;
+                for (k, &id) in first.iter().enumerate() {
+                    for s in 0..p.sensors.len() {
+                        self.normals[base + s * n + k] =
+                            refill.normals(&mut rng.rng, block_of(s as u32, id));
+                    }
+                }
+                continue;
+            }
             for (s, view) in p.sensors.iter().enumerate() {
                 let mut ids: &[u32] = &view.visible;
                 if !ids.windows(2).all(|w| w[0] < w[1]) {
@@ -168,17 +305,6 @@ impl TickDraws {
         let (start, len) = self.ranges[(first + sensor) as usize];
         self.normals.get(start as usize..(start + len) as usize)
     }
-}
-
-/// Two independent standard normals from two uniform 64-bit words.
-fn box_muller(w1: u64, w2: u64) -> (f64, f64) {
-    const SCALE: f64 = 1.0 / (1u64 << 53) as f64;
-    // u1 in (0, 1] so that ln(u1) is finite; u2 in [0, 1)
-    let u1 = ((w1 >> 11) + 1) as f64 * SCALE;
-    let u2 = (w2 >> 11) as f64 * SCALE;
-    let r = (-2.0 * u1.ln()).sqrt();
-    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-    (r * c, r * s)
 }
 
 #[cfg(test)]
@@ -215,7 +341,7 @@ mod tests {
                 .chain(100..111) // consecutive: shared refills
                 .chain([u32::MAX, 0, 1])
                 .collect();
-            for sensor in [0u32, 1, 4, 63, u32::MAX >> 3] {
+            for sensor in [0u32, 1, 4, 7, 8, 63, (1 << 16) - 1] {
                 for len in 1..=ids.len() {
                     let mut out = Vec::new();
                     s.fill_normals(sensor, &ids[..len], &mut out);
@@ -253,5 +379,107 @@ mod tests {
             assert!((var - 1.0).abs() < 4.0 * (2.0 / nf).sqrt(), "var {var}");
         }
         assert!((cross / nf).abs() < 4.0 / nf.sqrt());
+    }
+
+    #[test]
+    fn overflowing_blocks_are_keyed_and_equal_on_every_path() {
+        // a rejected ziggurat sample takes words from the key's overflow
+        // region: find such keys, check every path gives the same numbers
+        let mut rng = NoiseStream::new(9, 4, 2).rng;
+        let mut over = Vec::new();
+        for id in 0..4000u32 {
+            for s in 0..5u32 {
+                let block = block_of(s, id);
+                rng.set_word_pos(block * BLOCK_WORDS);
+                let words = [(); 4].map(|_| rng.next_u64());
+                let mut b = BlockRng::new(words, block, &mut rng);
+                let _: [f64; 4] = [(); 4].map(|_| b.sample(StandardNormal));
+                if b.overflowed() {
+                    over.push((s, id));
+                }
+            }
+        }
+        // a few percent of the blocks (each normal is rejected about 1 %
+        // of the time), never none, never most
+        assert!(over.len() > 20 && over.len() < 2000, "{}", over.len());
+        let mut a = NoiseStream::new(9, 4, 2);
+        for &(s, id) in &over {
+            let r = a.normals_reference(s, id);
+            let mut out = Vec::new();
+            a.fill_normals(s, &[id.saturating_sub(1), id, id + 1], &mut out);
+            assert_eq!(out[1].map(f64::to_bits), r.map(f64::to_bits));
+            assert!(r.iter().all(|z| z.is_finite()));
+            assert_ne!(r, a.normals_reference(s, id + 1));
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "sensor index")]
+    fn sensor_index_beyond_the_layout_panics() {
+        let _ = NoiseStream::new(1, 1, 1).normals(1 << 16, 0);
+    }
+
+    #[test]
+    fn normal_tails_have_their_probabilities() {
+        // P(|z| > 2) = 0.0455, P(|z| > 3) = 0.0027; bounds 4 binomial
+        // standard errors
+        let n = 60_000u32;
+        let mut s = NoiseStream::new(3, 2, 1);
+        let (mut t2, mut t3) = (0u32, 0u32);
+        for id in 0..n / 4 {
+            for z in s.normals(id % 3, id) {
+                t2 += (z.abs() > 2.0) as u32;
+                t3 += (z.abs() > 3.0) as u32;
+            }
+        }
+        let nf = n as f64;
+        for (count, p) in [(t2, 0.045_500_26), (t3, 0.002_699_8)] {
+            let f = count as f64 / nf;
+            let se = (p * (1.0 - p) / nf).sqrt();
+            assert!((f - p).abs() < 4.0 * se, "tail {f} vs {p}");
+        }
+    }
+
+    #[test]
+    fn tick_draws_equal_one_seek_per_draw_shared_or_not() {
+        use crate::visibility::{PerceiverView, SensorView};
+        let view = |visible: Vec<u32>| SensorView {
+            position: [0.0, 0.0],
+            visible,
+        };
+        let vis = crate::Visibility {
+            tick: 12,
+            perceivers: vec![
+                PerceiverView {
+                    host_id: 3,
+                    sensors: (0..5).map(|_| view(vec![1, 2, 9, 40, 41])).collect(),
+                },
+                PerceiverView {
+                    host_id: 8,
+                    sensors: vec![view(vec![5, 1]), view(vec![]), view(vec![7, 9, 11])],
+                },
+                PerceiverView {
+                    host_id: 9,
+                    sensors: (0..10).map(|_| view(vec![0, 3])).collect(),
+                },
+            ],
+        };
+        let mut d = TickDraws::new();
+        d.fill(77, &vis);
+        for p in &vis.perceivers {
+            let mut r = NoiseStream::new(77, p.host_id, 12);
+            for (s, v) in p.sensors.iter().enumerate() {
+                let mut ids = v.visible.clone();
+                ids.sort_unstable();
+                let got = d.get(77, 12, p.host_id, s as u32).unwrap();
+                assert_eq!(got.len(), ids.len());
+                for (k, &id) in ids.iter().enumerate() {
+                    let want = r.normals_reference(s as u32, id);
+                    assert_eq!(got[k].map(f64::to_bits), want.map(f64::to_bits));
+                }
+            }
+        }
+        assert!(d.get(78, 12, 3, 0).is_none());
+        assert!(d.get(77, 12, 3, 5).is_none());
     }
 }
