@@ -22,8 +22,8 @@ use ipc_types::{
 use crate::config::{NoiseModel, SensingConfig};
 use crate::error::SensingError;
 use crate::noise::{NoiseStream, TickDraws};
-use crate::tracking::{CvFilter, FilterParams};
-use crate::visibility::Visibility;
+use crate::tracking::{CvFilter, FilterParams, GroupFilter};
+use crate::visibility::{PerceiverView, Visibility};
 
 /// A shard: the perceivers with `id % count == index`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -86,6 +86,16 @@ struct HostState {
     /// The generation whose arena holds this host's filters.
     gen_: u64,
     sensors: Vec<SensorState>,
+    /// Lockstep: every sensor has seen the same detections from the same
+    /// position since the host appeared (one mount, the default), so the
+    /// sensors' filters of one object share their covariance, gain, track
+    /// id and times; they are kept once in `groups` (ascending truth id)
+    /// with the member states in `states` (`members` per group, sensor
+    /// order), not in the arena. The first tick that breaks this expands
+    /// them into per-sensor filters for good.
+    lockstep: bool,
+    groups: Vec<(u32, GroupFilter)>,
+    states: Vec<[f64; 4]>,
 }
 
 /// Every live filter of the shard in two arenas: `old`, written in the
@@ -124,6 +134,12 @@ struct Scratch {
     dists_pos: [f64; 2],
     /// This tick's perceivers ([`SensingShard::begin_tick`]).
     hosts: Vec<u32>,
+    /// Lockstep hosts: the groups and states being written, the normals
+    /// of every member (member-major) and one object's measurements.
+    new_groups: Vec<(u32, GroupFilter)>,
+    new_states: Vec<[f64; 4]>,
+    member_normals: Vec<[f64; 4]>,
+    z: Vec<[f64; 4]>,
 }
 
 const NO_INDEX: u32 = u32::MAX;
@@ -176,6 +192,8 @@ pub struct SensingShard {
     hosts: BTreeMap<u32, HostState>,
     arena: Arena,
     scratch: Scratch,
+    /// New hosts start in lockstep (tests switch it off to compare).
+    lockstep: bool,
 }
 
 impl SensingShard {
@@ -206,6 +224,7 @@ impl SensingShard {
             hosts: BTreeMap::new(),
             arena: Arena::default(),
             scratch: Scratch::default(),
+            lockstep: true,
         })
     }
 
@@ -223,9 +242,18 @@ impl SensingShard {
     pub fn live_filters(&self) -> usize {
         self.hosts
             .values()
-            .flat_map(|h| h.sensors.iter())
-            .map(|s| s.len as usize)
+            .map(|h| match h.lockstep {
+                true => h.groups.len() * h.sensors.len(),
+                false => h.sensors.iter().map(|s| s.len as usize).sum(),
+            })
             .sum()
+    }
+
+    /// Whether hosts appearing from now on keep their sensors' filters in
+    /// lockstep (the default; outputs are the same either way, tested).
+    #[cfg(test)]
+    pub(crate) fn set_lockstep(&mut self, on: bool) {
+        self.lockstep = on;
     }
 
     /// One tick: predicts every filter, updates it with this tick's noisy
@@ -299,7 +327,7 @@ impl SensingShard {
         // in the arena read this tick.
         let a = &mut self.arena;
         for st in self.hosts.values_mut() {
-            if st.gen_ + 1 == a.gen_ {
+            if !st.lockstep && st.gen_ + 1 == a.gen_ {
                 for ss in &mut st.sensors {
                     let r = ss.start as usize..(ss.start + ss.len) as usize;
                     ss.start = a.new.len() as u32;
@@ -349,10 +377,39 @@ impl SensingShard {
             prev_v: [hv.vx, hv.vy],
             gen_: arena.gen_.wrapping_sub(1),
             sensors: vec![SensorState::default(); nsens],
+            lockstep: self.lockstep,
+            groups: Vec::new(),
+            states: Vec::new(),
         });
+        let lockstep = Lockstep {
+            noise: self.noise,
+            prm: &self.prm,
+            run_seed: self.run_seed,
+            limit,
+        };
+        if st.lockstep && uniform_view(view, nsens) {
+            lockstep.step(st, sc, gt, hv, view, draws, spare, out);
+            return;
+        }
         // Where this host's filters are: the old arena, or (stepped again
-        // in this generation) a copy of its part of the new one.
-        let twice = st.gen_ == arena.gen_;
+        // in this generation, or leaving lockstep now) a copy in `again`.
+        let expanded = st.lockstep;
+        if expanded {
+            let members = st.states.len() / st.groups.len().max(1);
+            arena.again.clear();
+            for (s, ss) in st.sensors.iter_mut().enumerate() {
+                ss.start = arena.again.len() as u32;
+                ss.len = st.groups.len() as u32;
+                let m = s.min(members.max(1) - 1);
+                for (g, &(id, f)) in st.groups.iter().enumerate() {
+                    arena.again.push((id, f.member(st.states[g * members + m])));
+                }
+            }
+            st.groups.clear();
+            st.states.clear();
+            st.lockstep = false;
+        }
+        let twice = !expanded && st.gen_ == arena.gen_;
         if twice {
             arena.again.clear();
             for ss in &st.sensors {
@@ -366,7 +423,11 @@ impl SensingShard {
             }
         }
         st.gen_ = arena.gen_;
-        let src: &[(u32, CvFilter)] = if twice { &arena.again } else { &arena.old };
+        let src: &[(u32, CvFilter)] = if twice || expanded {
+            &arena.again
+        } else {
+            &arena.old
+        };
         let dst = &mut arena.new;
         let dt = t - st.prev_time_s;
         let prev_v = st.prev_v;
@@ -570,16 +631,218 @@ pub fn measure_at(
     ov: &VehicleState,
 ) -> ([f64; 4], f64, f64) {
     let (sp, sv) = noise.sigmas(d);
-    (
-        [
-            ov.x - hv.x + sp * n[0],
-            ov.y - hv.y + sp * n[1],
-            ov.vx + sv * n[2],
-            ov.vy + sv * n[3],
-        ],
-        sp,
-        sv,
-    )
+    (measure_z(sp, sv, n, hv, ov), sp, sv)
+}
+
+/// The measurement of [`measure_at`] at sigmas (sp, sv).
+#[inline]
+fn measure_z(sp: f64, sv: f64, n: [f64; 4], hv: &VehicleState, ov: &VehicleState) -> [f64; 4] {
+    [
+        ov.x - hv.x + sp * n[0],
+        ov.y - hv.y + sp * n[1],
+        ov.vx + sv * n[2],
+        ov.vy + sv * n[3],
+    ]
+}
+
+/// True if the first `nsens` sensors of `view` see the same (strictly
+/// ascending) ids from the same position: a lockstep host stays in
+/// lockstep.
+fn uniform_view(view: &PerceiverView, nsens: usize) -> bool {
+    let Some(first) = view.sensors.first() else {
+        return false;
+    };
+    view.sensors.len() >= nsens
+        && first.visible.windows(2).all(|w| w[0] < w[1])
+        && view.sensors[1..nsens]
+            .iter()
+            .all(|v| v.position == first.position && v.visible == first.visible)
+}
+
+/// The step of a host in lockstep (see `HostState::lockstep`): the
+/// per-sensor step's arithmetic, with each object's covariance and gain
+/// computed once for all sensors, and with noise `none` (every sensor
+/// measures the truth, so every state is the same) one state for all.
+struct Lockstep<'a> {
+    noise: NoiseModel,
+    prm: &'a FilterParams,
+    run_seed: u64,
+    limit: f64,
+}
+
+impl Lockstep<'_> {
+    #[allow(clippy::too_many_arguments)]
+    fn step(
+        &self,
+        st: &mut HostState,
+        sc: &mut Scratch,
+        gt: &GroundTruthFrame,
+        hv: &VehicleState,
+        view: &PerceiverView,
+        draws: Option<&TickDraws>,
+        spare: &mut Vec<SensorOutput>,
+        out: Option<&mut Vec<SensorOutput>>,
+    ) {
+        let vs = gt.vehicles();
+        let (tick, t, host) = (gt.header.tick, gt.header.sim_time_s, hv.id);
+        let nsens = st.sensors.len();
+        let none = self.noise == NoiseModel::None;
+        let members = if none { 1 } else { nsens };
+        let visible: &[u32] = &view.sensors[0].visible;
+        let spos = view.sensors[0].position;
+        let n = visible.len();
+        // Normals, member-major: the shared draws if they hold the
+        // sensor, else the sensor's own (same numbers); `none`: zeros.
+        sc.member_normals.clear();
+        if none {
+            sc.member_normals.resize(n, [0.0; 4]);
+        } else {
+            let mut rng: Option<NoiseStream> = None;
+            for s in 0..nsens {
+                match draws
+                    .and_then(|d| d.get(self.run_seed, tick, host, s as u32))
+                    .filter(|d| d.len() == n)
+                {
+                    Some(d) => sc.member_normals.extend_from_slice(d),
+                    None => {
+                        rng.get_or_insert_with(|| NoiseStream::new(self.run_seed, host, tick))
+                            .fill_normals(s as u32, visible, &mut sc.normals);
+                        sc.member_normals.extend_from_slice(&sc.normals);
+                    }
+                }
+            }
+            sc.dists.clear();
+            for &oid in visible {
+                let d = match sc.find(vs, oid) {
+                    Some(ov) => (ov.x - spos[0]).hypot(ov.y - spos[1]),
+                    None => f64::NAN,
+                };
+                sc.dists.push(d);
+            }
+        }
+        // The per-sensor path caches distances by (position, ids): this
+        // path computed them for other ids, so that cache is void.
+        sc.dists_ids.clear();
+        let dt = t - st.prev_time_s;
+        let prev_v = st.prev_v;
+        let q = self.prm.q;
+        let alive = |f: &GroupFilter| t - f.last_detection_s <= self.limit + 1e-9;
+        let old_g = std::mem::take(&mut st.groups);
+        let mut old_x = std::mem::take(&mut st.states);
+        let mut new_g = std::mem::take(&mut sc.new_groups);
+        let mut new_x = std::mem::take(&mut sc.new_states);
+        new_g.clear();
+        new_x.clear();
+        sc.emitted.clear();
+        let mut i = 0usize;
+        // predicts group `i` and keeps it if alive
+        let carry = |i: usize,
+                     old_x: &mut [[f64; 4]],
+                     new_g: &mut Vec<(u32, GroupFilter)>,
+                     new_x: &mut Vec<[f64; 4]>| {
+            let (id, mut f) = old_g[i];
+            let xs = &mut old_x[i * members..(i + 1) * members];
+            f.predict(xs, dt, prev_v, q);
+            if alive(&f) {
+                new_g.push((id, f));
+                new_x.extend_from_slice(xs);
+            }
+        };
+        for (k, &oid) in visible.iter().enumerate() {
+            while i < old_g.len() && old_g[i].0 < oid {
+                carry(i, &mut old_x, &mut new_g, &mut new_x);
+                i += 1;
+            }
+            let existing = (i < old_g.len() && old_g[i].0 == oid).then(|| {
+                i += 1;
+                i - 1
+            });
+            let Some(ov) = sc.find(vs, oid) else {
+                if let Some(j) = existing {
+                    carry(j, &mut old_x, &mut new_g, &mut new_x);
+                }
+                continue;
+            };
+            let d = if none { 0.0 } else { sc.dists[k] };
+            let (sp, sv) = self.noise.sigmas(d);
+            sc.z.clear();
+            for m in 0..members {
+                sc.z.push(measure_z(sp, sv, sc.member_normals[m * n + k], hv, ov));
+            }
+            match existing {
+                Some(j) => {
+                    let mut f = old_g[j].1;
+                    let xs = &mut old_x[j * members..(j + 1) * members];
+                    f.predict(xs, dt, prev_v, q);
+                    f.update(&sc.z, xs, sp, sv, self.prm);
+                    f.last_detection_s = t;
+                    sc.emitted.push((f.track_id, new_g.len() as u32, oid));
+                    new_g.push((oid, f));
+                    new_x.extend_from_slice(xs);
+                }
+                None => {
+                    let id = st.sensors[0].next_track_id;
+                    for ss in &mut st.sensors {
+                        ss.next_track_id = ss.next_track_id.wrapping_add(1);
+                    }
+                    let at = new_x.len();
+                    new_x.resize(at + members, [0.0; 4]);
+                    let f = GroupFilter::init(&sc.z, &mut new_x[at..], sp, sv, self.prm, t, id);
+                    if alive(&f) {
+                        new_g.push((oid, f));
+                    } else {
+                        new_x.truncate(at);
+                    }
+                }
+            }
+        }
+        while i < old_g.len() {
+            carry(i, &mut old_x, &mut new_g, &mut new_x);
+            i += 1;
+        }
+        st.groups = new_g;
+        st.states = new_x;
+        sc.new_groups = old_g;
+        sc.new_states = old_x;
+        st.prev_time_s = t;
+        st.prev_v = [hv.vx, hv.vy];
+        let Some(out) = out else {
+            return;
+        };
+        // Opaque order: by sensor-local track id, never by truth id.
+        sc.emitted.sort_unstable_by_key(|e| e.0);
+        let kept = sc.emitted.len().min(MAX_TRACKS);
+        let first = out.len();
+        for s in 0..nsens {
+            let (mut list, mut labels) = output_buffers(spare, gt, host, s as u32);
+            if s >= members {
+                // `none`: every sensor's list is the first one's
+                list.tracks[..kept].copy_from_slice(&out[first].list.tracks[..kept]);
+                labels.truth_ids[..kept].copy_from_slice(&out[first].labels.truth_ids[..kept]);
+            } else {
+                for (i, &(_, gi, oid)) in sc.emitted.iter().take(kept).enumerate() {
+                    let f = &st.groups[gi as usize].1;
+                    list.tracks[i] = Track {
+                        track_id: f.track_id,
+                        sub_source: 0,
+                        state: st.states[gi as usize * members + s],
+                        cov: f.cov(),
+                        time_s: t,
+                    };
+                    labels.truth_ids[i] = oid;
+                }
+            }
+            list.count = kept as u32;
+            list.overflow = (sc.emitted.len() - kept) as u32;
+            labels.count = kept as u32;
+            out.push(SensorOutput {
+                host_id: host,
+                sensor: s as u32,
+                list,
+                labels,
+            });
+        }
+    }
 }
 
 /// The straightforward implementation [`SensingShard`] replaced (a
@@ -889,6 +1152,88 @@ mod tests {
     /// one `TickDraws` per tick give bit-identical outputs to shards that
     /// draw their own, including ticks where the draws are stale (another
     /// tick or run seed: ignored) and hand-built unsorted visible lists.
+    /// Lockstep hosts (one covariance per object for all sensors, one
+    /// state for all with noise `none`) give bit-identical outputs to
+    /// per-sensor filters: three noise levels, both measurement models,
+    /// with and without shared draws, ticks with no output (warm-up), and
+    /// hosts leaving lockstep mid-run (a sensor seeing other ids, a sensor
+    /// at another position).
+    #[test]
+    fn lockstep_hosts_equal_per_sensor_filters() {
+        let fr = frames(36);
+        let bits = |o: &SensorOutput| {
+            // every field of every track, as bits
+            let tr: Vec<Vec<u64>> = o
+                .list
+                .tracks()
+                .iter()
+                .map(|t| {
+                    let mut v = vec![t.track_id as u64, t.sub_source as u64, t.time_s.to_bits()];
+                    v.extend(t.state.map(f64::to_bits));
+                    v.extend(t.cov.map(f64::to_bits));
+                    v
+                })
+                .collect();
+            (
+                o.host_id,
+                o.sensor,
+                o.list.header,
+                o.list.count,
+                o.list.overflow,
+                tr,
+                o.labels.labels().to_vec(),
+            )
+        };
+        let mut tracks = 0usize;
+        for noise in ["none", "low", "high"] {
+            for measure_velocity in [true, false] {
+                let cfg = SensingConfig {
+                    noise: noise.into(),
+                    measure_velocity,
+                    ..SensingConfig::default()
+                };
+                let mut a = SensingShard::new(&cfg, 4, ShardSpec::ALL).unwrap();
+                let mut b = SensingShard::new(&cfg, 4, ShardSpec::ALL).unwrap();
+                b.set_lockstep(false);
+                let mut draws = TickDraws::new();
+                for gt in &fr {
+                    let tick = gt.header.tick;
+                    let mut vis = Visibility::compute(&cfg, gt, &all_perceivers(gt)).unwrap();
+                    if tick == 9 {
+                        vis.perceivers[1].sensors[3].visible.pop();
+                    }
+                    if tick == 15 {
+                        vis.perceivers[2].sensors[0].position[0] += 1.0;
+                    }
+                    draws.fill(4, &vis);
+                    let d = (tick % 3 != 0).then_some(&draws);
+                    if matches!(tick, 4 | 5) {
+                        for sh in [&mut a, &mut b] {
+                            let n = sh.begin_tick(gt, &vis);
+                            for k in 0..n {
+                                let h = sh.tick_host(k);
+                                sh.step_host(gt, &vis, d, h, &mut Vec::new(), None);
+                            }
+                        }
+                        continue;
+                    }
+                    let (mut x, mut y) = (Vec::new(), Vec::new());
+                    a.step_into_with(gt, &vis, d, &mut x);
+                    b.step_into_with(gt, &vis, d, &mut y);
+                    assert_eq!(x.len(), y.len());
+                    for (x, y) in x.iter().zip(&y) {
+                        assert_eq!(bits(x), bits(y), "{noise} tick {tick}");
+                        tracks += x.list.count as usize;
+                    }
+                    assert_eq!(a.live_filters(), b.live_filters());
+                }
+                let lockstep = a.hosts.values().filter(|h| h.lockstep).count();
+                assert!(lockstep > 10 && lockstep < a.hosts.len(), "{lockstep}");
+            }
+        }
+        assert!(tracks > 50_000, "{tracks} tracks");
+    }
+
     #[test]
     fn shared_draws_are_bit_identical() {
         let fr = frames(30);
