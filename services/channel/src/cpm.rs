@@ -229,6 +229,116 @@ impl CpmGenerator {
         cpm: &mut Cpm,
         out_labels: &mut TruthLabels,
     ) -> CpmStats {
+        if self.cfg.inclusion == Inclusion::All {
+            let cap = self.cfg.max_objects.clamp(1, MAX_TRACKS);
+            let offered: usize = views
+                .iter()
+                .filter(|v| v.frame == PositionFrame::HostRelative as u32)
+                .map(|v| v.tracks().len())
+                .sum();
+            if offered <= cap {
+                return self.generate_all_into(
+                    tick,
+                    sim_time_s,
+                    reference_fix,
+                    views,
+                    labels,
+                    cpm,
+                    out_labels,
+                );
+            }
+        }
+        self.generate_general_into(
+            tick,
+            sim_time_s,
+            reference_fix,
+            views,
+            labels,
+            cpm,
+            out_labels,
+        )
+    }
+
+    /// The header fields of a CPM of this generator.
+    fn cpm_header(&self, tick: u64, sim_time_s: f64, reference_fix: [f64; 2], cpm: &mut Cpm) {
+        cpm.header = FrameHeader::new(SourceKind::Cpm, self.transmitter_id, tick, sim_time_s);
+        cpm.transmitter_id = self.transmitter_id;
+        cpm.content = if self.cfg.content == Content::Raw {
+            CpmContent::Raw as u32
+        } else {
+            CpmContent::Fused as u32
+        };
+        cpm.generation_time_s = sim_time_s;
+        cpm.reference_position = reference_fix;
+    }
+
+    /// [`CpmGenerator::generate_into`] under the `all` rule when every
+    /// offered object fits (no overflow): the objects are written straight
+    /// into the CPM in offer order, as the general path would (tested
+    /// equal against [`CpmGenerator::generate_general_into`]).
+    #[allow(clippy::too_many_arguments)]
+    fn generate_all_into(
+        &mut self,
+        tick: u64,
+        sim_time_s: f64,
+        reference_fix: [f64; 2],
+        views: &[&TrackList],
+        labels: &[&TruthLabels],
+        cpm: &mut Cpm,
+        out_labels: &mut TruthLabels,
+    ) -> CpmStats {
+        let mut stats = CpmStats {
+            cpms: 1,
+            ..Default::default()
+        };
+        let raw = self.cfg.content == Content::Raw;
+        let mut n = 0usize;
+        for (vi, view) in views.iter().enumerate() {
+            let tracks = view.tracks();
+            stats.offered += tracks.len() as u64;
+            if view.frame != PositionFrame::HostRelative as u32 {
+                stats.rejected_views += 1;
+                continue;
+            }
+            let lab = labels.get(vi).map(|l| l.labels()).unwrap_or(&[]);
+            let sub = if raw { vi as u32 } else { 0 };
+            for (ti, t) in tracks.iter().enumerate() {
+                let label = lab.get(ti).copied().unwrap_or(NO_TRUTH);
+                if label == self.transmitter_id {
+                    stats.self_removed += 1;
+                    continue;
+                }
+                cpm.objects[n] = Track {
+                    sub_source: sub,
+                    ..*t
+                };
+                out_labels.truth_ids[n] = label;
+                n += 1;
+            }
+        }
+        stats.included = n as u64;
+        self.cpm_header(tick, sim_time_s, reference_fix, cpm);
+        cpm.count = n as u32;
+        cpm.overflow = 0;
+        out_labels.header = cpm.header;
+        out_labels.count = cpm.count;
+        stats
+    }
+
+    /// [`CpmGenerator::generate_into`] by candidates: every rule, overflow
+    /// included (the path of the `etsi` rule and of full CPMs, and the
+    /// reference of the direct `all` path).
+    #[allow(clippy::too_many_arguments)]
+    pub fn generate_general_into(
+        &mut self,
+        tick: u64,
+        sim_time_s: f64,
+        reference_fix: [f64; 2],
+        views: &[&TrackList],
+        labels: &[&TruthLabels],
+        cpm: &mut Cpm,
+        out_labels: &mut TruthLabels,
+    ) -> CpmStats {
         let mut stats = CpmStats {
             cpms: 1,
             ..Default::default()
@@ -315,15 +425,7 @@ impl CpmGenerator {
             self.memory.retain(|_, m| m.seen_tick == tick);
         }
 
-        cpm.header = FrameHeader::new(SourceKind::Cpm, self.transmitter_id, tick, sim_time_s);
-        cpm.transmitter_id = self.transmitter_id;
-        cpm.content = if raw {
-            CpmContent::Raw as u32
-        } else {
-            CpmContent::Fused as u32
-        };
-        cpm.generation_time_s = sim_time_s;
-        cpm.reference_position = reference_fix;
+        self.cpm_header(tick, sim_time_s, reference_fix, cpm);
         cpm.count = cands.len() as u32;
         cpm.overflow = overflow as u32;
         out_labels.header = cpm.header;
@@ -552,5 +654,60 @@ mod tests {
         assert_eq!(c.content, CpmContent::Raw as u32);
         let subs: Vec<u32> = c.objects().iter().map(|t| t.sub_source).collect();
         assert_eq!(subs, vec![0, 1]);
+    }
+
+    /// The direct `all` path writes exactly what the candidate path
+    /// writes (every byte of the CPM and labels, and the counters): raw
+    /// and fused content, labelled and unlabelled views, the transmitter
+    /// among the labels, views in the wrong frame, and CPMs from empty to
+    /// over capacity (then the general path runs for both).
+    #[test]
+    fn direct_all_path_equals_candidate_path() {
+        use rand::Rng;
+        let mut rng = v2x_common::rng::stream_rng(3, v2x_common::rng::Stream::Test, 0, 0);
+        let mut direct_runs = 0;
+        for case in 0..300u32 {
+            let cfg = CpmConfig {
+                max_objects: [256, 6, 20][case as usize % 3],
+                content: if case % 2 == 0 {
+                    Content::Fused
+                } else {
+                    Content::Raw
+                },
+                ..Default::default()
+            };
+            let nviews = 1 + (case % 5) as usize;
+            let mut lists = Vec::new();
+            let mut labs = Vec::new();
+            for v in 0..nviews {
+                let k = rng.random_range(0..12usize);
+                let tracks: Vec<Track> = (0..k)
+                    .map(|i| track(i as u32 * 3 + v as u32, rng.random(), rng.random(), 1.0))
+                    .collect();
+                let mut l = list(7, &tracks);
+                if rng.random_range(0..10) == 0 {
+                    l.frame = ipc_types::PositionFrame::Absolute as u32;
+                }
+                lists.push(l);
+                let ids: Vec<u32> = (0..k).map(|_| rng.random_range(0..12u32)).collect();
+                labs.push(labels(&ids));
+            }
+            let views: Vec<&TrackList> = lists.iter().map(|l| &**l).collect();
+            let nl = rng.random_range(0..=nviews);
+            let lab: Vec<&TruthLabels> = labs.iter().take(nl).map(|l| &**l).collect();
+            let mut a = CpmGenerator::new(&cfg, 7);
+            let mut b = CpmGenerator::new(&cfg, 7);
+            let (mut ca, mut cb): (Box<Cpm>, Box<Cpm>) =
+                (bytemuck::zeroed_box(), bytemuck::zeroed_box());
+            let (mut la, mut lb): (Box<TruthLabels>, Box<TruthLabels>) =
+                (bytemuck::zeroed_box(), bytemuck::zeroed_box());
+            let sa = a.generate_into(4, 0.4, [1.0, 2.0], &views, &lab, &mut ca, &mut la);
+            let sb = b.generate_general_into(4, 0.4, [1.0, 2.0], &views, &lab, &mut cb, &mut lb);
+            assert_eq!(sa, sb);
+            assert_eq!(bytemuck::bytes_of(&*ca), bytemuck::bytes_of(&*cb));
+            assert_eq!(bytemuck::bytes_of(&*la), bytemuck::bytes_of(&*lb));
+            direct_runs += (sa.overflow == 0) as u32;
+        }
+        assert!(direct_runs > 150, "{direct_runs}");
     }
 }
