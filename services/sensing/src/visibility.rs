@@ -319,6 +319,24 @@ impl Visibility {
     }
 }
 
+/// `dx.hypot(dy) <= r`, exactly: the squared norm decides when it is
+/// clear of the boundary by far more than both roundings (relative 1e-12
+/// against a few 1e-16, for a positive normal `r` and a finite norm),
+/// `hypot` otherwise (and for NaN).
+#[inline]
+fn within(dx: f64, dy: f64, r: f64) -> bool {
+    let (d2, r2) = (dx * dx + dy * dy, r * r);
+    if r > 0.0 && r2.is_normal() && d2.is_finite() {
+        if d2 < r2 * (1.0 - 1e-12) {
+            return true;
+        }
+        if d2 > r2 * (1.0 + 1e-12) {
+            return false;
+        }
+    }
+    dx.hypot(dy) <= r
+}
+
 /// Ids detected by a sensor at `pos` on vehicle `host`, ascending.
 pub fn sensor_view(
     scene: &Scene<'_>,
@@ -333,10 +351,44 @@ pub fn sensor_view(
         .iter()
         .map(|&i| i as usize)
         .filter(|&t| t != host)
-        .filter(|&t| (vs[t].x - pos[0]).hypot(vs[t].y - pos[1]) <= range_m)
+        .filter(|&t| within(vs[t].x - pos[0], vs[t].y - pos[1], range_m))
         .filter(|&t| rule.visible(scene, pos, host, t))
         .map(|t| vs[t].id)
         .collect();
     visible.sort_unstable();
     visible
+}
+
+#[cfg(test)]
+mod tests {
+    use super::within;
+
+    /// The squared-norm shortcut of the range test decides exactly as
+    /// `hypot`: random offsets near and far from the range, exact
+    /// boundary points, zero, NaN, huge values.
+    #[test]
+    fn range_shortcut_equals_hypot() {
+        use rand::Rng;
+        let mut rng = v2x_common::rng::stream_rng(1, v2x_common::rng::Stream::Test, 0, 0);
+        let mut cases = vec![
+            (200.0, 0.0, 200.0),
+            (0.0, -200.0, 200.0),
+            (120.0, 160.0, 200.0),
+            (0.0, 0.0, 200.0),
+            (f64::NAN, 1.0, 200.0),
+            (1e300, 1e300, 200.0),
+            (3.0, 4.0, 5.0),
+            (1.0, 1.0, 0.0),
+            (1.0, 1.0, -5.0),
+        ];
+        for _ in 0..200_000 {
+            let r = rng.random::<f64>() * 400.0;
+            let a = rng.random::<f64>() * std::f64::consts::TAU;
+            let d = r * (1.0 + (rng.random::<f64>() - 0.5) * 1e-11 * rng.random::<f64>());
+            cases.push((d * a.cos(), d * a.sin(), r));
+        }
+        for (dx, dy, r) in cases {
+            assert_eq!(within(dx, dy, r), dx.hypot(dy) <= r, "{dx} {dy} {r}");
+        }
+    }
 }
