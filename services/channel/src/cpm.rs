@@ -308,10 +308,9 @@ impl CpmGenerator {
                     stats.self_removed += 1;
                     continue;
                 }
-                cpm.objects[n] = Track {
-                    sub_source: sub,
-                    ..*t
-                };
+                let o = &mut cpm.objects[n];
+                *o = *t;
+                o.sub_source = sub;
                 out_labels.truth_ids[n] = label;
                 n += 1;
             }
