@@ -8,6 +8,8 @@
 //! 3. One tick for the full fleet (300 vehicles, 150 CAVs with 25 objects
 //!    each): GNSS fixes, CPM generation (`all` and `etsi`), delivery to the
 //!    ego and to every CAV (150 x 149 links).
+//! 4. CPM generation under `all` into reused buffers: the direct path
+//!    against the candidate path (baseline, same run, alternated).
 //!
 //! `cargo run --release -p bench --bin channel [-- --ticks N]`
 
@@ -311,6 +313,62 @@ fn bench_tick(ticks: u64) {
     }
 }
 
+/// CPM generation under the `all` rule into reused buffers (as the
+/// pipeline does): the direct path (`generate_into`) against the
+/// candidate path it shortcuts (`generate_general_into`), alternated,
+/// best of 5, 7 stages x 70 CAVs x 30 objects a tick (the study's scale).
+fn bench_cpm_paths(ticks: u64) {
+    println!("\n== CPM generation, `all` rule, reused buffers: direct vs candidate path ==");
+    let ccfg = CpmConfig::default();
+    let (stages, ncav, nobj) = (7usize, 70u32, 30usize);
+    let views: Vec<Vec<_>> = (0..ticks)
+        .map(|tick| {
+            (0..ncav)
+                .map(|id| {
+                    track_list(
+                        id,
+                        tick,
+                        tick as f64 * TICK_S,
+                        &objects(id, tick)[..nobj.min(25)],
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let mut gens: Vec<CpmGenerator> = (0..stages as u32 * ncav)
+        .map(|k| CpmGenerator::new(&ccfg, k % ncav))
+        .collect();
+    let mut bufs: Vec<(Box<ipc_types::Cpm>, Box<ipc_types::TruthLabels>)> = (0..gens.len())
+        .map(|_| (bytemuck::zeroed_box(), bytemuck::zeroed_box()))
+        .collect();
+    let mut best = [f64::INFINITY; 2];
+    for _round in 0..5 {
+        for (p, b) in best.iter_mut().enumerate() {
+            let t0 = Instant::now();
+            for (tick, vs) in views.iter().enumerate() {
+                for (k, (g, (c, l))) in gens.iter_mut().zip(bufs.iter_mut()).enumerate() {
+                    let v = [&*vs[k % ncav as usize]];
+                    let t = tick as u64;
+                    let st = if p == 0 {
+                        g.generate_into(t, t as f64 * TICK_S, [0.0, 0.0], &v, &[], c, l)
+                    } else {
+                        g.generate_general_into(t, t as f64 * TICK_S, [0.0, 0.0], &v, &[], c, l)
+                    };
+                    black_box(st);
+                }
+            }
+            *b = b.min(ms(t0.elapsed()) / ticks as f64);
+        }
+    }
+    println!(
+        "direct {:.3} ms/tick, candidate path {:.3} ms/tick (ratio {:.2}), {} CPMs a tick",
+        best[0],
+        best[1],
+        best[1] / best[0],
+        gens.len()
+    );
+}
+
 fn main() {
     let mut ticks = 50u64;
     let args: Vec<String> = std::env::args().collect();
@@ -332,4 +390,5 @@ fn main() {
     bench_curve();
     bench_lookup();
     bench_tick(ticks);
+    bench_cpm_paths(ticks);
 }
