@@ -618,7 +618,7 @@ mod component_tests {
                         source: src + if class == TrackClass::Ego { 100 } else { 0 },
                         class,
                     });
-                    if (case + obj + src as usize) % 7 == 0 {
+                    if (case + obj + src as usize).is_multiple_of(7) {
                         // a second track of this source near the first
                         let mut dup = *items.last().unwrap();
                         dup.pos[0] += 1.0 + u();
