@@ -334,7 +334,7 @@ mod tests {
     #[test]
     fn bucket_of_rounds_like_f64_round() {
         let reference = |d: f64| index((d * 1e6).round().clamp(0.0, MAX_UM as f64) as u64);
-        let mut vals = vec![
+        let special = [
             0.0,
             -0.0,
             -1.0,
@@ -353,16 +353,7 @@ mod tests {
             f64::NEG_INFINITY,
             f64::MIN_POSITIVE,
         ];
-        let mut x = 0x1234_5678_9abc_def1u64;
-        for _ in 0..20_000 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            let f = (x >> 11) as f64 / (1u64 << 53) as f64;
-            vals.push(f * 2000.0);
-            vals.push((f * 2e9).round() * 1e-6 + 0.5e-6); // exact halves
-        }
-        for d in vals {
+        for d in crate::test_values::rounding_cases(&special) {
             assert_eq!(bucket_of(d), reference(d), "{d:e}");
         }
     }

@@ -38,3 +38,24 @@ pub use scenario::{
     TickError, TickEval, TickInput, evaluate_tick,
 };
 pub use v2x::{LinkSample, PdrBin, V2xAccumulator, V2xMetrics, V2xTickInput};
+
+/// Test inputs shared by the rounding tests of `hist` and `assign`.
+#[cfg(test)]
+pub(crate) mod test_values {
+    /// Distances in metres for rounding tests: the `special` values, then
+    /// 20 000 pseudo-random ones in [0, 2000) m and as many exact halves of
+    /// a micrometre.
+    pub fn rounding_cases(special: &[f64]) -> Vec<f64> {
+        let mut vals = special.to_vec();
+        let mut x = 0x1234_5678_9abc_def1u64;
+        for _ in 0..20_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let f = (x >> 11) as f64 / (1u64 << 53) as f64;
+            vals.push(f * 2000.0);
+            vals.push((f * 2e9).round() * 1e-6 + 0.5e-6); // exact halves
+        }
+        vals
+    }
+}

@@ -565,6 +565,28 @@ fn over_capacity_keeps_the_nearest_clusters() {
     assert!(xs.iter().zip(&want).all(|(a, b)| (a - b).abs() < 1e-9));
 }
 
+/// One own-fusion call on both stages: the same output list (bit for bit),
+/// members, counters and reasons.
+fn assert_same_own_fusion(fast: &mut Fusion, slow: &mut Fusion, lists: &[&TrackList], what: &str) {
+    let (mut a, mut b) = (
+        bytemuck::zeroed_box::<TrackList>(),
+        bytemuck::zeroed_box::<TrackList>(),
+    );
+    let (mut ma, mut mb) = (ClusterMembers::default(), ClusterMembers::default());
+    fast.fuse_own_sensors_with_members(7, 10, 1.0, lists, &mut a, &mut ma);
+    slow.fuse_own_sensors_with_members(7, 10, 1.0, lists, &mut b, &mut mb);
+    assert!(
+        bytemuck::bytes_of(&*a) == bytemuck::bytes_of(&*b),
+        "{what}: lists differ ({} vs {} tracks)",
+        a.count,
+        b.count
+    );
+    let all = |m: &ClusterMembers| (0..m.len()).map(|k| m.of(k).to_vec()).collect::<Vec<_>>();
+    assert_eq!(all(&ma), all(&mb), "{what}");
+    assert_eq!(fast.last_counters(), slow.last_counters(), "{what}");
+    assert_eq!(fast.last_reasons(), slow.last_reasons(), "{what}");
+}
+
 /// Own fusion of identical lists (sensors at one mount without noise): the
 /// shortcut gives the general path's output bit for bit (tracks, members,
 /// counters, reasons), and takes the general path when its conditions fail
@@ -619,24 +641,7 @@ fn identical_own_lists_equal_the_general_path() {
             };
             let mut fast = Fusion::new(&cfg).unwrap();
             let mut slow = Fusion::new(&cfg).unwrap().without_shortcuts();
-            let (mut a, mut b) = (
-                bytemuck::zeroed_box::<TrackList>(),
-                bytemuck::zeroed_box::<TrackList>(),
-            );
-            let (mut ma, mut mb) = (ClusterMembers::default(), ClusterMembers::default());
-            fast.fuse_own_sensors_with_members(7, 10, 1.0, &refs, &mut a, &mut ma);
-            slow.fuse_own_sensors_with_members(7, 10, 1.0, &refs, &mut b, &mut mb);
-            assert!(
-                bytemuck::bytes_of(&*a) == bytemuck::bytes_of(&*b),
-                "case {case} {assoc}: lists differ ({} vs {} tracks)",
-                a.count,
-                b.count
-            );
-            let all =
-                |m: &ClusterMembers| (0..m.len()).map(|k| m.of(k).to_vec()).collect::<Vec<_>>();
-            assert_eq!(all(&ma), all(&mb), "case {case}");
-            assert_eq!(fast.last_counters(), slow.last_counters(), "case {case}");
-            assert_eq!(fast.last_reasons(), slow.last_reasons(), "case {case}");
+            assert_same_own_fusion(&mut fast, &mut slow, &refs, &format!("case {case} {assoc}"));
             let expect = assoc == "greedy" && !twin && case % 11 != 3;
             assert_eq!(
                 fast.identical_list_calls(),
@@ -706,26 +711,14 @@ fn own_intake_memo_equals_add_track() {
             };
             let mut fast = Fusion::new(&cfg).unwrap();
             let mut slow = Fusion::new(&cfg).unwrap().without_shortcuts();
-            let (mut a, mut b) = (
-                bytemuck::zeroed_box::<TrackList>(),
-                bytemuck::zeroed_box::<TrackList>(),
-            );
-            let (mut ma, mut mb) = (ClusterMembers::default(), ClusterMembers::default());
             // twice: the memo carried over from the first call must not matter
             for _ in 0..2 {
-                fast.fuse_own_sensors_with_members(7, 10, 1.0, &refs, &mut a, &mut ma);
-                slow.fuse_own_sensors_with_members(7, 10, 1.0, &refs, &mut b, &mut mb);
-                assert!(
-                    bytemuck::bytes_of(&*a) == bytemuck::bytes_of(&*b),
-                    "case {case} {non_pd}: lists differ ({} vs {} tracks)",
-                    a.count,
-                    b.count
+                assert_same_own_fusion(
+                    &mut fast,
+                    &mut slow,
+                    &refs,
+                    &format!("case {case} {non_pd}"),
                 );
-                let all =
-                    |m: &ClusterMembers| (0..m.len()).map(|k| m.of(k).to_vec()).collect::<Vec<_>>();
-                assert_eq!(all(&ma), all(&mb), "case {case}");
-                assert_eq!(fast.last_counters(), slow.last_counters(), "case {case}");
-                assert_eq!(fast.last_reasons(), slow.last_reasons(), "case {case}");
             }
         }
     }

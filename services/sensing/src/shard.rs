@@ -562,15 +562,7 @@ impl SensingShard {
                 };
                 labels.truth_ids[i] = oid;
             }
-            list.count = kept as u32;
-            list.overflow = (sc.emitted.len() - kept) as u32;
-            labels.count = kept as u32;
-            out.push(SensorOutput {
-                host_id: host,
-                sensor: s as u32,
-                list,
-                labels,
-            });
+            finish_output(out, host, s as u32, list, labels, kept, sc.emitted.len());
         }
         st.prev_time_s = t;
         st.prev_v = [hv.vx, hv.vy];
@@ -832,15 +824,7 @@ impl Lockstep<'_> {
                     labels.truth_ids[i] = oid;
                 }
             }
-            list.count = kept as u32;
-            list.overflow = (sc.emitted.len() - kept) as u32;
-            labels.count = kept as u32;
-            out.push(SensorOutput {
-                host_id: host,
-                sensor: s as u32,
-                list,
-                labels,
-            });
+            finish_output(out, host, s as u32, list, labels, kept, sc.emitted.len());
         }
     }
 }
@@ -1056,6 +1040,28 @@ pub mod reference {
             }
         }
     }
+}
+
+/// Completes one sensor's list and labels (`kept` of `emitted` tracks
+/// written) and appends them to `out`.
+fn finish_output(
+    out: &mut Vec<SensorOutput>,
+    host: u32,
+    sensor: u32,
+    mut list: Box<TrackList>,
+    mut labels: Box<TruthLabels>,
+    kept: usize,
+    emitted: usize,
+) {
+    list.count = kept as u32;
+    list.overflow = (emitted - kept) as u32;
+    labels.count = kept as u32;
+    out.push(SensorOutput {
+        host_id: host,
+        sensor,
+        list,
+        labels,
+    });
 }
 
 /// The track list and labels of `host`'s sensor `sensor` at `gt`'s tick,
