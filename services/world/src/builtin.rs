@@ -280,10 +280,13 @@ impl Traffic {
         match self.search {
             LeaderSearch::Sorted => {
                 let lane = &self.order[q];
-                let others: usize =
-                    // the cheap lane test first: the scan only when it passes
-                    lane.len() - usize::from(self.lane_of(skip) == q && lane.contains(&skip));
-                if others == 0 {
+                // No other vehicle in the lane: it is empty, or holds only
+                // `skip` (counted as in the lane when its lane is `q`). The
+                // same test as `len - [lane_of(skip) == q && skip in lane]
+                // == 0` (`skip` is listed at most once), without the scan.
+                if lane.is_empty()
+                    || (lane.len() == 1 && lane[0] == skip && self.lane_of(skip) == q)
+                {
                     return (None, None);
                 }
                 let me = (s, self.vehicles[skip].id);
