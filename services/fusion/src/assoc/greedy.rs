@@ -86,15 +86,8 @@ fn exact_key(p: &Pair) -> u128 {
     (((p.cost + 0.0).to_bits() as u128) << 64) | ((p.a as u128) << 32) | p.b as u128
 }
 
-/// Reusable buffers of [`sort_group`].
-#[derive(Debug, Default, Clone)]
-struct SortScratch {
-    keys: Vec<u64>,
-}
-
 /// Appends the indices of `pairs[s..e]` to `order` in exact key order.
-fn sort_group(pairs: &[Pair], s: usize, e: usize, scratch: &mut SortScratch, order: &mut Vec<u32>) {
-    let keys = &mut scratch.keys;
+fn sort_group(pairs: &[Pair], s: usize, e: usize, keys: &mut Vec<u64>, order: &mut Vec<u32>) {
     let len = e - s;
     if len <= 1 || len > LOCAL_MASK as usize + 1 {
         let start = order.len();
@@ -143,7 +136,7 @@ fn disjoint(a: &[u32], b: &[u32]) -> bool {
 #[derive(Debug, Default, Clone)]
 pub struct Greedy {
     pairs: Vec<Pair>,
-    sort: SortScratch,
+    keys64: Vec<u64>,
     order: Vec<u32>,
     groups: Vec<u32>,
     scratch: PairScratch,
@@ -360,7 +353,7 @@ impl Associator for Greedy {
             ) {
                 self.free_components(s, e);
             } else {
-                sort_group(&self.pairs, s, e, &mut self.sort, &mut self.order);
+                sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
             }
         }
         self.groups = groups;
@@ -547,8 +540,8 @@ mod tests {
                     b: a + 1 + (k as u32 % 7),
                 });
             }
-            let (mut scratch, mut order) = (SortScratch::default(), Vec::new());
-            sort_group(&pairs, 0, pairs.len(), &mut scratch, &mut order);
+            let (mut keys, mut order) = (Vec::new(), Vec::new());
+            sort_group(&pairs, 0, pairs.len(), &mut keys, &mut order);
             let mut want: Vec<u32> = (0..pairs.len() as u32).collect();
             want.sort_by_key(|&k| exact_key(&pairs[k as usize]));
             let got: Vec<u128> = order
