@@ -272,6 +272,40 @@ impl CpmGenerator {
         cpm.reference_position = reference_fix;
     }
 
+    /// Every object the views offer for this CPM, in offer order: counts
+    /// `offered`, views in a frame other than host-relative
+    /// (`rejected_views`) and the transmitter's own reports
+    /// (`self_removed`), and calls `f(view, index, track, label,
+    /// sub_source)` for the rest (`sub_source`: the view index for raw
+    /// content, else 0). Both generation paths take their objects from it.
+    fn for_each_offered(
+        &self,
+        views: &[&TrackList],
+        labels: &[&TruthLabels],
+        stats: &mut CpmStats,
+        mut f: impl FnMut(usize, usize, &Track, u32, u32),
+    ) {
+        let raw = self.cfg.content == Content::Raw;
+        for (vi, view) in views.iter().enumerate() {
+            let tracks = view.tracks();
+            stats.offered += tracks.len() as u64;
+            if view.frame != PositionFrame::HostRelative as u32 {
+                stats.rejected_views += 1;
+                continue;
+            }
+            let lab = labels.get(vi).map(|l| l.labels()).unwrap_or(&[]);
+            let sub = if raw { vi as u32 } else { 0 };
+            for (ti, t) in tracks.iter().enumerate() {
+                let label = lab.get(ti).copied().unwrap_or(NO_TRUTH);
+                if label == self.transmitter_id {
+                    stats.self_removed += 1;
+                    continue;
+                }
+                f(vi, ti, t, label, sub);
+            }
+        }
+    }
+
     /// [`CpmGenerator::generate_into`] under the `all` rule when every
     /// offered object fits (no overflow): the objects are written straight
     /// into the CPM in offer order, as the general path would (tested
@@ -291,30 +325,14 @@ impl CpmGenerator {
             cpms: 1,
             ..Default::default()
         };
-        let raw = self.cfg.content == Content::Raw;
         let mut n = 0usize;
-        for (vi, view) in views.iter().enumerate() {
-            let tracks = view.tracks();
-            stats.offered += tracks.len() as u64;
-            if view.frame != PositionFrame::HostRelative as u32 {
-                stats.rejected_views += 1;
-                continue;
-            }
-            let lab = labels.get(vi).map(|l| l.labels()).unwrap_or(&[]);
-            let sub = if raw { vi as u32 } else { 0 };
-            for (ti, t) in tracks.iter().enumerate() {
-                let label = lab.get(ti).copied().unwrap_or(NO_TRUTH);
-                if label == self.transmitter_id {
-                    stats.self_removed += 1;
-                    continue;
-                }
-                let o = &mut cpm.objects[n];
-                *o = *t;
-                o.sub_source = sub;
-                out_labels.truth_ids[n] = label;
-                n += 1;
-            }
-        }
+        self.for_each_offered(views, labels, &mut stats, |_, _, t, label, sub| {
+            let o = &mut cpm.objects[n];
+            *o = *t;
+            o.sub_source = sub;
+            out_labels.truth_ids[n] = label;
+            n += 1;
+        });
         stats.included = n as u64;
         self.cpm_header(tick, sim_time_s, reference_fix, cpm);
         cpm.count = n as u32;
@@ -342,33 +360,17 @@ impl CpmGenerator {
             cpms: 1,
             ..Default::default()
         };
-        let raw = self.cfg.content == Content::Raw;
         let mut cands = std::mem::take(&mut self.cands);
         cands.clear();
-        for (vi, view) in views.iter().enumerate() {
-            let tracks = view.tracks();
-            stats.offered += tracks.len() as u64;
-            if view.frame != PositionFrame::HostRelative as u32 {
-                stats.rejected_views += 1;
-                continue;
-            }
-            let lab = labels.get(vi).map(|l| l.labels());
-            let sub = if raw { vi as u32 } else { 0 };
-            for (ti, t) in tracks.iter().enumerate() {
-                let label = lab.and_then(|l| l.get(ti).copied()).unwrap_or(NO_TRUTH);
-                if label == self.transmitter_id {
-                    stats.self_removed += 1;
-                    continue;
-                }
-                cands.push(Candidate {
-                    view: vi as u32,
-                    index: ti as u32,
-                    label,
-                    key: (sub, t.track_id),
-                    range: 0.0,
-                });
-            }
-        }
+        self.for_each_offered(views, labels, &mut stats, |vi, ti, t, label, sub| {
+            cands.push(Candidate {
+                view: vi as u32,
+                index: ti as u32,
+                label,
+                key: (sub, t.track_id),
+                range: 0.0,
+            });
+        });
 
         // Inclusion rules.
         if self.cfg.inclusion == Inclusion::Etsi {
@@ -413,6 +415,7 @@ impl CpmGenerator {
                 );
             }
             // Mark offered keys as seen this tick.
+            let raw = self.cfg.content == Content::Raw;
             for (vi, view) in views.iter().enumerate() {
                 let sub = if raw { vi as u32 } else { 0 };
                 for t in view.tracks() {
