@@ -664,11 +664,13 @@ fn own_study() {
         tr -= tb;
         let n = inputs.len() as f64;
         let identical = cur.identical_list_calls() as f64 / (reps * PASSES) as f64 / n;
+        let aligned = cur.aligned_list_calls() as f64 / (reps * PASSES) as f64 / n;
         println!(
-            "own fusion, {noise:>4} noise: {} calls, {:.1} tracks/call, {:.0} % of calls on identical lists: current {:.2} us/call ({:.0} ns/track), reference {:.2} us/call, {:.2}x",
+            "own fusion, {noise:>4} noise: {} calls, {:.1} tracks/call, {:.0} % of calls on identical lists, {:.0} % on aligned lists: current {:.2} us/call ({:.0} ns/track), reference {:.2} us/call, {:.2}x",
             inputs.len(),
             tracks as f64 / n,
             100.0 * identical,
+            100.0 * aligned,
             tc / n * 1e6,
             tc / tracks as f64 * 1e9,
             tr / n * 1e6,

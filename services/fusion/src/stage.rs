@@ -256,6 +256,18 @@ enum CovOutcome {
     Accepted { cov: M4, asym: bool, repaired: bool },
 }
 
+/// A hypothesised cluster of [`Fusion::aligned_labels`]: its members'
+/// largest pair cost (squared distance) and bounding box.
+#[derive(Debug, Clone, Copy)]
+struct AlignedBox {
+    diam2: f64,
+    x0: f64,
+    x1: f64,
+    y0: f64,
+    y1: f64,
+    cluster: u32,
+}
+
 /// Alignment of one list: offset added to positions, variance added to the
 /// position diagonal, velocity of the list's frame origin (late prediction).
 #[derive(Debug, Clone, Copy)]
@@ -304,6 +316,17 @@ pub struct Fusion {
     shortcuts: bool,
     /// Calls answered by that shortcut.
     identical_calls: u64,
+    /// Own fusion of aligned lists: the tracks per list when every list
+    /// holds the same number of accepted tracks (set by the intake, taken
+    /// by [`Fusion::run`]; see [`Fusion::aligned_labels`]).
+    aligned: Option<usize>,
+    /// Calls whose association [`Fusion::aligned_labels`] answered.
+    aligned_calls: u64,
+    /// Scratch of [`Fusion::aligned_labels`]: canonical index per (list
+    /// position, source rank); per hypothesised cluster its largest intra
+    /// cost and bounding box.
+    aligned_slot: Vec<u32>,
+    aligned_box: Vec<AlignedBox>,
     /// Take the previous (reference) code paths: for the equivalence test
     /// and the benchmark baseline.
     reference: bool,
@@ -373,6 +396,10 @@ impl Fusion {
             cov_memo: Vec::new(),
             shortcuts: !reference,
             identical_calls: 0,
+            aligned: None,
+            aligned_calls: 0,
+            aligned_slot: Vec::new(),
+            aligned_box: Vec::new(),
             reference,
         })
     }
@@ -407,6 +434,12 @@ impl Fusion {
         self.identical_calls
     }
 
+    /// Own-fusion calls since the stage was built whose association was
+    /// answered by the aligned-lists check (diagnostics).
+    pub fn aligned_list_calls(&self) -> u64 {
+        self.aligned_calls
+    }
+
     /// Since the stage was built: multi-track clusters whose fusion had a
     /// closed-form answer (CI's face check) and clusters that ran the
     /// iterative weight optimiser ([`Fuser::paths`]).
@@ -415,6 +448,7 @@ impl Fusion {
     }
 
     fn begin(&mut self, sim_time_s: f64) {
+        self.aligned = None;
         self.sim_time_s = sim_time_s;
         self.counters = FusionCounters::default();
         self.reasons = Reasons::default();
@@ -725,9 +759,16 @@ impl Fusion {
                 class: it.class,
             });
         }
-        let n_clusters = self
-            .associator
-            .associate(&self.assoc_items, &self.ctx, &mut self.labels);
+        let aligned = self.aligned.take().and_then(|per| self.aligned_labels(per));
+        let n_clusters = match aligned {
+            Some(n) => {
+                self.aligned_calls += 1;
+                n
+            }
+            None => self
+                .associator
+                .associate(&self.assoc_items, &self.ctx, &mut self.labels),
+        };
         // Relabel by first occurrence in canonical order; counting sort.
         self.remap.clear();
         self.remap.resize(n_clusters, u32::MAX);
@@ -806,6 +847,129 @@ impl Fusion {
                 len: (e - s) as u32,
             });
         }
+    }
+
+    /// The greedy association of an own fusion whose lists are aligned
+    /// (every list holds `per` accepted tracks, one source each): the
+    /// hypothesis "the tracks at position k of every list form one
+    /// cluster" checked against the greedy's rule (MODEL.md §5.2), in
+    /// `self.labels` (per canonical track, its list position) with the
+    /// cluster count, or `None` when the check fails (then the associator
+    /// runs as usual). The sensors of one vehicle see the same objects and
+    /// start their filters together (MODEL.md §2-§3), so their lists hold
+    /// one object at one position; with small noise the copies are far
+    /// closer to each other than to any other object's.
+    ///
+    /// Why the answer is the greedy's exactly, when the check passes:
+    /// 1. every pair of a hypothesised cluster passes the gate, and its
+    ///    tracks come from distinct sources (one per list) with no ego
+    ///    track, so visiting its pairs always joins or merges: once all of
+    ///    them are visited it is one cluster holding every source;
+    /// 2. every pair of tracks from different sources and different
+    ///    hypothesised clusters A, B costs strictly more than every pair
+    ///    inside A and inside B, so it is visited after both are complete
+    ///    (by induction over such pairs in visiting order: the earlier ones
+    ///    changed nothing), and then it is skipped, since A and B share
+    ///    every source.
+    ///
+    /// So the greedy's clusters are the hypothesised ones, and the labels
+    /// are relabelled by first occurrence like the associator's.
+    fn aligned_labels(&mut self, per: usize) -> Option<usize> {
+        let nl = self.src_keys.len();
+        if per == 0 || nl < 2 || self.canon.len() != per * nl {
+            return None;
+        }
+        let slot = &mut self.aligned_slot;
+        slot.clear();
+        slot.resize(per * nl, u32::MAX);
+        for (c, &(key, i)) in self.canon.iter().enumerate() {
+            let (r, h) = (
+                (key >> 32) as usize,
+                self.items[i as usize].input.index as usize,
+            );
+            if r >= nl || h >= per || self.items[i as usize].class != TrackClass::Onboard {
+                return None;
+            }
+            let s = &mut slot[h * nl + r];
+            if *s != u32::MAX {
+                return None; // two lists share a source rank
+            }
+            *s = c as u32;
+        }
+        let g2 = self.ctx.gate.limit();
+        let pts = &self.assoc_items;
+        // Gate::cost's Euclidean arm (the sweep's cost), term for term.
+        let cost = |a: u32, b: u32| {
+            let (p, q) = (pts[a as usize].pos, pts[b as usize].pos);
+            let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+            dx * dx + dy * dy
+        };
+        let boxes = &mut self.aligned_box;
+        boxes.clear();
+        let mut max_diam2 = 0.0f64;
+        for h in 0..per {
+            let m = &slot[h * nl..(h + 1) * nl];
+            let mut b = AlignedBox {
+                diam2: 0.0,
+                x0: f64::INFINITY,
+                x1: f64::NEG_INFINITY,
+                y0: f64::INFINITY,
+                y1: f64::NEG_INFINITY,
+                cluster: h as u32,
+            };
+            for (k, &a) in m.iter().enumerate() {
+                let p = pts[a as usize].pos;
+                b.x0 = b.x0.min(p[0]);
+                b.x1 = b.x1.max(p[0]);
+                b.y0 = b.y0.min(p[1]);
+                b.y1 = b.y1.max(p[1]);
+                for &o in &m[k + 1..] {
+                    let d2 = cost(a, o);
+                    // strictly inside the gate (NaN fails too)
+                    if d2.partial_cmp(&g2) != Some(std::cmp::Ordering::Less) {
+                        return None;
+                    }
+                    b.diam2 = b.diam2.max(d2);
+                }
+            }
+            max_diam2 = max_diam2.max(b.diam2);
+            boxes.push(b);
+        }
+        // Cross pairs at most max(diam A, diam B) apart would break (2):
+        // sweep the boxes along x within the largest diameter (with a
+        // margin for the rounding of the box gap, which only widens the
+        // exact check), then test the members of close boxes exactly.
+        boxes.sort_unstable_by(|a, b| a.x0.total_cmp(&b.x0));
+        let reach = max_diam2.sqrt() * (1.0 + 1e-9) + 1e-12;
+        for (ia, a) in boxes.iter().enumerate() {
+            for b in &boxes[ia + 1..] {
+                if b.x0 - a.x1 > reach {
+                    break;
+                }
+                let lim = a.diam2.max(b.diam2);
+                let gx = (b.x0 - a.x1).max(a.x0 - b.x1).max(0.0);
+                let gy = (b.y0 - a.y1).max(a.y0 - b.y1).max(0.0);
+                if gx * gx + gy * gy > lim * (1.0 + 1e-9) + 1e-18 {
+                    continue;
+                }
+                let (ma, mb) = (a.cluster as usize * nl, b.cluster as usize * nl);
+                for ra in 0..nl {
+                    for rb in 0..nl {
+                        // same source: never a candidate pair
+                        if ra != rb && cost(slot[ma + ra], slot[mb + rb]) <= lim {
+                            return None;
+                        }
+                    }
+                }
+            }
+        }
+        self.labels.clear();
+        self.labels.extend(
+            self.canon
+                .iter()
+                .map(|&(_, i)| self.items[i as usize].input.index),
+        );
+        Some(per)
     }
 
     fn member_ref(&self, i: u32) -> MemberRef {
@@ -1172,6 +1336,20 @@ impl Fusion {
                 self.add_own_track(src, t, r, &mut memo[ti]);
             }
             self.cov_memo = memo;
+        }
+        let per = lists.first().map_or(0, |l| l.tracks().len());
+        if self.shortcuts
+            && !self.reference
+            && lists.len() >= 2
+            && self.counters.rejected_tracks == 0
+            && lists
+                .iter()
+                .all(|l| l.tracks().len() == per && l.frame == PositionFrame::HostRelative as u32)
+            && self.items.len() == per * lists.len()
+            && self.associator.name() == "greedy"
+            && self.ctx.gate.kind == GateKind::Euclidean
+        {
+            self.aligned = Some(per);
         }
         self.run();
     }

@@ -654,6 +654,83 @@ fn identical_own_lists_equal_the_general_path() {
     assert!(taken_cases > 40, "{taken_cases}");
 }
 
+/// Own fusion of aligned lists (one vehicle's sensors: the same objects at
+/// the same list positions, independent noise): the aligned-lists check
+/// gives the general path's output bit for bit (tracks, members, counters,
+/// reasons) whenever it answers, and declines when the copies of one
+/// object are not closer to each other than to any other object's (large
+/// noise, close neighbours), when one list is out of order, shorter, or
+/// holds a rejected track.
+#[test]
+fn aligned_own_lists_equal_the_general_path() {
+    let mut r = Lcg(41);
+    let (mut taken, mut declined) = (0u64, 0u64);
+    let mut taken_by_sigma = [0u64; 5];
+    for case in 0..150 {
+        let n = 1 + case % 19;
+        let sigma: f64 = [0.02, 0.1, 0.4, 1.2, 3.0][case % 5];
+        let truth: Vec<[f64; 2]> = (0..n)
+            .map(|k| {
+                let x = -200.0 + 400.0 * r.uniform();
+                // a close neighbour now and then (1-2 m ahead of object 0)
+                if k == 1 && case % 3 == 0 {
+                    return [0.0, 0.0];
+                }
+                [x, -5.25 + 3.5 * (k % 4) as f64]
+            })
+            .collect();
+        let mut truth = truth;
+        if n > 1 && case % 3 == 0 {
+            truth[1] = [truth[0][0] + 1.0 + r.uniform(), truth[0][1]];
+        }
+        let var = (sigma * sigma).max(1e-4);
+        let mut lists: Vec<Box<TrackList>> = (0..5)
+            .map(|s| {
+                let tracks: Vec<Track> = truth
+                    .iter()
+                    .enumerate()
+                    .map(|(k, p)| {
+                        let x = p[0] + sigma * r.normal();
+                        let y = p[1] + sigma * r.normal();
+                        track(100 + k as u32, x, y, var)
+                    })
+                    .collect();
+                list(4 - s as u32, &tracks)
+            })
+            .collect();
+        match case % 10 {
+            7 if n > 2 => {
+                // one list out of order
+                let l = &mut lists[2];
+                l.tracks.swap(0, n - 1);
+            }
+            8 if n > 1 => lists[3].count -= 1,
+            9 => lists[1].tracks[0].state[0] = f64::NAN,
+            _ => {}
+        }
+        let refs: Vec<&TrackList> = lists.iter().map(|b| &**b).collect();
+        let mut fast = Fusion::new(&FusionConfig::default()).unwrap();
+        let mut slow = Fusion::new(&FusionConfig::default())
+            .unwrap()
+            .without_shortcuts();
+        assert_same_own_fusion(&mut fast, &mut slow, &refs, &format!("case {case}"));
+        let hit = fast.aligned_list_calls();
+        if case % 10 == 8 && n > 1 || case % 10 == 9 {
+            assert_eq!(hit, 0, "case {case}: not aligned, the check must decline");
+        }
+        taken += hit;
+        declined += 1 - hit;
+        taken_by_sigma[case % 5] += hit;
+    }
+    // the small-noise cases are answered, the large-noise ones mostly not
+    assert!(taken_by_sigma[0] >= 20, "{taken_by_sigma:?}");
+    assert!(taken_by_sigma[4] <= 10, "{taken_by_sigma:?}");
+    assert!(
+        taken > 40 && declined > 40,
+        "taken {taken} declined {declined}"
+    );
+}
+
 /// The own fusion's covariance memo (one object's tracks in every sensor
 /// list at the same position, with the same covariance) changes nothing:
 /// the same output, members, counters and reasons as the intake without it,
