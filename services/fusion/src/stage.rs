@@ -234,6 +234,10 @@ struct Item {
     track_id: u32,
     class: TrackClass,
     input: InputRef,
+    /// The covariance as stored passed `linalg::is_pd` and is exactly
+    /// symmetric (no repair, no late prediction): a fused covariance equal
+    /// to it bit for bit passes the post-fusion checks unchanged.
+    pd_ok: bool,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -254,6 +258,29 @@ enum CovOutcome {
     OutOfRange,
     Rejected { asym: bool },
     Accepted { cov: M4, asym: bool, repaired: bool },
+}
+
+/// The fuser's answer for `members`, symmetrised and checked (finite,
+/// positive definite), or `None` for the caller's fallback. When the fused
+/// covariance is the first member's own bit for bit (a cluster of one
+/// covariance, `Ci::uniform_optimum`) and that one passed the intake's PD
+/// check exactly symmetric (`Item::pd_ok`), the checks' answers are known:
+/// symmetrising a symmetric finite matrix returns it unchanged (0.5 (v + v)
+/// = v), and `is_pd` of the same matrix is the same; only the state is
+/// checked.
+fn checked_fuse(
+    fuser: &mut dyn Fuser,
+    fis: &[FuseInput],
+    items: &[Item],
+    members: &[u32],
+) -> Option<(V4, M4)> {
+    let (x, p) = fuser.fuse_members(fis, members)?;
+    let m0 = members[0] as usize;
+    if items[m0].pd_ok && bytemuck::bytes_of(&p) == bytemuck::bytes_of(&fis[m0].cov) {
+        return linalg::all_finite(&x).then_some((x, p));
+    }
+    let p = linalg::symmetrise(&p);
+    (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p)).then_some((x, p))
 }
 
 /// A hypothesised cluster of [`Fusion::aligned_labels`]: its members'
@@ -535,6 +562,8 @@ impl Fusion {
         } else {
             linalg::is_pd(&cov)
         };
+        let predicted = temporal && t.time_s < self.sim_time_s - self.cfg.late_tolerance_s;
+        let pd_ok = pd && !self.reference && !predicted;
         if !pd {
             match self.non_pd {
                 NonPdPolicy::Reject => {
@@ -561,6 +590,7 @@ impl Fusion {
             track_id: t.track_id,
             class,
             input,
+            pd_ok,
         });
         self.fis.push(FuseInput { state, cov });
     }
@@ -671,6 +701,7 @@ impl Fusion {
             track_id: t.track_id,
             class: TrackClass::Onboard,
             input,
+            pd_ok: !repaired,
         });
         self.fis.push(FuseInput { state, cov });
     }
@@ -688,6 +719,7 @@ impl Fusion {
                     list: u32::MAX,
                     index: 0,
                 },
+                pd_ok: false,
             });
             self.fis.push(FuseInput { state, cov });
         }
@@ -816,14 +848,7 @@ impl Fusion {
                 let fi = &self.fis[members[0] as usize];
                 (fi.state, fi.cov)
             } else {
-                let fused = self
-                    .fuser
-                    .fuse_members(&self.fis, members)
-                    .and_then(|(x, p)| {
-                        let p = linalg::symmetrise(&p);
-                        (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
-                            .then_some((x, p))
-                    });
+                let fused = checked_fuse(&mut *self.fuser, &self.fis, &self.items, members);
                 match fused {
                     Some(v) => v,
                     None => {
@@ -1484,14 +1509,7 @@ impl Fusion {
             // the copies' state and covariance: entry k, n_lists times
             self.rep_buf.clear();
             self.rep_buf.resize(len, k as u32);
-            let fused = self
-                .fuser
-                .fuse_members(&self.fis, &self.rep_buf)
-                .and_then(|(x, p)| {
-                    let p = linalg::symmetrise(&p);
-                    (linalg::all_finite(&x) && linalg::all_finite(&p) && linalg::is_pd(&p))
-                        .then_some((x, p))
-                });
+            let fused = checked_fuse(&mut *self.fuser, &self.fis, &self.items, &self.rep_buf);
             let (state, cov) = match fused {
                 Some(v) => v,
                 None => {

@@ -892,7 +892,12 @@ impl Ci {
             return None;
         }
         let ck = tracks.get(0).cov;
-        if !tracks.iter().skip(1).all(|t| t.cov == ck) {
+        // Equal bit for bit (the usual case, one cheap comparison) implies
+        // equal as numbers unless NaN; otherwise the numeric comparison
+        // decides (-0.0 == 0.0). A NaN covariance gets a non-finite gradient
+        // below and takes the general path, as before.
+        let same = |c: &M4| bytemuck::bytes_of(c) == bytemuck::bytes_of(&ck) || *c == ck;
+        if !tracks.iter().skip(1).all(|t| same(&t.cov)) {
             return None;
         }
         // k = 0: every criterion value is the same, the first is kept.
