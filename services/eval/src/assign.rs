@@ -500,7 +500,9 @@ pub fn unconstrained(truth: &[Point], fused: &[Point]) -> Vec<Option<usize>> {
         // The dense solver's own first step, geometrically: when every row
         // has a distinct nearest column that is its whole answer, with the
         // dense solver's tie-break, so the result is the dense one exactly.
-        return nearest_distinct(truth, fused).unwrap_or_else(|| unconstrained_dense(truth, fused));
+        return nearest_distinct(truth, fused)
+            .or_else(|| unconstrained_keyed(truth, fused))
+            .unwrap_or_else(|| unconstrained_dense(truth, fused));
     }
     unconstrained_geometric(truth, fused)
 }
@@ -590,6 +592,282 @@ fn unconstrained_geometric(truth: &[Point], fused: &[Point]) -> Vec<Option<usize
         }
     }
     out
+}
+
+/// [`unconstrained_dense`] by [`solve_rect_keyed`] on the same costs: the
+/// same steps as [`solve_rect`] on the same integer matrix, so the same
+/// assignment bit for bit; `None` (the caller then runs the dense solver)
+/// where a coordinate is beyond [`KEYED_COORD_LIMIT_M`], a side has more
+/// than [`KEY_TAGS`] objects, or a value of the solver would leave the
+/// range in which every `f64` of the scan is an exact integer.
+pub fn unconstrained_keyed(truth: &[Point], fused: &[Point]) -> Option<Vec<Option<usize>>> {
+    let mut out = vec![None; truth.len()];
+    if truth.is_empty() || fused.is_empty() {
+        return Some(out);
+    }
+    let t_rows = truth.len() <= fused.len();
+    let (rows, cols) = if t_rows {
+        (truth, fused)
+    } else {
+        (fused, truth)
+    };
+    let m = keyed_matrix(rows, cols)?;
+    let sol = solve_rect_keyed(rows.len(), cols.len(), &m)?;
+    for (r, &c) in sol.iter().enumerate() {
+        let (t, f) = if t_rows { (r, c) } else { (c, r) };
+        out[t] = Some(f);
+    }
+    Some(out)
+}
+
+/// Coordinates (m) up to which [`keyed_matrix`] is used: distances stay
+/// below 3e5 m = 3e11 µm < [`KEYED_LIMIT_UM`].
+const KEYED_COORD_LIMIT_M: f64 = 1e5;
+
+/// Bound (µm) on every cost, potential and tentative distance of
+/// [`solve_rect_keyed`] (2^40, about 1.1e6 m; checked as the solver runs).
+/// Scaled by [`KEY_TAGS`] (2^10) and summed three at a time, every value
+/// of the scan stays below 2^53 in magnitude, so `f64` arithmetic on
+/// them is exact integer arithmetic.
+const KEYED_LIMIT_UM: i64 = 1 << 40;
+
+/// Tags per key: a key is `value * KEY_TAGS + tag`, `tag < KEY_TAGS`.
+const KEY_TAGS: usize = 1 << 10;
+
+/// `2^52`: adding and subtracting it rounds a value in `[0, 2^52)` to the
+/// nearest integer, ties to even.
+const TWO_POW_52: f64 = 4_503_599_627_370_496.0;
+
+/// [`micrometres`] as `f64` for `0 <= d * 1e6 < 2^52` (branch-free, so the
+/// matrix build vectorises): round to nearest with ties to even, then a
+/// tie rounded down is moved up (half away from zero, like `micrometres`).
+fn micrometres_f64(d: f64) -> f64 {
+    let v = d * 1e6;
+    let r = (v + TWO_POW_52) - TWO_POW_52;
+    r + if v - r == 0.5 { 1.0 } else { 0.0 }
+}
+
+/// The row length of the keyed matrices is a multiple of this.
+const LANES: usize = 4;
+
+/// The keyed cost matrix of [`solve_rect_keyed`]: cell `(r, k)` is
+/// `micrometres(dist(rows[r], cols[k])) * KEY_TAGS + k` (the cells of
+/// [`distance_matrix`], tagged with the column), rows padded with `+inf`
+/// to a multiple of [`LANES`] columns. `None` if a coordinate is not
+/// finite or beyond [`KEYED_COORD_LIMIT_M`], or `cols` exceeds
+/// [`KEY_TAGS`].
+fn keyed_matrix(rows: &[Point], cols: &[Point]) -> Option<Vec<f64>> {
+    let ok = |p: &Point| p[0].abs() <= KEYED_COORD_LIMIT_M && p[1].abs() <= KEYED_COORD_LIMIT_M;
+    if cols.len() > KEY_TAGS || !(rows.iter().all(ok) && cols.iter().all(ok)) {
+        return None;
+    }
+    let stride = cols.len().div_ceil(LANES) * LANES;
+    let mut xs = vec![0.0; stride];
+    let mut ys = vec![0.0; stride];
+    let mut tags = vec![0.0; stride];
+    for (k, p) in cols.iter().enumerate() {
+        xs[k] = p[0];
+        ys[k] = p[1];
+        tags[k] = k as f64;
+    }
+    let scale = KEY_TAGS as f64;
+    let mut m = vec![0.0f64; rows.len() * stride];
+    for (row, p) in m.chunks_exact_mut(stride).zip(rows) {
+        let cells = row.iter_mut().zip(&xs).zip(ys.iter().zip(&tags));
+        for ((c, &x), (&y, &t)) in cells {
+            let dx = p[0] - x;
+            let dy = p[1] - y;
+            *c = micrometres_f64((dx * dx + dy * dy).sqrt()) * scale + t;
+        }
+        row[cols.len()..].fill(f64::INFINITY);
+    }
+    Some(m)
+}
+
+/// The minimum of `xs` (`+inf` if empty), in [`LANES`] independent lanes
+/// so that it vectorises (the minimum of exact values is
+/// order-independent).
+fn min_lanes(xs: &[f64]) -> f64 {
+    let mut acc = [f64::INFINITY; LANES];
+    let chunks = xs.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] = if c[l] < acc[l] { c[l] } else { acc[l] };
+        }
+    }
+    let mut best = f64::INFINITY;
+    for &x in acc.iter().chain(rest) {
+        if x < best {
+            best = x;
+        }
+    }
+    best
+}
+
+/// Splits a key `value * KEY_TAGS + tag` (an exact non-negative integer
+/// below 2^53) into `(value, tag)`.
+fn split_key(key: f64) -> (i64, usize) {
+    let k = key as u64;
+    ((k / KEY_TAGS as u64) as i64, (k % KEY_TAGS as u64) as usize)
+}
+
+/// [`solve_rect`] on a [`keyed_matrix`] (`cost` row-major, row length
+/// `cols` rounded up to a multiple of [`LANES`]): the same warm start,
+/// the same Dijkstra searches and the same tie rules on the same integer
+/// costs, so the same assignment bit for bit; `None` if a value leaves
+/// [`KEYED_LIMIT_UM`] (then nothing is claimed).
+///
+/// The scan runs over every column in index order (no gather through the
+/// compacted list of [`solve_rect`], so it vectorises): a finalised column
+/// has tentative distance `+inf` and potential `-inf`, so its candidate is
+/// `+inf`, never an improvement. Ties are decided by the first position in
+/// the compacted list, as in [`solve_rect`]: that list is kept on the side
+/// (`tj`, `pos`: each column's position, moved like its `swap_remove`), and
+/// every tentative distance is held as the key `d * KEY_TAGS + pos`, so
+/// one minimum over keys gives the least distance and, among equal ones,
+/// the first position; comparing keys of the same column compares
+/// distances. The warm start's row minimum (first column among equal
+/// costs) is likewise the minimum of the matrix keys, tagged by column.
+/// The predecessor of a column on the augmenting path is recomputed at the
+/// end of the search instead of being stored by every relaxation: the
+/// first row, in the order reached, whose candidate equals the final
+/// distance among the rows relaxed before the column was finalised (the
+/// row the strict `<` updates of [`solve_rect`] keep).
+fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>> {
+    const NONE: usize = usize::MAX;
+    let stride = cols.div_ceil(LANES) * LANES;
+    assert!(rows <= cols && cols <= KEY_TAGS, "solve_rect_keyed sizes");
+    assert_eq!(cost.len(), rows * stride);
+    let inf = f64::INFINITY;
+    let scale = KEY_TAGS as i64;
+    let within = |x: i64| (-KEYED_LIMIT_UM..=KEYED_LIMIT_UM).contains(&x);
+    let cell = |i: usize, j: usize| split_key(cost[i * stride + j]).0;
+    let mut u = vec![0i64; rows];
+    let mut v = vec![0i64; cols];
+    let mut owner = vec![NONE; cols];
+    let mut mate = vec![NONE; rows];
+    for i in 0..rows {
+        let (cmin, best) = split_key(min_lanes(&cost[i * stride..(i + 1) * stride]));
+        if !within(cmin) {
+            return None;
+        }
+        u[i] = cmin;
+        if owner[best] == NONE {
+            owner[best] = i;
+            mate[i] = best;
+        }
+    }
+    let mut dkey = vec![inf; stride]; // d * KEY_TAGS + pos; +inf when final
+    let mut pkey = vec![0.0f64; stride]; // v * KEY_TAGS + column - pos; -inf when final
+    let mut dfin = vec![0i64; cols];
+    let mut fin_at = vec![0usize; cols];
+    let mut drow = vec![0i64; rows];
+    let mut tj: Vec<usize> = Vec::with_capacity(cols);
+    let mut pos = vec![0usize; cols];
+    let mut finals: Vec<usize> = Vec::new();
+    let mut reached: Vec<usize> = Vec::new();
+    let mut path: Vec<(usize, usize)> = Vec::new();
+    for s in 0..rows {
+        if mate[s] != NONE {
+            continue;
+        }
+        dkey.fill(inf);
+        for (p, &vj) in pkey.iter_mut().zip(&v) {
+            *p = (vj * scale) as f64;
+        }
+        tj.clear();
+        tj.extend(0..cols);
+        for (j, p) in pos.iter_mut().enumerate() {
+            *p = j;
+        }
+        let mut i0 = s;
+        drow[s] = 0;
+        reached.push(s);
+        let (end, dist_end) = loop {
+            let row = &cost[i0 * stride..(i0 + 1) * stride];
+            let base = ((drow[i0] - u[i0]) * scale) as f64;
+            let mut acc = [inf; LANES];
+            let cells = row
+                .chunks_exact(LANES)
+                .zip(dkey.chunks_exact_mut(LANES))
+                .zip(pkey.chunks_exact(LANES));
+            for ((c, d), p) in cells {
+                for l in 0..LANES {
+                    let x = base + c[l] - p[l];
+                    let nd = if x < d[l] { x } else { d[l] };
+                    d[l] = nd;
+                    acc[l] = if nd < acc[l] { nd } else { acc[l] };
+                }
+            }
+            let (best, at) = split_key(min_lanes(&acc));
+            if !within(best) {
+                return None;
+            }
+            let j = tj[at];
+            // swap_remove(at) of the compacted list: its last column moves
+            // to position `at`, and its keys follow.
+            let last = tj.pop().expect("j is in the list");
+            if last != j {
+                let moved = pos[last] as f64 - at as f64;
+                tj[at] = last;
+                pos[last] = at;
+                dkey[last] -= moved;
+                pkey[last] += moved;
+            }
+            dfin[j] = best;
+            fin_at[j] = reached.len();
+            dkey[j] = inf;
+            pkey[j] = -inf;
+            finals.push(j);
+            if owner[j] == NONE {
+                break (j, best);
+            }
+            i0 = owner[j];
+            drow[i0] = best;
+            reached.push(i0);
+        };
+        let way = |j: usize| -> usize {
+            let mut best = (i64::MAX, NONE);
+            for &r in &reached[..fin_at[j]] {
+                let cand = drow[r] - u[r] + cell(r, j) - v[j];
+                if cand < best.0 {
+                    best = (cand, r);
+                }
+            }
+            debug_assert_eq!(best.0, dfin[j]);
+            best.1
+        };
+        let mut j = end;
+        loop {
+            let i = way(j);
+            path.push((i, j));
+            if i == s {
+                break;
+            }
+            j = mate[i];
+        }
+        for &j in &finals {
+            v[j] -= dist_end - dfin[j];
+            if !within(v[j]) {
+                return None;
+            }
+        }
+        for &i in &reached {
+            u[i] += dist_end - drow[i];
+            if !within(u[i]) {
+                return None;
+            }
+        }
+        for &(i, j) in &path {
+            owner[j] = i;
+            mate[i] = j;
+        }
+        path.clear();
+        finals.clear();
+        reached.clear();
+    }
+    Some(mate)
 }
 
 /// The same assignment as [`unconstrained`], solved on the dense cost
