@@ -600,7 +600,7 @@ fn unconstrained_geometric(truth: &[Point], fused: &[Point]) -> Vec<Option<usize
 /// where a coordinate is beyond [`KEYED_COORD_LIMIT_M`], a side has more
 /// than [`KEY_TAGS`] objects, or a value of the solver would leave the
 /// range in which every `f64` of the scan is an exact integer.
-pub fn unconstrained_keyed(truth: &[Point], fused: &[Point]) -> Option<Vec<Option<usize>>> {
+fn unconstrained_keyed(truth: &[Point], fused: &[Point]) -> Option<Vec<Option<usize>>> {
     let mut out = vec![None; truth.len()];
     if truth.is_empty() || fused.is_empty() {
         return Some(out);
@@ -648,7 +648,7 @@ fn micrometres_f64(d: f64) -> f64 {
 }
 
 /// The row length of the keyed matrices is a multiple of this.
-const LANES: usize = 4;
+const LANES: usize = 16;
 
 /// The keyed cost matrix of [`solve_rect_keyed`]: cell `(r, k)` is
 /// `micrometres(dist(rows[r], cols[k])) * KEY_TAGS + k` (the cells of
@@ -696,8 +696,8 @@ fn min_lanes(xs: &[f64]) -> f64 {
             acc[l] = if c[l] < acc[l] { c[l] } else { acc[l] };
         }
     }
-    let mut best = f64::INFINITY;
-    for &x in acc.iter().chain(rest) {
+    let mut best = min_tree(acc);
+    for &x in rest {
         if x < best {
             best = x;
         }
@@ -705,11 +705,30 @@ fn min_lanes(xs: &[f64]) -> f64 {
     best
 }
 
+/// The minimum of the lanes by halving (a short dependency chain).
+fn min_tree(mut acc: [f64; LANES]) -> f64 {
+    let mut w = LANES / 2;
+    while w > 0 {
+        for l in 0..w {
+            acc[l] = if acc[l + w] < acc[l] {
+                acc[l + w]
+            } else {
+                acc[l]
+            };
+        }
+        w /= 2;
+    }
+    acc[0]
+}
+
 /// Splits a key `value * KEY_TAGS + tag` (an exact non-negative integer
 /// below 2^53) into `(value, tag)`.
 fn split_key(key: f64) -> (i64, usize) {
-    let k = key as u64;
-    ((k / KEY_TAGS as u64) as i64, (k % KEY_TAGS as u64) as usize)
+    let k = key as i64;
+    (
+        k >> KEY_TAGS.trailing_zeros(),
+        (k & (KEY_TAGS as i64 - 1)) as usize,
+    )
 }
 
 /// [`solve_rect`] on a [`keyed_matrix`] (`cost` row-major, row length
@@ -800,7 +819,7 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
                     acc[l] = if nd < acc[l] { nd } else { acc[l] };
                 }
             }
-            let (best, at) = split_key(min_lanes(&acc));
+            let (best, at) = split_key(min_tree(acc));
             if !within(best) {
                 return None;
             }
@@ -1596,6 +1615,135 @@ mod tests {
         result
     }
 
+    /// The keyed matrix of an integer cost matrix (any costs, for the
+    /// solver's own tests).
+    fn keyed_from_costs(rows: usize, cols: usize, cost: &[i64]) -> Vec<f64> {
+        let stride = cols.div_ceil(LANES) * LANES;
+        let mut m = vec![f64::INFINITY; rows * stride];
+        for r in 0..rows {
+            for c in 0..cols {
+                m[r * stride + c] = (cost[r * cols + c] * KEY_TAGS as i64 + c as i64) as f64;
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn micrometres_f64_equals_micrometres() {
+        let special = [
+            0.0,
+            -0.0,
+            0.5e-6,
+            0.499_999_999_999_999_9e-6,
+            1.5e-6,
+            2.5e-6,
+            4.999_999_5,
+            f64::MIN_POSITIVE,
+            1e5,
+            2e5 + 0.5e-6,
+            3e5 - 0.5e-6,
+        ];
+        for d in crate::test_values::rounding_cases(&special) {
+            assert_eq!(micrometres_f64(d), micrometres(d) as f64, "{d:e}");
+        }
+    }
+
+    #[test]
+    fn keyed_declines_out_of_its_range() {
+        // A coordinate beyond the limit: declined, and `unconstrained`
+        // still gives the dense result.
+        let truth = [[0.0, 0.0], [2e5, 0.0], [10.0, 1.0]];
+        let fused = [[1.0, 0.0], [9.0, 0.0], [-3.0, 0.0]];
+        assert_eq!(unconstrained_keyed(&truth, &fused), None);
+        assert_eq!(
+            unconstrained(&truth, &fused),
+            unconstrained_dense(&truth, &fused)
+        );
+        // More columns than tags.
+        assert_eq!(
+            keyed_matrix(&[[0.0, 0.0]], &vec![[1.0, 0.0]; KEY_TAGS + 1]),
+            None
+        );
+        assert!(keyed_matrix(&[[0.0, 0.0]], &vec![[1.0, 0.0]; KEY_TAGS]).is_some());
+        // A cost beyond the exact range.
+        let big = KEYED_LIMIT_UM + 1;
+        assert_eq!(
+            solve_rect_keyed(1, 2, &keyed_from_costs(1, 2, &[big, big])),
+            None
+        );
+        let ok = keyed_from_costs(2, 3, &[4, 1, 3, 2, 0, 5]);
+        assert_eq!(
+            solve_rect_keyed(2, 3, &ok),
+            Some(solve_rect(2, 3, &[4, 1, 3, 2, 0, 5]))
+        );
+    }
+
+    /// [`unconstrained_keyed`] returns the dense oracle's assignment itself
+    /// (not only one of the same cost), and so does `unconstrained` where
+    /// it takes the dense path (near-equal sides; with the larger side at
+    /// least twice the smaller it uses the geometric solver, checked for
+    /// cost only by [`check_against_dense`]).
+    fn check_keyed(truth: &[Point], fused: &[Point]) -> Result<(), TestCaseError> {
+        let d = unconstrained_dense(truth, fused);
+        prop_assert_eq!(unconstrained_keyed(truth, fused), Some(d.clone()));
+        let (n, m) = (truth.len().min(fused.len()), truth.len().max(fused.len()));
+        if 2 * (m - n) < m {
+            prop_assert_eq!(unconstrained(truth, fused), d);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn keyed_is_the_dense_result_on_synthetic_scenes() {
+        use crate::synthetic::{SceneParams, synthetic_tick};
+        // The study's near-square instances: a V2X view with ghosts and
+        // misses (about as many fused objects as truths in the window).
+        let cases = [
+            SceneParams::default(),
+            SceneParams {
+                fused_error_m: 4.0,
+                input_error_m: 10.0,
+                ghosts: 50,
+                ..SceneParams::default()
+            },
+            SceneParams {
+                detect_range_m: 1000.0,
+                detect_prob: 0.8,
+                ghosts: 25,
+                ..SceneParams::default()
+            },
+            SceneParams {
+                fused_error_m: 0.0,
+                detect_prob: 1.0,
+                detect_range_m: 2000.0,
+                ghosts: 0,
+                ..SceneParams::default()
+            },
+        ];
+        let mut searched = 0;
+        for (c, p) in cases.iter().enumerate() {
+            for seed in 0..4 {
+                let s = synthetic_tick(p, 700 * c as u64 + seed);
+                let ego = [s.gt.vehicles[0].x, s.gt.vehicles[0].y];
+                let truth: Vec<Point> = s.gt.vehicles()[1..]
+                    .iter()
+                    .map(|v| [v.x - ego[0], v.y - ego[1]])
+                    .filter(|p| p[0].hypot(p[1]) < 1000.0)
+                    .collect();
+                let fused: Vec<Point> = s
+                    .fused
+                    .objects()
+                    .iter()
+                    .map(|o| [o.state[0] - ego[0], o.state[1] - ego[1]])
+                    .collect();
+                check_keyed(&truth, &fused).unwrap();
+                check_keyed(&fused, &truth).unwrap();
+                searched += usize::from(nearest_distinct(&truth, &fused).is_none());
+            }
+        }
+        assert!(searched > 0, "some scenes need searches");
+    }
+
     fn oracle_min(rows: usize, cols: usize, cost: &[i64]) -> i64 {
         if rows == 0 {
             return 0;
@@ -1618,6 +1766,46 @@ mod tests {
             for &c in &s { prop_assert!(c < cols && seen.insert(c)); }
             let total: i64 = s.iter().enumerate().map(|(r, &c)| cost[r * cols + c]).sum();
             prop_assert_eq!(total, oracle_min(rows, cols, &cost));
+        }
+
+        /// The keyed solver takes the same steps as [`solve_rect`]: the same
+        /// assignment on integer matrices full of exact ties.
+        #[test]
+        fn keyed_solver_equals_solve_rect(rows in 0usize..12, extra in 0usize..5, range in 1i64..2000,
+                                          seed in prop::collection::vec(0i64..1_000_000, 1..220)) {
+            let cols = rows + extra;
+            let cost: Vec<i64> = (0..rows * cols).map(|k| seed[k % seed.len()] % range).collect();
+            prop_assert_eq!(
+                solve_rect_keyed(rows, cols, &keyed_from_costs(rows, cols, &cost)),
+                Some(solve_rect(rows, cols, &cost))
+            );
+        }
+
+        /// [`unconstrained_keyed`] is the dense assignment itself on random,
+        /// stretched (along a road) and near-square scenes, with duplicate
+        /// points and on a grid (exact ties), both orientations.
+        #[test]
+        fn keyed_equals_dense(truth in pts(60), other in pts(60), stretch in 1.0..40.0f64,
+                              dup in 0usize..8, grid in 0.0..1.0f64, near in 0.0..1.0f64) {
+            let mut truth: Vec<Point> = truth.iter().map(|p| [p[0] * stretch, p[1]]).collect();
+            let mut fused: Vec<Point> = if near < 0.5 {
+                // near-square: a noisy copy of the truths plus a few ghosts
+                truth.iter().zip(other.iter().cycle()).map(|(t, o)| [t[0] + (o[0] - 20.0) / 8.0, t[1] + o[1] / 4.0]).collect()
+            } else {
+                other.iter().map(|p| [p[0] * stretch, p[1]]).collect()
+            };
+            fused.extend(other.iter().take(dup).map(|p| [p[0] * stretch, p[1]]));
+            truth.extend_from_slice(&fused[..dup.min(fused.len())]);
+            if grid < 0.3 {
+                for p in truth.iter_mut().chain(fused.iter_mut()) {
+                    *p = [p[0].round(), p[1].round()];
+                }
+            }
+            check_keyed(&truth, &fused)?;
+            check_keyed(&fused, &truth)?;
+            if !truth.is_empty() {
+                check_keyed(&truth[1..], &fused)?;
+            }
         }
 
         /// Component split == one dense problem (same pairs count and the
