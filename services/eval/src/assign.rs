@@ -671,15 +671,20 @@ fn keyed_matrix(rows: &[Point], cols: &[Point]) -> Option<Vec<f64>> {
         tags[k] = k as f64;
     }
     let scale = KEY_TAGS as f64;
-    let mut m = vec![0.0f64; rows.len() * stride];
-    for (row, p) in m.chunks_exact_mut(stride).zip(rows) {
-        let cells = row.iter_mut().zip(&xs).zip(ys.iter().zip(&tags));
-        for ((c, &x), (&y, &t)) in cells {
-            let dx = p[0] - x;
-            let dy = p[1] - y;
-            *c = micrometres_f64((dx * dx + dy * dy).sqrt()) * scale + t;
-        }
-        row[cols.len()..].fill(f64::INFINITY);
+    let mut m = Vec::with_capacity(rows.len() * stride);
+    for p in rows {
+        m.extend(
+            xs[..cols.len()]
+                .iter()
+                .zip(&ys)
+                .zip(&tags)
+                .map(|((&x, &y), &t)| {
+                    let dx = p[0] - x;
+                    let dy = p[1] - y;
+                    micrometres_f64((dx * dx + dy * dy).sqrt()) * scale + t
+                }),
+        );
+        m.extend(std::iter::repeat_n(f64::INFINITY, stride - cols.len()));
     }
     Some(m)
 }
@@ -806,20 +811,11 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
         let (end, dist_end) = loop {
             let row = &cost[i0 * stride..(i0 + 1) * stride];
             let base = ((drow[i0] - u[i0]) * scale) as f64;
-            let mut acc = [inf; LANES];
-            let cells = row
-                .chunks_exact(LANES)
-                .zip(dkey.chunks_exact_mut(LANES))
-                .zip(pkey.chunks_exact(LANES));
-            for ((c, d), p) in cells {
-                for l in 0..LANES {
-                    let x = base + c[l] - p[l];
-                    let nd = if x < d[l] { x } else { d[l] };
-                    d[l] = nd;
-                    acc[l] = if nd < acc[l] { nd } else { acc[l] };
-                }
+            for ((&c, d), &p) in row.iter().zip(dkey.iter_mut()).zip(pkey.iter()) {
+                let x = base + c - p;
+                *d = if x < *d { x } else { *d };
             }
-            let (best, at) = split_key(min_tree(acc));
+            let (best, at) = split_key(min_lanes(&dkey));
             if !within(best) {
                 return None;
             }
