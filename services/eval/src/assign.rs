@@ -647,8 +647,12 @@ fn micrometres_f64(d: f64) -> f64 {
     r + if v - r == 0.5 { 1.0 } else { 0.0 }
 }
 
-/// The row length of the keyed matrices is a multiple of this.
+/// The row length of the keyed matrices is a multiple of this (and of
+/// [`SCAN_LANES`]).
 const LANES: usize = 16;
+
+/// Accumulators of the least key in one scan of [`solve_rect_keyed`].
+const SCAN_LANES: usize = 8;
 
 /// The keyed cost matrix of [`solve_rect_keyed`]: cell `(r, k)` is
 /// `micrometres(dist(rows[r], cols[k])) * KEY_TAGS + k` (the cells of
@@ -711,8 +715,8 @@ fn min_lanes(xs: &[f64]) -> f64 {
 }
 
 /// The minimum of the lanes by halving (a short dependency chain).
-fn min_tree(mut acc: [f64; LANES]) -> f64 {
-    let mut w = LANES / 2;
+fn min_tree<const N: usize>(mut acc: [f64; N]) -> f64 {
+    let mut w = N / 2;
     while w > 0 {
         for l in 0..w {
             acc[l] = if acc[l + w] < acc[l] {
@@ -811,11 +815,25 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
         let (end, dist_end) = loop {
             let row = &cost[i0 * stride..(i0 + 1) * stride];
             let base = ((drow[i0] - u[i0]) * scale) as f64;
-            for ((&c, d), &p) in row.iter().zip(dkey.iter_mut()).zip(pkey.iter()) {
-                let x = base + c - p;
-                *d = if x < *d { x } else { *d };
+            // One pass: relax every column from row i0 (a finalised or
+            // padding column stays +inf) and keep the least key in
+            // SCAN_LANES independent accumulators (the stride is a multiple).
+            let mut acc = [inf; SCAN_LANES];
+            let (rc, _) = row.as_chunks::<SCAN_LANES>();
+            let (dc, _) = dkey.as_chunks_mut::<SCAN_LANES>();
+            let (pc, _) = pkey.as_chunks::<SCAN_LANES>();
+            for ((c, d), p) in rc.iter().zip(dc.iter_mut()).zip(pc) {
+                let mut n = [0.0; SCAN_LANES];
+                for l in 0..SCAN_LANES {
+                    let x = base + c[l] - p[l];
+                    n[l] = if x < d[l] { x } else { d[l] };
+                }
+                *d = n;
+                for l in 0..SCAN_LANES {
+                    acc[l] = if n[l] < acc[l] { n[l] } else { acc[l] };
+                }
             }
-            let (best, at) = split_key(min_lanes(&dkey));
+            let (best, at) = split_key(min_tree(acc));
             if !within(best) {
                 return None;
             }
