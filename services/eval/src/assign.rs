@@ -22,8 +22,13 @@
 //!   (every object of the smaller side assigned), then count pairs under
 //!   the threshold. One problem, solved exactly by a matrix-free lazy
 //!   geometric search (`solve_geometric`) when the larger side is at
-//!   least twice the smaller, by [`solve_rect`] on the dense matrix
-//!   otherwise ([`unconstrained_dense`] always: the tests' oracle).
+//!   least twice the smaller, otherwise by the dense solver's own steps:
+//!   its warm start found geometrically (`nearest_distinct`) when that is
+//!   the whole answer, else `solve_rect_keyed`, [`solve_rect`] replayed on
+//!   the same integer costs held as `f64` keys so that its scan vectorises
+//!   (the same assignment bit for bit, ties included);
+//!   [`unconstrained_dense`] (`solve_rect` on the `i64` matrix) is the
+//!   tests' oracle and the fallback outside the keyed solver's range.
 //! - [`gospa`]: GOSPA with alpha = 2 (García-Fernández, Rahmathullah,
 //!   Svensson, 2020), whose own optimal assignment pairs objects closer than
 //!   c; solved per component like [`constrained`].
@@ -500,6 +505,9 @@ pub fn unconstrained(truth: &[Point], fused: &[Point]) -> Vec<Option<usize>> {
         // The dense solver's own first step, geometrically: when every row
         // has a distinct nearest column that is its whole answer, with the
         // dense solver's tie-break, so the result is the dense one exactly.
+        // Else the dense solver's steps on f64 keys (the same result bit
+        // for bit, about 2.5x faster), or the dense solver itself when
+        // the coordinates are out of the keyed solver's exact range.
         return nearest_distinct(truth, fused)
             .or_else(|| unconstrained_keyed(truth, fused))
             .unwrap_or_else(|| unconstrained_dense(truth, fused));
@@ -647,12 +655,10 @@ fn micrometres_f64(d: f64) -> f64 {
     r + if v - r == 0.5 { 1.0 } else { 0.0 }
 }
 
-/// The row length of the keyed matrices is a multiple of this (and of
-/// [`SCAN_LANES`]).
-const LANES: usize = 16;
-
-/// Accumulators of the least key in one scan of [`solve_rect_keyed`].
-const SCAN_LANES: usize = 8;
+/// The row length of the keyed matrices is a multiple of this, the
+/// number of independent accumulators of a minimum (so the loops
+/// vectorise and their dependency chains stay short).
+const LANES: usize = 8;
 
 /// The keyed cost matrix of [`solve_rect_keyed`]: cell `(r, k)` is
 /// `micrometres(dist(rows[r], cols[k])) * KEY_TAGS + k` (the cells of
@@ -817,19 +823,19 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
             let base = ((drow[i0] - u[i0]) * scale) as f64;
             // One pass: relax every column from row i0 (a finalised or
             // padding column stays +inf) and keep the least key in
-            // SCAN_LANES independent accumulators (the stride is a multiple).
-            let mut acc = [inf; SCAN_LANES];
-            let (rc, _) = row.as_chunks::<SCAN_LANES>();
-            let (dc, _) = dkey.as_chunks_mut::<SCAN_LANES>();
-            let (pc, _) = pkey.as_chunks::<SCAN_LANES>();
+            // LANES independent accumulators (the stride is a multiple).
+            let mut acc = [inf; LANES];
+            let (rc, _) = row.as_chunks::<LANES>();
+            let (dc, _) = dkey.as_chunks_mut::<LANES>();
+            let (pc, _) = pkey.as_chunks::<LANES>();
             for ((c, d), p) in rc.iter().zip(dc.iter_mut()).zip(pc) {
-                let mut n = [0.0; SCAN_LANES];
-                for l in 0..SCAN_LANES {
+                let mut n = [0.0; LANES];
+                for l in 0..LANES {
                     let x = base + c[l] - p[l];
                     n[l] = if x < d[l] { x } else { d[l] };
                 }
                 *d = n;
-                for l in 0..SCAN_LANES {
+                for l in 0..LANES {
                     acc[l] = if n[l] < acc[l] { n[l] } else { acc[l] };
                 }
             }
