@@ -867,15 +867,12 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
             reached.push(i0);
         };
         let way = |j: usize| -> usize {
-            let mut best = (i64::MAX, NONE);
-            for &r in &reached[..fin_at[j]] {
-                let cand = drow[r] - u[r] + cell(r, j) - v[j];
-                if cand < best.0 {
-                    best = (cand, r);
-                }
-            }
-            debug_assert_eq!(best.0, dfin[j]);
-            best.1
+            // no candidate is below the final distance, so the first equal
+            // one is the row the strict `<` updates kept
+            *reached[..fin_at[j]]
+                .iter()
+                .find(|&&r| drow[r] - u[r] + cell(r, j) - v[j] == dfin[j])
+                .expect("the final distance is some row's candidate")
         };
         let mut j = end;
         loop {
