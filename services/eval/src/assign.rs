@@ -508,12 +508,28 @@ pub fn unconstrained(truth: &[Point], fused: &[Point]) -> Vec<Option<usize>> {
         // Else the dense solver's steps on f64 keys (the same result bit
         // for bit, about 2.5x faster), or the dense solver itself when
         // the coordinates are out of the keyed solver's exact range.
-        return nearest_distinct(truth, fused)
+        // With few spare columns some row's nearest column is nearly
+        // always taken (see NEAREST_MIN_SPARE): skip the attempt.
+        let nearest = if m - n >= NEAREST_MIN_SPARE {
+            nearest_distinct(truth, fused)
+        } else {
+            None
+        };
+        return nearest
             .or_else(|| unconstrained_keyed(truth, fused))
             .unwrap_or_else(|| unconstrained_dense(truth, fused));
     }
     unconstrained_geometric(truth, fused)
 }
+
+/// Spare columns (larger side minus smaller) below which [`unconstrained`]
+/// does not try [`nearest_distinct`]: it answers only when every row's
+/// nearest column is distinct, which with near-equal sides hardly ever
+/// happens (in the near-square instances of a 2-run study: never in 299
+/// with fewer than 12 spare columns, 9 times in 174 with 12 to 19, about
+/// half the time above), and a failed attempt costs about a tenth of the
+/// keyed solve that follows. Speed only: both give the dense result.
+const NEAREST_MIN_SPARE: usize = 16;
 
 /// The warm start of [`solve_rect`] on the [`unconstrained_dense`] matrix
 /// (rows: the smaller side, truth on a tie), found without the matrix:
@@ -663,10 +679,11 @@ const LANES: usize = 8;
 /// The keyed cost matrix of [`solve_rect_keyed`]: cell `(r, k)` is
 /// `micrometres(dist(rows[r], cols[k])) * KEY_TAGS + k` (the cells of
 /// [`distance_matrix`], tagged with the column), rows padded with `+inf`
-/// to a multiple of [`LANES`] columns. `None` if a coordinate is not
+/// to a multiple of [`LANES`] columns, with each row's least key (the
+/// solver's warm start) taken while the row is in cache. `None` if a coordinate is not
 /// finite or beyond [`KEYED_COORD_LIMIT_M`], or `cols` exceeds
 /// [`KEY_TAGS`].
-fn keyed_matrix(rows: &[Point], cols: &[Point]) -> Option<Vec<f64>> {
+fn keyed_matrix(rows: &[Point], cols: &[Point]) -> Option<KeyedMatrix> {
     let ok = |p: &Point| p[0].abs() <= KEYED_COORD_LIMIT_M && p[1].abs() <= KEYED_COORD_LIMIT_M;
     if cols.len() > KEY_TAGS || !(rows.iter().all(ok) && cols.iter().all(ok)) {
         return None;
@@ -682,6 +699,7 @@ fn keyed_matrix(rows: &[Point], cols: &[Point]) -> Option<Vec<f64>> {
     }
     let scale = KEY_TAGS as f64;
     let mut m = Vec::with_capacity(rows.len() * stride);
+    let mut row_min = Vec::with_capacity(rows.len());
     for p in rows {
         m.extend(
             xs[..cols.len()]
@@ -695,8 +713,26 @@ fn keyed_matrix(rows: &[Point], cols: &[Point]) -> Option<Vec<f64>> {
                 }),
         );
         m.extend(std::iter::repeat_n(f64::INFINITY, stride - cols.len()));
+        // the row's least key while the row is in cache
+        row_min.push(min_lanes(&m[m.len() - stride..]));
     }
-    Some(m)
+    Some(KeyedMatrix { cells: m, row_min })
+}
+
+/// A keyed cost matrix (see [`keyed_matrix`]) and the least key of each
+/// row (`min_lanes` of the row).
+struct KeyedMatrix {
+    cells: Vec<f64>,
+    row_min: Vec<f64>,
+}
+
+impl KeyedMatrix {
+    /// `cells` with rows of `stride` keys: its row minima computed here.
+    #[cfg(test)]
+    fn from_cells(cells: Vec<f64>, stride: usize) -> KeyedMatrix {
+        let row_min = cells.chunks_exact(stride.max(1)).map(min_lanes).collect();
+        KeyedMatrix { cells, row_min }
+    }
 }
 
 /// The minimum of `xs` (`+inf` if empty), in [`LANES`] independent lanes
@@ -768,11 +804,13 @@ fn split_key(key: f64) -> (i64, usize) {
 /// first row, in the order reached, whose candidate equals the final
 /// distance among the rows relaxed before the column was finalised (the
 /// row the strict `<` updates of [`solve_rect`] keep).
-fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>> {
+fn solve_rect_keyed(rows: usize, cols: usize, keyed: &KeyedMatrix) -> Option<Vec<usize>> {
+    let cost = &keyed.cells[..];
     const NONE: usize = usize::MAX;
     let stride = cols.div_ceil(LANES) * LANES;
     assert!(rows <= cols && cols <= KEY_TAGS, "solve_rect_keyed sizes");
     assert_eq!(cost.len(), rows * stride);
+    assert_eq!(keyed.row_min.len(), rows);
     let inf = f64::INFINITY;
     let scale = KEY_TAGS as i64;
     let within = |x: i64| (-KEYED_LIMIT_UM..=KEYED_LIMIT_UM).contains(&x);
@@ -782,7 +820,7 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
     let mut owner = vec![NONE; cols];
     let mut mate = vec![NONE; rows];
     for i in 0..rows {
-        let (cmin, best) = split_key(min_lanes(&cost[i * stride..(i + 1) * stride]));
+        let (cmin, best) = split_key(keyed.row_min[i]);
         if !within(cmin) {
             return None;
         }
@@ -794,6 +832,7 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
     }
     let mut dkey = vec![inf; stride]; // d * KEY_TAGS + pos; +inf when final
     let mut pkey = vec![0.0f64; stride]; // v * KEY_TAGS + column - pos; -inf when final
+    let mut vkey = vec![0.0f64; cols]; // v * KEY_TAGS
     let mut dfin = vec![0i64; cols];
     let mut fin_at = vec![0usize; cols];
     let mut drow = vec![0i64; rows];
@@ -807,9 +846,7 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
             continue;
         }
         dkey.fill(inf);
-        for (p, &vj) in pkey.iter_mut().zip(&v) {
-            *p = (vj * scale) as f64;
-        }
+        pkey[..cols].copy_from_slice(&vkey);
         tj.clear();
         tj.extend(0..cols);
         for (j, p) in pos.iter_mut().enumerate() {
@@ -888,6 +925,7 @@ fn solve_rect_keyed(rows: usize, cols: usize, cost: &[f64]) -> Option<Vec<usize>
             if !within(v[j]) {
                 return None;
             }
+            vkey[j] = (v[j] * scale) as f64;
         }
         for &i in &reached {
             u[i] += dist_end - drow[i];
@@ -1634,7 +1672,7 @@ mod tests {
 
     /// The keyed matrix of an integer cost matrix (any costs, for the
     /// solver's own tests).
-    fn keyed_from_costs(rows: usize, cols: usize, cost: &[i64]) -> Vec<f64> {
+    fn keyed_from_costs(rows: usize, cols: usize, cost: &[i64]) -> KeyedMatrix {
         let stride = cols.div_ceil(LANES) * LANES;
         let mut m = vec![f64::INFINITY; rows * stride];
         for r in 0..rows {
@@ -1642,7 +1680,7 @@ mod tests {
                 m[r * stride + c] = (cost[r * cols + c] * KEY_TAGS as i64 + c as i64) as f64;
             }
         }
-        m
+        KeyedMatrix::from_cells(m, stride)
     }
 
     #[test]
@@ -1677,10 +1715,7 @@ mod tests {
             unconstrained_dense(&truth, &fused)
         );
         // More columns than tags.
-        assert_eq!(
-            keyed_matrix(&[[0.0, 0.0]], &vec![[1.0, 0.0]; KEY_TAGS + 1]),
-            None
-        );
+        assert!(keyed_matrix(&[[0.0, 0.0]], &vec![[1.0, 0.0]; KEY_TAGS + 1]).is_none());
         assert!(keyed_matrix(&[[0.0, 0.0]], &vec![[1.0, 0.0]; KEY_TAGS]).is_some());
         // A cost beyond the exact range.
         let big = KEYED_LIMIT_UM + 1;
