@@ -22,8 +22,13 @@
 //!   (every object of the smaller side assigned), then count pairs under
 //!   the threshold. One problem, solved exactly by a matrix-free lazy
 //!   geometric search (`solve_geometric`) when the larger side is at
-//!   least twice the smaller, by [`solve_rect`] on the dense matrix
-//!   otherwise ([`unconstrained_dense`] always: the tests' oracle).
+//!   least twice the smaller, otherwise by the dense solver's own steps:
+//!   its warm start found geometrically (`nearest_distinct`) when that is
+//!   the whole answer, else `solve_rect_keyed`, [`solve_rect`] replayed on
+//!   the same integer costs held as `f64` keys so that its scan vectorises
+//!   (the same assignment bit for bit, ties included);
+//!   [`unconstrained_dense`] (`solve_rect` on the `i64` matrix) is the
+//!   tests' oracle and the fallback outside the keyed solver's range.
 //! - [`gospa`]: GOSPA with alpha = 2 (García-Fernández, Rahmathullah,
 //!   Svensson, 2020), whose own optimal assignment pairs objects closer than
 //!   c; solved per component like [`constrained`].
@@ -500,10 +505,31 @@ pub fn unconstrained(truth: &[Point], fused: &[Point]) -> Vec<Option<usize>> {
         // The dense solver's own first step, geometrically: when every row
         // has a distinct nearest column that is its whole answer, with the
         // dense solver's tie-break, so the result is the dense one exactly.
-        return nearest_distinct(truth, fused).unwrap_or_else(|| unconstrained_dense(truth, fused));
+        // Else the dense solver's steps on f64 keys (the same result bit
+        // for bit, about 2.5x faster), or the dense solver itself when
+        // the coordinates are out of the keyed solver's exact range.
+        // With few spare columns some row's nearest column is nearly
+        // always taken (see NEAREST_MIN_SPARE): skip the attempt.
+        let nearest = if m - n >= NEAREST_MIN_SPARE {
+            nearest_distinct(truth, fused)
+        } else {
+            None
+        };
+        return nearest
+            .or_else(|| unconstrained_keyed(truth, fused))
+            .unwrap_or_else(|| unconstrained_dense(truth, fused));
     }
     unconstrained_geometric(truth, fused)
 }
+
+/// Spare columns (larger side minus smaller) below which [`unconstrained`]
+/// does not try [`nearest_distinct`]: it answers only when every row's
+/// nearest column is distinct, which with near-equal sides hardly ever
+/// happens (in the near-square instances of a 2-run study: never in 299
+/// with fewer than 12 spare columns, 9 times in 174 with 12 to 19, about
+/// half the time above), and a failed attempt costs about a tenth of the
+/// keyed solve that follows. Speed only: both give the dense result.
+const NEAREST_MIN_SPARE: usize = 16;
 
 /// The warm start of [`solve_rect`] on the [`unconstrained_dense`] matrix
 /// (rows: the smaller side, truth on a tie), found without the matrix:
@@ -590,6 +616,332 @@ fn unconstrained_geometric(truth: &[Point], fused: &[Point]) -> Vec<Option<usize
         }
     }
     out
+}
+
+/// [`unconstrained_dense`] by [`solve_rect_keyed`] on the same costs: the
+/// same steps as [`solve_rect`] on the same integer matrix, so the same
+/// assignment bit for bit; `None` (the caller then runs the dense solver)
+/// where a coordinate is beyond [`KEYED_COORD_LIMIT_M`], a side has more
+/// than [`KEY_TAGS`] objects, or a value of the solver would leave the
+/// range in which every `f64` of the scan is an exact integer.
+fn unconstrained_keyed(truth: &[Point], fused: &[Point]) -> Option<Vec<Option<usize>>> {
+    let mut out = vec![None; truth.len()];
+    if truth.is_empty() || fused.is_empty() {
+        return Some(out);
+    }
+    let t_rows = truth.len() <= fused.len();
+    let (rows, cols) = if t_rows {
+        (truth, fused)
+    } else {
+        (fused, truth)
+    };
+    let m = keyed_matrix(rows, cols)?;
+    let sol = solve_rect_keyed(rows.len(), cols.len(), &m)?;
+    for (r, &c) in sol.iter().enumerate() {
+        let (t, f) = if t_rows { (r, c) } else { (c, r) };
+        out[t] = Some(f);
+    }
+    Some(out)
+}
+
+/// Coordinates (m) up to which [`keyed_matrix`] is used: distances stay
+/// below 3e5 m = 3e11 µm < [`KEYED_LIMIT_UM`].
+const KEYED_COORD_LIMIT_M: f64 = 1e5;
+
+/// Bound (µm) on every cost, potential and tentative distance of
+/// [`solve_rect_keyed`] (2^40, about 1.1e6 m; checked as the solver runs).
+/// Scaled by [`KEY_TAGS`] (2^10) and summed three at a time, every value
+/// of the scan stays below 2^53 in magnitude, so `f64` arithmetic on
+/// them is exact integer arithmetic.
+const KEYED_LIMIT_UM: i64 = 1 << 40;
+
+/// Tags per key: a key is `value * KEY_TAGS + tag`, `tag < KEY_TAGS`.
+const KEY_TAGS: usize = 1 << 10;
+
+/// `2^52`: adding and subtracting it rounds a value in `[0, 2^52)` to the
+/// nearest integer, ties to even.
+const TWO_POW_52: f64 = 4_503_599_627_370_496.0;
+
+/// [`micrometres`] as `f64` for `0 <= d * 1e6 < 2^52` (branch-free, so the
+/// matrix build vectorises): round to nearest with ties to even, then a
+/// tie rounded down is moved up (half away from zero, like `micrometres`).
+fn micrometres_f64(d: f64) -> f64 {
+    let v = d * 1e6;
+    let r = (v + TWO_POW_52) - TWO_POW_52;
+    r + if v - r == 0.5 { 1.0 } else { 0.0 }
+}
+
+/// The row length of the keyed matrices is a multiple of this, the
+/// number of independent accumulators of a minimum (so the loops
+/// vectorise and their dependency chains stay short).
+const LANES: usize = 8;
+
+/// The keyed cost matrix of [`solve_rect_keyed`]: cell `(r, k)` is
+/// `micrometres(dist(rows[r], cols[k])) * KEY_TAGS + k` (the cells of
+/// [`distance_matrix`], tagged with the column), rows padded with `+inf`
+/// to a multiple of [`LANES`] columns, with each row's least key (the
+/// solver's warm start) taken while the row is in cache. `None` if a coordinate is not
+/// finite or beyond [`KEYED_COORD_LIMIT_M`], or `cols` exceeds
+/// [`KEY_TAGS`].
+fn keyed_matrix(rows: &[Point], cols: &[Point]) -> Option<KeyedMatrix> {
+    let ok = |p: &Point| p[0].abs() <= KEYED_COORD_LIMIT_M && p[1].abs() <= KEYED_COORD_LIMIT_M;
+    if cols.len() > KEY_TAGS || !(rows.iter().all(ok) && cols.iter().all(ok)) {
+        return None;
+    }
+    let stride = cols.len().div_ceil(LANES) * LANES;
+    let mut xs = vec![0.0; stride];
+    let mut ys = vec![0.0; stride];
+    let mut tags = vec![0.0; stride];
+    for (k, p) in cols.iter().enumerate() {
+        xs[k] = p[0];
+        ys[k] = p[1];
+        tags[k] = k as f64;
+    }
+    let scale = KEY_TAGS as f64;
+    let mut m = Vec::with_capacity(rows.len() * stride);
+    let mut row_min = Vec::with_capacity(rows.len());
+    for p in rows {
+        m.extend(
+            xs[..cols.len()]
+                .iter()
+                .zip(&ys)
+                .zip(&tags)
+                .map(|((&x, &y), &t)| {
+                    let dx = p[0] - x;
+                    let dy = p[1] - y;
+                    micrometres_f64((dx * dx + dy * dy).sqrt()) * scale + t
+                }),
+        );
+        m.extend(std::iter::repeat_n(f64::INFINITY, stride - cols.len()));
+        // the row's least key while the row is in cache
+        row_min.push(min_lanes(&m[m.len() - stride..]));
+    }
+    Some(KeyedMatrix { cells: m, row_min })
+}
+
+/// A keyed cost matrix (see [`keyed_matrix`]) and the least key of each
+/// row (`min_lanes` of the row).
+struct KeyedMatrix {
+    cells: Vec<f64>,
+    row_min: Vec<f64>,
+}
+
+impl KeyedMatrix {
+    /// `cells` with rows of `stride` keys: its row minima computed here.
+    #[cfg(test)]
+    fn from_cells(cells: Vec<f64>, stride: usize) -> KeyedMatrix {
+        let row_min = cells.chunks_exact(stride.max(1)).map(min_lanes).collect();
+        KeyedMatrix { cells, row_min }
+    }
+}
+
+/// The minimum of `xs` (`+inf` if empty), in [`LANES`] independent lanes
+/// so that it vectorises (the minimum of exact values is
+/// order-independent).
+fn min_lanes(xs: &[f64]) -> f64 {
+    let mut acc = [f64::INFINITY; LANES];
+    let chunks = xs.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] = if c[l] < acc[l] { c[l] } else { acc[l] };
+        }
+    }
+    let mut best = min_tree(acc);
+    for &x in rest {
+        if x < best {
+            best = x;
+        }
+    }
+    best
+}
+
+/// The minimum of the lanes by halving (a short dependency chain).
+fn min_tree<const N: usize>(mut acc: [f64; N]) -> f64 {
+    let mut w = N / 2;
+    while w > 0 {
+        for l in 0..w {
+            acc[l] = if acc[l + w] < acc[l] {
+                acc[l + w]
+            } else {
+                acc[l]
+            };
+        }
+        w /= 2;
+    }
+    acc[0]
+}
+
+/// Splits a key `value * KEY_TAGS + tag` (an exact non-negative integer
+/// below 2^53) into `(value, tag)`.
+fn split_key(key: f64) -> (i64, usize) {
+    let k = key as i64;
+    (
+        k >> KEY_TAGS.trailing_zeros(),
+        (k & (KEY_TAGS as i64 - 1)) as usize,
+    )
+}
+
+/// [`solve_rect`] on a [`keyed_matrix`] (`cost` row-major, row length
+/// `cols` rounded up to a multiple of [`LANES`]): the same warm start,
+/// the same Dijkstra searches and the same tie rules on the same integer
+/// costs, so the same assignment bit for bit; `None` if a value leaves
+/// [`KEYED_LIMIT_UM`] (then nothing is claimed).
+///
+/// The scan runs over every column in index order (no gather through the
+/// compacted list of [`solve_rect`], so it vectorises): a finalised column
+/// has tentative distance `+inf` and potential `-inf`, so its candidate is
+/// `+inf`, never an improvement. Ties are decided by the first position in
+/// the compacted list, as in [`solve_rect`]: that list is kept on the side
+/// (`tj`, `pos`: each column's position, moved like its `swap_remove`), and
+/// every tentative distance is held as the key `d * KEY_TAGS + pos`, so
+/// one minimum over keys gives the least distance and, among equal ones,
+/// the first position; comparing keys of the same column compares
+/// distances. The warm start's row minimum (first column among equal
+/// costs) is likewise the minimum of the matrix keys, tagged by column.
+/// The predecessor of a column on the augmenting path is recomputed at the
+/// end of the search instead of being stored by every relaxation: the
+/// first row, in the order reached, whose candidate equals the final
+/// distance among the rows relaxed before the column was finalised (the
+/// row the strict `<` updates of [`solve_rect`] keep).
+fn solve_rect_keyed(rows: usize, cols: usize, keyed: &KeyedMatrix) -> Option<Vec<usize>> {
+    let cost = &keyed.cells[..];
+    const NONE: usize = usize::MAX;
+    let stride = cols.div_ceil(LANES) * LANES;
+    assert!(rows <= cols && cols <= KEY_TAGS, "solve_rect_keyed sizes");
+    assert_eq!(cost.len(), rows * stride);
+    assert_eq!(keyed.row_min.len(), rows);
+    let inf = f64::INFINITY;
+    let scale = KEY_TAGS as i64;
+    let within = |x: i64| (-KEYED_LIMIT_UM..=KEYED_LIMIT_UM).contains(&x);
+    let cell = |i: usize, j: usize| split_key(cost[i * stride + j]).0;
+    let mut u = vec![0i64; rows];
+    let mut v = vec![0i64; cols];
+    let mut owner = vec![NONE; cols];
+    let mut mate = vec![NONE; rows];
+    for i in 0..rows {
+        let (cmin, best) = split_key(keyed.row_min[i]);
+        if !within(cmin) {
+            return None;
+        }
+        u[i] = cmin;
+        if owner[best] == NONE {
+            owner[best] = i;
+            mate[i] = best;
+        }
+    }
+    let mut dkey = vec![inf; stride]; // d * KEY_TAGS + pos; +inf when final
+    let mut pkey = vec![0.0f64; stride]; // v * KEY_TAGS + column - pos; -inf when final
+    let mut vkey = vec![0.0f64; cols]; // v * KEY_TAGS
+    let mut dfin = vec![0i64; cols];
+    let mut fin_at = vec![0usize; cols];
+    let mut drow = vec![0i64; rows];
+    let mut tj: Vec<usize> = Vec::with_capacity(cols);
+    let mut pos = vec![0usize; cols];
+    let mut finals: Vec<usize> = Vec::new();
+    let mut reached: Vec<usize> = Vec::new();
+    let mut path: Vec<(usize, usize)> = Vec::new();
+    for s in 0..rows {
+        if mate[s] != NONE {
+            continue;
+        }
+        dkey.fill(inf);
+        pkey[..cols].copy_from_slice(&vkey);
+        tj.clear();
+        tj.extend(0..cols);
+        for (j, p) in pos.iter_mut().enumerate() {
+            *p = j;
+        }
+        let mut i0 = s;
+        drow[s] = 0;
+        reached.push(s);
+        let (end, dist_end) = loop {
+            let row = &cost[i0 * stride..(i0 + 1) * stride];
+            let base = ((drow[i0] - u[i0]) * scale) as f64;
+            // One pass: relax every column from row i0 (a finalised or
+            // padding column stays +inf) and keep the least key in
+            // LANES independent accumulators (the stride is a multiple).
+            let mut acc = [inf; LANES];
+            let (rc, _) = row.as_chunks::<LANES>();
+            let (dc, _) = dkey.as_chunks_mut::<LANES>();
+            let (pc, _) = pkey.as_chunks::<LANES>();
+            for ((c, d), p) in rc.iter().zip(dc.iter_mut()).zip(pc) {
+                let mut n = [0.0; LANES];
+                for l in 0..LANES {
+                    let x = base + c[l] - p[l];
+                    n[l] = if x < d[l] { x } else { d[l] };
+                }
+                *d = n;
+                for l in 0..LANES {
+                    acc[l] = if n[l] < acc[l] { n[l] } else { acc[l] };
+                }
+            }
+            let (best, at) = split_key(min_tree(acc));
+            if !within(best) {
+                return None;
+            }
+            let j = tj[at];
+            // swap_remove(at) of the compacted list: its last column moves
+            // to position `at`, and its keys follow.
+            let last = tj.pop().expect("j is in the list");
+            if last != j {
+                let moved = pos[last] as f64 - at as f64;
+                tj[at] = last;
+                pos[last] = at;
+                dkey[last] -= moved;
+                pkey[last] += moved;
+            }
+            dfin[j] = best;
+            fin_at[j] = reached.len();
+            dkey[j] = inf;
+            pkey[j] = -inf;
+            finals.push(j);
+            if owner[j] == NONE {
+                break (j, best);
+            }
+            i0 = owner[j];
+            drow[i0] = best;
+            reached.push(i0);
+        };
+        let way = |j: usize| -> usize {
+            // no candidate is below the final distance, so the first equal
+            // one is the row the strict `<` updates kept
+            *reached[..fin_at[j]]
+                .iter()
+                .find(|&&r| drow[r] - u[r] + cell(r, j) - v[j] == dfin[j])
+                .expect("the final distance is some row's candidate")
+        };
+        let mut j = end;
+        loop {
+            let i = way(j);
+            path.push((i, j));
+            if i == s {
+                break;
+            }
+            j = mate[i];
+        }
+        for &j in &finals {
+            v[j] -= dist_end - dfin[j];
+            if !within(v[j]) {
+                return None;
+            }
+            vkey[j] = (v[j] * scale) as f64;
+        }
+        for &i in &reached {
+            u[i] += dist_end - drow[i];
+            if !within(u[i]) {
+                return None;
+            }
+        }
+        for &(i, j) in &path {
+            owner[j] = i;
+            mate[i] = j;
+        }
+        path.clear();
+        finals.clear();
+        reached.clear();
+    }
+    Some(mate)
 }
 
 /// The same assignment as [`unconstrained`], solved on the dense cost
@@ -1318,6 +1670,132 @@ mod tests {
         result
     }
 
+    /// The keyed matrix of an integer cost matrix (any costs, for the
+    /// solver's own tests).
+    fn keyed_from_costs(rows: usize, cols: usize, cost: &[i64]) -> KeyedMatrix {
+        let stride = cols.div_ceil(LANES) * LANES;
+        let mut m = vec![f64::INFINITY; rows * stride];
+        for r in 0..rows {
+            for c in 0..cols {
+                m[r * stride + c] = (cost[r * cols + c] * KEY_TAGS as i64 + c as i64) as f64;
+            }
+        }
+        KeyedMatrix::from_cells(m, stride)
+    }
+
+    #[test]
+    fn micrometres_f64_equals_micrometres() {
+        let special = [
+            0.0,
+            -0.0,
+            0.5e-6,
+            0.499_999_999_999_999_9e-6,
+            1.5e-6,
+            2.5e-6,
+            4.999_999_5,
+            f64::MIN_POSITIVE,
+            1e5,
+            2e5 + 0.5e-6,
+            3e5 - 0.5e-6,
+        ];
+        for d in crate::test_values::rounding_cases(&special) {
+            assert_eq!(micrometres_f64(d), micrometres(d) as f64, "{d:e}");
+        }
+    }
+
+    #[test]
+    fn keyed_declines_out_of_its_range() {
+        // A coordinate beyond the limit: declined, and `unconstrained`
+        // still gives the dense result.
+        let truth = [[0.0, 0.0], [2e5, 0.0], [10.0, 1.0]];
+        let fused = [[1.0, 0.0], [9.0, 0.0], [-3.0, 0.0]];
+        assert_eq!(unconstrained_keyed(&truth, &fused), None);
+        assert_eq!(
+            unconstrained(&truth, &fused),
+            unconstrained_dense(&truth, &fused)
+        );
+        // More columns than tags.
+        assert!(keyed_matrix(&[[0.0, 0.0]], &vec![[1.0, 0.0]; KEY_TAGS + 1]).is_none());
+        assert!(keyed_matrix(&[[0.0, 0.0]], &vec![[1.0, 0.0]; KEY_TAGS]).is_some());
+        // A cost beyond the exact range.
+        let big = KEYED_LIMIT_UM + 1;
+        assert_eq!(
+            solve_rect_keyed(1, 2, &keyed_from_costs(1, 2, &[big, big])),
+            None
+        );
+        let ok = keyed_from_costs(2, 3, &[4, 1, 3, 2, 0, 5]);
+        assert_eq!(
+            solve_rect_keyed(2, 3, &ok),
+            Some(solve_rect(2, 3, &[4, 1, 3, 2, 0, 5]))
+        );
+    }
+
+    /// [`unconstrained_keyed`] returns the dense oracle's assignment itself
+    /// (not only one of the same cost), and so does `unconstrained` where
+    /// it takes the dense path (near-equal sides; with the larger side at
+    /// least twice the smaller it uses the geometric solver, checked for
+    /// cost only by [`check_against_dense`]).
+    fn check_keyed(truth: &[Point], fused: &[Point]) -> Result<(), TestCaseError> {
+        let d = unconstrained_dense(truth, fused);
+        prop_assert_eq!(unconstrained_keyed(truth, fused), Some(d.clone()));
+        let (n, m) = (truth.len().min(fused.len()), truth.len().max(fused.len()));
+        if 2 * (m - n) < m {
+            prop_assert_eq!(unconstrained(truth, fused), d);
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn keyed_is_the_dense_result_on_synthetic_scenes() {
+        use crate::synthetic::{SceneParams, synthetic_tick};
+        // The study's near-square instances: a V2X view with ghosts and
+        // misses (about as many fused objects as truths in the window).
+        let cases = [
+            SceneParams::default(),
+            SceneParams {
+                fused_error_m: 4.0,
+                input_error_m: 10.0,
+                ghosts: 50,
+                ..SceneParams::default()
+            },
+            SceneParams {
+                detect_range_m: 1000.0,
+                detect_prob: 0.8,
+                ghosts: 25,
+                ..SceneParams::default()
+            },
+            SceneParams {
+                fused_error_m: 0.0,
+                detect_prob: 1.0,
+                detect_range_m: 2000.0,
+                ghosts: 0,
+                ..SceneParams::default()
+            },
+        ];
+        let mut searched = 0;
+        for (c, p) in cases.iter().enumerate() {
+            for seed in 0..4 {
+                let s = synthetic_tick(p, 700 * c as u64 + seed);
+                let ego = [s.gt.vehicles[0].x, s.gt.vehicles[0].y];
+                let truth: Vec<Point> = s.gt.vehicles()[1..]
+                    .iter()
+                    .map(|v| [v.x - ego[0], v.y - ego[1]])
+                    .filter(|p| p[0].hypot(p[1]) < 1000.0)
+                    .collect();
+                let fused: Vec<Point> = s
+                    .fused
+                    .objects()
+                    .iter()
+                    .map(|o| [o.state[0] - ego[0], o.state[1] - ego[1]])
+                    .collect();
+                check_keyed(&truth, &fused).unwrap();
+                check_keyed(&fused, &truth).unwrap();
+                searched += usize::from(nearest_distinct(&truth, &fused).is_none());
+            }
+        }
+        assert!(searched > 0, "some scenes need searches");
+    }
+
     fn oracle_min(rows: usize, cols: usize, cost: &[i64]) -> i64 {
         if rows == 0 {
             return 0;
@@ -1340,6 +1818,46 @@ mod tests {
             for &c in &s { prop_assert!(c < cols && seen.insert(c)); }
             let total: i64 = s.iter().enumerate().map(|(r, &c)| cost[r * cols + c]).sum();
             prop_assert_eq!(total, oracle_min(rows, cols, &cost));
+        }
+
+        /// The keyed solver takes the same steps as [`solve_rect`]: the same
+        /// assignment on integer matrices full of exact ties.
+        #[test]
+        fn keyed_solver_equals_solve_rect(rows in 0usize..12, extra in 0usize..5, range in 1i64..2000,
+                                          seed in prop::collection::vec(0i64..1_000_000, 1..220)) {
+            let cols = rows + extra;
+            let cost: Vec<i64> = (0..rows * cols).map(|k| seed[k % seed.len()] % range).collect();
+            prop_assert_eq!(
+                solve_rect_keyed(rows, cols, &keyed_from_costs(rows, cols, &cost)),
+                Some(solve_rect(rows, cols, &cost))
+            );
+        }
+
+        /// [`unconstrained_keyed`] is the dense assignment itself on random,
+        /// stretched (along a road) and near-square scenes, with duplicate
+        /// points and on a grid (exact ties), both orientations.
+        #[test]
+        fn keyed_equals_dense(truth in pts(60), other in pts(60), stretch in 1.0..40.0f64,
+                              dup in 0usize..8, grid in 0.0..1.0f64, near in 0.0..1.0f64) {
+            let mut truth: Vec<Point> = truth.iter().map(|p| [p[0] * stretch, p[1]]).collect();
+            let mut fused: Vec<Point> = if near < 0.5 {
+                // near-square: a noisy copy of the truths plus a few ghosts
+                truth.iter().zip(other.iter().cycle()).map(|(t, o)| [t[0] + (o[0] - 20.0) / 8.0, t[1] + o[1] / 4.0]).collect()
+            } else {
+                other.iter().map(|p| [p[0] * stretch, p[1]]).collect()
+            };
+            fused.extend(other.iter().take(dup).map(|p| [p[0] * stretch, p[1]]));
+            truth.extend_from_slice(&fused[..dup.min(fused.len())]);
+            if grid < 0.3 {
+                for p in truth.iter_mut().chain(fused.iter_mut()) {
+                    *p = [p[0].round(), p[1].round()];
+                }
+            }
+            check_keyed(&truth, &fused)?;
+            check_keyed(&fused, &truth)?;
+            if !truth.is_empty() {
+                check_keyed(&truth[1..], &fused)?;
+            }
         }
 
         /// Component split == one dense problem (same pairs count and the
