@@ -578,7 +578,12 @@ fn study_target(out: &mut FusedList) {
 fn own_study() {
     let wcfg = world::WorldConfig::default();
     let fcfg = FusionConfig::default();
+    // OWN_NOISE=none|low|high: that level only (for profiles).
+    let only = std::env::var("OWN_NOISE").ok();
     for noise in ["none", "low", "high"] {
+        if only.as_deref().is_some_and(|o| o != noise) {
+            continue;
+        }
         let scfg = sensing::SensingConfig {
             noise: noise.into(),
             ..Default::default()
