@@ -166,7 +166,7 @@ pub fn bucket_sort_keys(
 ) {
     let n = keys.len();
     let span = hi - lo;
-    if n < 64 || !(span.is_finite() && span > 0.0 && lo.is_finite()) {
+    if n < 128 || !(span.is_finite() && span > 0.0 && lo.is_finite()) {
         keys.sort_unstable();
         return;
     }
