@@ -192,13 +192,25 @@ impl ClusterMembers {
     pub fn majority_labels(&self, labels: &[&TruthLabels], out: &mut TruthLabels) {
         let n = self.len().min(MAX_TRACKS);
         let mut votes: Vec<(u32, u32)> = Vec::new();
+        let label_of = |r: &InputRef| {
+            labels
+                .get(r.list as usize)
+                .and_then(|l| l.labels().get(r.index as usize).copied())
+                .unwrap_or(NO_TRUTH)
+        };
         for k in 0..n {
+            // The usual cluster: every member carries one label, the
+            // majority (and the only candidate) without counting.
+            let members = self.of(k);
+            if let Some(first) = members.first().map(label_of)
+                && members[1..].iter().all(|r| label_of(r) == first)
+            {
+                out.truth_ids[k] = first;
+                continue;
+            }
             votes.clear();
-            for r in self.of(k) {
-                let id = labels
-                    .get(r.list as usize)
-                    .and_then(|l| l.labels().get(r.index as usize).copied())
-                    .unwrap_or(NO_TRUTH);
+            for r in members {
+                let id = label_of(r);
                 match votes.iter_mut().find(|v| v.0 == id) {
                     Some(v) => v.1 += 1,
                     None => votes.push((id, 1)),
