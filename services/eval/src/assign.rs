@@ -244,41 +244,130 @@ pub fn restrict_pairs(
     a_new: &[usize],
     b_new: &[usize],
 ) -> Vec<(usize, usize, f64)> {
-    pairs
-        .iter()
-        .filter_map(|&(i, j, d)| {
-            let (i, j) = (a_new[i], b_new[j]);
-            (i != usize::MAX && j != usize::MAX).then_some((i, j, d))
-        })
-        .collect()
+    let mut out = Vec::new();
+    restrict_pairs_into(pairs, a_new, b_new, &mut out);
+    out
+}
+
+/// [`restrict_pairs`] into `out` (cleared first; reused across ticks).
+pub fn restrict_pairs_into(
+    pairs: &[(usize, usize, f64)],
+    a_new: &[usize],
+    b_new: &[usize],
+    out: &mut Vec<(usize, usize, f64)>,
+) {
+    out.clear();
+    out.extend(pairs.iter().filter_map(|&(i, j, d)| {
+        let (i, j) = (a_new[i], b_new[j]);
+        (i != usize::MAX && j != usize::MAX).then_some((i, j, d))
+    }));
 }
 
 /// Pairs `(i, j, d)` with `dist(a[i], b[j]) < r`, found through a sort of
 /// `b` by x (the road is long and thin), never all pairs.
 pub fn near_pairs(a: &[Point], b: &[Point], r: f64) -> Vec<(usize, usize, f64)> {
-    let mut order: Vec<usize> = (0..b.len()).filter(|&j| b[j][0].is_finite()).collect();
-    // (x, index) keys are distinct, so the unstable sort (no buffer
-    // allocation) gives the one order a stable sort gives.
-    order.sort_unstable_by(|&i, &j| b[i][0].total_cmp(&b[j][0]).then(i.cmp(&j)));
-    let xs: Vec<f64> = order.iter().map(|&j| b[j][0]).collect();
     let mut out = Vec::new();
+    near_pairs_into(a, b, r, &mut AssignScratch::default(), &mut out);
+    out
+}
+
+/// [`near_pairs`] into `out` (cleared first), with the sort buffers in
+/// `s`: the same pairs in the same order (the same steps; only the
+/// buffers outlive the call).
+pub fn near_pairs_into(
+    a: &[Point],
+    b: &[Point],
+    r: f64,
+    s: &mut AssignScratch,
+    out: &mut Vec<(usize, usize, f64)>,
+) {
+    // The finite points of `b` in `(x.total_cmp, index)` order, sorted as
+    // packed `(total_order_key(x), index)` pairs: the key orders as
+    // `total_cmp` (the same mapping `f64::total_cmp` compares), so
+    // comparing the pairs is comparing `(x, index)`, without the indirect
+    // look-ups of a comparator on indices. The keys are distinct, so the
+    // unstable sort gives the one order a stable sort gives.
+    let keyed = &mut s.keyed;
+    keyed.clear();
+    keyed.extend(
+        b.iter()
+            .enumerate()
+            .filter(|(_, p)| p[0].is_finite())
+            .map(|(j, p)| (total_order_key(p[0]), j)),
+    );
+    keyed.sort_unstable();
+    let order = &mut s.order;
+    order.clear();
+    order.extend(keyed.iter().map(|&(_, j)| j));
+    let xs = &mut s.xs;
+    xs.clear();
+    xs.extend(order.iter().map(|&j| b[j][0]));
+    out.clear();
     for (i, &pa) in a.iter().enumerate() {
         if !pa[0].is_finite() {
             continue;
         }
         let start = xs.partition_point(|&x| x <= pa[0] - r);
-        for k in start..order.len() {
-            if xs[k] >= pa[0] + r {
+        for (&x, &j) in xs[start..].iter().zip(&order[start..]) {
+            if x >= pa[0] + r {
                 break;
             }
-            let j = order[k];
             let d = dist(pa, b[j]);
             if d < r {
                 out.push((i, j, d));
             }
         }
     }
-    out
+}
+
+/// Working buffers of [`near_pairs_into`], [`constrained_from_pairs_into`]
+/// and [`gospa_from_pairs_with`], kept by the caller from tick to tick so
+/// that a tick allocates nothing once the buffers have grown to the
+/// study's sizes. Every buffer is cleared (or resized and overwritten)
+/// before it is read, so results never depend on what a previous call
+/// left in it.
+#[derive(Debug, Default)]
+pub struct AssignScratch {
+    keyed: Vec<(i64, usize)>,
+    order: Vec<usize>,
+    xs: Vec<f64>,
+    edges: Vec<(usize, usize, i64)>,
+    powers: Vec<f64>,
+    assignment: Vec<Option<usize>>,
+    sparse: SparseScratch,
+}
+
+/// The buffers of [`sparse_assignment_with`].
+#[derive(Debug, Default)]
+struct SparseScratch {
+    parent: Vec<usize>,
+    comp_of_root: Vec<usize>,
+    comp_of: Vec<usize>,
+    local: Vec<usize>,
+    has_edge: Vec<bool>,
+    counts: Vec<[usize; 2]>,
+    start: Vec<[usize; 2]>,
+    a_flat: Vec<usize>,
+    b_flat: Vec<usize>,
+    e_count: Vec<usize>,
+    e_fill: Vec<usize>,
+    e_flat: Vec<(usize, usize, i64)>,
+    cost: Vec<i64>,
+    ws: RectScratch,
+}
+
+/// An integer whose order is `f64::total_cmp`'s order of `x` (the
+/// mapping `total_cmp` itself applies: negative values' magnitude bits
+/// flipped).
+fn total_order_key(x: f64) -> i64 {
+    let bits = x.to_bits() as i64;
+    bits ^ (((bits >> 63) as u64) >> 1) as i64
+}
+
+/// `v` as `n` copies of `x` (its capacity kept).
+fn refill<T: Clone>(v: &mut Vec<T>, n: usize, x: T) {
+    v.clear();
+    v.resize(n, x);
 }
 
 fn find(parent: &mut [usize], mut x: usize) -> usize {
@@ -293,42 +382,83 @@ fn find(parent: &mut [usize], mut x: usize) -> usize {
 /// pairing along an edge is worth its cost, not pairing costs
 /// `unpaired_cost(k)` per row of a component whose smaller side has `k`
 /// nodes. Returns the pairs per `a` index. Splits into connected components
-/// (exact: no pair crosses components).
+/// (exact: no pair crosses components). The tests' entry point; the
+/// evaluation calls [`sparse_assignment_with`].
+#[cfg(test)]
 fn sparse_assignment(
     na: usize,
     nb: usize,
     edges: &[(usize, usize, i64)],
     unpaired_cost: impl Fn(usize, i64) -> i64,
 ) -> Vec<Option<usize>> {
-    let mut result = vec![None; na];
+    let mut result = Vec::new();
+    sparse_assignment_with(
+        &mut SparseScratch::default(),
+        na,
+        nb,
+        edges,
+        unpaired_cost,
+        &mut result,
+    );
+    result
+}
+
+/// [`sparse_assignment`] with its buffers in `s` and the result in
+/// `result` (the same steps on the same lists, so the same pairs).
+fn sparse_assignment_with(
+    s: &mut SparseScratch,
+    na: usize,
+    nb: usize,
+    edges: &[(usize, usize, i64)],
+    unpaired_cost: impl Fn(usize, i64) -> i64,
+    result: &mut Vec<Option<usize>>,
+) {
+    refill(result, na, None);
     if edges.is_empty() {
-        return result;
+        return;
     }
-    let mut parent: Vec<usize> = (0..na + nb).collect();
+    let SparseScratch {
+        parent,
+        comp_of_root,
+        comp_of,
+        local,
+        has_edge,
+        counts,
+        start,
+        a_flat,
+        b_flat,
+        e_count,
+        e_fill,
+        e_flat,
+        cost,
+        ws,
+    } = s;
+    parent.clear();
+    parent.extend(0..na + nb);
     for &(i, j, _) in edges {
-        let ra = find(&mut parent, i);
-        let rb = find(&mut parent, na + j);
+        let ra = find(parent, i);
+        let rb = find(parent, na + j);
         if ra != rb {
             parent[ra.max(rb)] = ra.min(rb);
         }
     }
     // Component index of each root (numbered in node order), local index
     // of each node (its rank among its component's nodes of its side).
-    let mut comp_of_root = vec![usize::MAX; na + nb];
-    let mut comp_of = vec![usize::MAX; na + nb];
-    let mut local = vec![usize::MAX; na + nb];
-    let mut has_edge = vec![false; na + nb];
+    refill(comp_of_root, na + nb, usize::MAX);
+    refill(comp_of, na + nb, usize::MAX);
+    refill(local, na + nb, usize::MAX);
+    refill(has_edge, na + nb, false);
     for &(i, j, _) in edges {
         has_edge[i] = true;
         has_edge[na + j] = true;
     }
     // Per component: node counts of each side.
-    let mut counts: Vec<[usize; 2]> = Vec::new();
+    counts.clear();
     for node in 0..na + nb {
         if !has_edge[node] {
             continue;
         }
-        let r = find(&mut parent, node);
+        let r = find(parent, node);
         if comp_of_root[r] == usize::MAX {
             comp_of_root[r] = counts.len();
             counts.push([0; 2]);
@@ -343,13 +473,13 @@ fn sparse_assignment(
     // order of the per-component lists this replaced: same problems, so
     // the same results).
     let nc = counts.len();
-    let mut start = vec![[0usize; 2]; nc + 1];
+    refill(start, nc + 1, [0usize; 2]);
     for c in 0..nc {
         start[c + 1][0] = start[c][0] + counts[c][0];
         start[c + 1][1] = start[c][1] + counts[c][1];
     }
-    let mut a_flat = vec![0usize; start[nc][0]];
-    let mut b_flat = vec![0usize; start[nc][1]];
+    refill(a_flat, start[nc][0], 0usize);
+    refill(b_flat, start[nc][1], 0usize);
     for node in 0..na + nb {
         let c = comp_of[node];
         if c == usize::MAX {
@@ -361,22 +491,21 @@ fn sparse_assignment(
             b_flat[start[c][1] + local[node]] = node - na;
         }
     }
-    let mut e_count = vec![0usize; nc + 1];
+    refill(e_count, nc + 1, 0usize);
     for &(i, _, _) in edges {
         e_count[comp_of[i] + 1] += 1;
     }
     for c in 0..nc {
         e_count[c + 1] += e_count[c];
     }
-    let mut e_fill = e_count.clone();
-    let mut e_flat = vec![(0usize, 0usize, 0i64); edges.len()];
+    e_fill.clear();
+    e_fill.extend_from_slice(e_count);
+    refill(e_flat, edges.len(), (0usize, 0usize, 0i64));
     for &(i, j, w) in edges {
         let c = comp_of[i];
         e_flat[e_fill[c]] = (local[i], local[na + j], w);
         e_fill[c] += 1;
     }
-    let mut cost: Vec<i64> = Vec::new();
-    let mut ws = RectScratch::default();
     for c in 0..nc {
         let a_nodes = &a_flat[start[c][0]..start[c + 1][0]];
         let b_nodes = &b_flat[start[c][1]..start[c + 1][1]];
@@ -404,7 +533,7 @@ fn sparse_assignment(
             let (r, c) = if a_rows { (la, lb) } else { (lb, la) };
             cost[r * cols + c] = w;
         }
-        solve_rect_with(&mut ws, rows, cols, &cost);
+        solve_rect_with(ws, rows, cols, cost);
         for (r, &c) in ws.mate.iter().enumerate() {
             if cost[r * cols + c] < forbidden {
                 let (la, lb) = if a_rows { (r, c) } else { (c, r) };
@@ -412,7 +541,6 @@ fn sparse_assignment(
             }
         }
     }
-    result
 }
 
 /// The OAR assignment (MODEL.md §7): per truth, the index of its matched
@@ -429,15 +557,33 @@ pub fn constrained_from_pairs(
     fused: &[Point],
     pairs: &[(usize, usize, f64)],
 ) -> Vec<Option<usize>> {
-    let edges: Vec<(usize, usize, i64)> = pairs
-        .iter()
-        .map(|&(i, j, d)| (i, j, micrometres(d)))
-        .collect();
+    let mut out = Vec::new();
+    constrained_from_pairs_into(truth, fused, pairs, &mut AssignScratch::default(), &mut out);
+    out
+}
+
+/// [`constrained_from_pairs`] with its buffers in `s`, the assignment in
+/// `out` (the same steps, so the same assignment).
+pub fn constrained_from_pairs_into(
+    truth: &[Point],
+    fused: &[Point],
+    pairs: &[(usize, usize, f64)],
+    s: &mut AssignScratch,
+    out: &mut Vec<Option<usize>>,
+) {
+    s.edges.clear();
+    s.edges
+        .extend(pairs.iter().map(|&(i, j, d)| (i, j, micrometres(d))));
     // Forbidden cost: more than k allowed pairs can ever cost, so one more
     // pair always wins (maximum cardinality first).
-    sparse_assignment(truth.len(), fused.len(), &edges, |k, max_w| {
-        (k as i64 + 1).saturating_mul(max_w + 1)
-    })
+    sparse_assignment_with(
+        &mut s.sparse,
+        truth.len(),
+        fused.len(),
+        &s.edges,
+        |k, max_w| (k as i64 + 1).saturating_mul(max_w + 1),
+        out,
+    );
 }
 
 /// The same assignment as [`constrained`], solved as ONE dense problem
@@ -1174,6 +1320,23 @@ fn solve_geometric(rows: &[Point], cols: &[Point]) -> Vec<usize> {
     mate.into_iter().map(|k| order[k]).collect()
 }
 
+/// GOSPA's integer pair weight `round((dp - cp) / cp * 1e12)` clamped to
+/// `[-1e12, 0]`, with `f64::round` (half away from zero; a libm call on
+/// baseline x86-64) done by truncation and an exact fraction test below
+/// 2^52, where `v - trunc(v)` is exact. The sign of a zero result differs
+/// (`-0.0` vs `0.0`) but both convert to the integer 0.
+fn gospa_weight(dp: f64, cp: f64) -> i64 {
+    let v = (dp - cp) / cp * 1e12;
+    let w = if v.abs() < 4_503_599_627_370_496.0 {
+        let t = v as i64;
+        let frac = v - t as f64;
+        (t + i64::from(frac >= 0.5) - i64::from(frac <= -0.5)) as f64
+    } else {
+        v.round()
+    };
+    w.clamp(-1e12, 0.0) as i64
+}
+
 /// GOSPA of one tick with its parts (alpha = 2).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Gospa {
@@ -1211,21 +1374,48 @@ pub fn gospa_from_pairs(
     c: f64,
     p: f64,
 ) -> Gospa {
+    gospa_from_pairs_with(x, y, pairs, c, p, &mut AssignScratch::default())
+}
+
+/// [`gospa_from_pairs`] with its buffers in `s` (the same steps, so the
+/// same result bit for bit).
+pub fn gospa_from_pairs_with(
+    x: &[Point],
+    y: &[Point],
+    pairs: &[(usize, usize, f64)],
+    c: f64,
+    p: f64,
+    s: &mut AssignScratch,
+) -> Gospa {
     let cp = c.powf(p);
     // Pair cost relative to leaving both unassigned: (d^p - c^p) / c^p in
     // [-1, 0), integer-scaled by 1e12 (exact choice up to 1e-12 relative).
-    let edges: Vec<(usize, usize, i64)> = pairs
-        .iter()
-        .map(|&(i, j, d)| {
-            let w = ((d.powf(p) - cp) / cp * 1e12).round();
-            (i, j, w.clamp(-1e12, 0.0) as i64)
-        })
-        .collect();
-    let assignment = sparse_assignment(x.len(), y.len(), &edges, |_, _| 0);
+    // Each pair's d^p is kept for the localisation sum below.
+    s.edges.clear();
+    s.powers.clear();
+    for &(i, j, d) in pairs {
+        let dp = d.powf(p);
+        s.powers.push(dp);
+        s.edges.push((i, j, gospa_weight(dp, cp)));
+    }
+    sparse_assignment_with(
+        &mut s.sparse,
+        x.len(),
+        y.len(),
+        &s.edges,
+        |_, _| 0,
+        &mut s.assignment,
+    );
+    // The sum over assigned pairs of d^p, in truth order: `pairs` is in
+    // `near_pairs` order (ascending truth index, each (i, j) once) and a
+    // truth has at most one assigned estimate, so this adds the same
+    // terms in the same order as summing `dist(x[i], y[j]).powf(p)` over
+    // the truths; the pair's `d` is that `dist` (`near_pairs` computes it
+    // on the same points), so its power is the same value.
     let mut g = Gospa::default();
-    for (i, m) in assignment.iter().enumerate() {
-        if let Some(j) = *m {
-            g.localisation += dist(x[i], y[j]).powf(p);
+    for (k, &(i, j, _)) in pairs.iter().enumerate() {
+        if s.assignment[i] == Some(j) {
+            g.localisation += s.powers[k];
             g.pairs += 1;
         }
     }
@@ -1804,6 +1994,135 @@ mod tests {
         kuhn_munkres_min(&m).0
     }
 
+    /// `near_pairs` as it was before the scratch buffers and the packed
+    /// sort keys (the reference of `near_pairs_into_equals_reference`).
+    fn near_pairs_reference(a: &[Point], b: &[Point], r: f64) -> Vec<(usize, usize, f64)> {
+        let mut order: Vec<usize> = (0..b.len()).filter(|&j| b[j][0].is_finite()).collect();
+        order.sort_unstable_by(|&i, &j| b[i][0].total_cmp(&b[j][0]).then(i.cmp(&j)));
+        let xs: Vec<f64> = order.iter().map(|&j| b[j][0]).collect();
+        let mut out = Vec::new();
+        for (i, &pa) in a.iter().enumerate() {
+            if !pa[0].is_finite() {
+                continue;
+            }
+            let start = xs.partition_point(|&x| x <= pa[0] - r);
+            for k in start..order.len() {
+                if xs[k] >= pa[0] + r {
+                    break;
+                }
+                let j = order[k];
+                let d = dist(pa, b[j]);
+                if d < r {
+                    out.push((i, j, d));
+                }
+            }
+        }
+        out
+    }
+
+    /// `gospa_from_pairs` as it was before the kept powers and the
+    /// truncating rounding.
+    fn gospa_reference(
+        x: &[Point],
+        y: &[Point],
+        pairs: &[(usize, usize, f64)],
+        c: f64,
+        p: f64,
+    ) -> Gospa {
+        let cp = c.powf(p);
+        let edges: Vec<(usize, usize, i64)> = pairs
+            .iter()
+            .map(|&(i, j, d)| {
+                let w = ((d.powf(p) - cp) / cp * 1e12).round();
+                (i, j, w.clamp(-1e12, 0.0) as i64)
+            })
+            .collect();
+        let assignment = sparse_assignment(x.len(), y.len(), &edges, |_, _| 0);
+        let mut g = Gospa::default();
+        for (i, m) in assignment.iter().enumerate() {
+            if let Some(j) = *m {
+                g.localisation += dist(x[i], y[j]).powf(p);
+                g.pairs += 1;
+            }
+        }
+        g.n_missed = x.len() - g.pairs;
+        g.n_false = y.len() - g.pairs;
+        g.missed = cp / 2.0 * g.n_missed as f64;
+        g.false_ = cp / 2.0 * g.n_false as f64;
+        g.total = (g.localisation + g.missed + g.false_).powf(1.0 / p);
+        g
+    }
+
+    #[test]
+    fn gospa_weight_rounds_like_f64_round() {
+        let reference = |dp: f64, cp: f64| {
+            let w = ((dp - cp) / cp * 1e12).round();
+            w.clamp(-1e12, 0.0) as i64
+        };
+        let cps = [25.0, 1.0, 9.0, 1e-300, 1e300, f64::INFINITY, 0.0];
+        let mut n = 0;
+        for &cp in &cps {
+            // d^p around c^p (weights near 0 and -1e12, exact halves:
+            // (dp - cp) / cp * 1e12 = k + 0.5 for dp = cp * (1 + (k + 0.5) / 1e12))
+            for k in -2000i64..2000 {
+                for dp in [
+                    cp * (1.0 + (k as f64 + 0.5) / 1e12),
+                    cp * (1.0 + k as f64 / 1e12),
+                    cp * (k as f64 + 1000.5) / 2000.0,
+                    cp * k as f64 / 1777.0,
+                ] {
+                    assert_eq!(gospa_weight(dp, cp), reference(dp, cp), "{dp:e} {cp:e}");
+                    n += 1;
+                }
+            }
+            for dp in [0.0, -0.0, cp, f64::NAN, f64::INFINITY, f64::MIN_POSITIVE] {
+                assert_eq!(gospa_weight(dp, cp), reference(dp, cp), "{dp:e} {cp:e}");
+            }
+        }
+        // distances of the shared rounding inputs, squared
+        for d in crate::test_values::rounding_cases(&[0.0, 4.999_999_5, 5.0, 2.5]) {
+            for (c, p) in [(5.0f64, 2.0f64), (3.0, 1.0), (5.0, 3.0)] {
+                let (dp, cp) = (d.powf(p), c.powf(p));
+                assert_eq!(gospa_weight(dp, cp), reference(dp, cp), "{d:e}");
+                n += 1;
+            }
+        }
+        assert!(n > 20_000);
+    }
+
+    /// The packed key orders as `f64::total_cmp`.
+    #[test]
+    fn total_order_key_orders_as_total_cmp() {
+        let mut v = vec![
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            5e-324,
+            -5e-324,
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1.5,
+            -1.5,
+            1e-300,
+            -1e300,
+        ];
+        v.extend((0..200).map(|k| ((k * 7919 % 401) as f64 - 200.0) * 0.37));
+        for &a in &v {
+            for &b in &v {
+                assert_eq!(
+                    total_order_key(a).cmp(&total_order_key(b)),
+                    a.total_cmp(&b),
+                    "{a} {b}"
+                );
+            }
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(200))]
 
@@ -1940,6 +2259,46 @@ mod tests {
             let (truth, fused) = (snap(&truth), snap(&fused));
             check_nearest_distinct(&truth, &fused)?;
             check_nearest_distinct(&fused, &truth)?;
+        }
+
+        /// `near_pairs_into` with one scratch reused over scenes of
+        /// different sizes (grid points: exact ties of x; -0.0 and 0.0;
+        /// non-finite points) gives exactly the comparator-sorted
+        /// implementation it replaced: same pairs, order and distances;
+        /// and GOSPA / OAR with reused buffers equal fresh ones.
+        #[test]
+        fn near_pairs_into_equals_reference(a in pts(40), b in pts(40), c in pts(12),
+                                            grid in 0.0..1.0f64) {
+            let snap = |v: &[Point]| -> Vec<Point> {
+                v.iter().map(|p| if grid < 0.5 { [p[0].round(), p[1].round()] } else { *p }).collect()
+            };
+            let (mut a, mut b, c) = (snap(&a), snap(&b), snap(&c));
+            a.push([f64::NAN, 0.0]);
+            a.push([-0.0, 0.0]);
+            b.push([0.0, 1.0]);
+            b.push([-0.0, 2.0]);
+            b.push([f64::INFINITY, 0.0]);
+            b.push([1.0, f64::NAN]);
+            let mut s = AssignScratch::default();
+            let mut out = vec![(7, 7, 7.0)];
+            let mut m = vec![Some(3)];
+            for (x, y) in [(&a, &b), (&c, &a), (&b, &c), (&a, &b), (&c, &c)] {
+                near_pairs_into(x, y, 5.0, &mut s, &mut out);
+                let want = near_pairs_reference(x, y, 5.0);
+                prop_assert_eq!(out.len(), want.len());
+                for (g, w) in out.iter().zip(&want) {
+                    prop_assert_eq!((g.0, g.1, g.2.to_bits()), (w.0, w.1, w.2.to_bits()));
+                }
+                let pairs = out.clone();
+                // `p` opaque: with a constant 2 the optimiser may turn one
+                // side's `powf` into `d * d`, which differs from libm's
+                // `pow` in the last bit (the study's `p` is configuration)
+                let p = std::hint::black_box(2.0);
+                let g = gospa_from_pairs_with(x, y, &pairs, 5.0, p, &mut s);
+                prop_assert_eq!(g, gospa_reference(x, y, &want, 5.0, p));
+                constrained_from_pairs_into(x, y, &pairs, &mut s, &mut m);
+                prop_assert_eq!(&m, &constrained(x, y, 5.0));
+            }
         }
 
         /// Restricting the pairs of a superset to kept points (random

@@ -189,12 +189,17 @@ impl EvalConfig {
     /// Bin of a distance `d` (m) from the ego, `None` past the last bin.
     /// Bins are half-open: `[k w, (k + 1) w)`.
     pub fn bin_of(&self, d: f64) -> Option<usize> {
-        if d.is_nan() || d < 0.0 || d >= self.max_distance_m {
-            return None;
+        self.bins().bin_of(d)
+    }
+
+    /// [`Self::bin_of`] with the bin count computed once (the evaluation
+    /// bins hundreds of distances a tick).
+    pub(crate) fn bins(&self) -> Bins {
+        Bins {
+            width: self.bin_width_m,
+            max: self.max_distance_m,
+            last: self.n_bins() - 1,
         }
-        let k = (d / self.bin_width_m).floor() as usize;
-        // `d < max` guarantees k < n_bins except for rounding right at the edge.
-        Some(k.min(self.n_bins() - 1))
     }
 
     /// Edges `[lo, hi]` of bin `k`, m.
@@ -215,6 +220,31 @@ impl EvalConfig {
         };
         let k = (range / self.bin_width_m + MULTIPLE_TOL).floor();
         (k.max(1.0) as usize).min(self.n_bins())
+    }
+}
+
+/// The distance bins of an [`EvalConfig`] ([`EvalConfig::bins`]).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Bins {
+    width: f64,
+    max: f64,
+    last: usize,
+}
+
+impl Bins {
+    /// [`EvalConfig::bin_of`]: the bin of distance `d`, m (`None` if NaN,
+    /// negative or beyond the last bin).
+    #[inline]
+    pub(crate) fn bin_of(&self, d: f64) -> Option<usize> {
+        if d.is_nan() || d < 0.0 || d >= self.max {
+            return None;
+        }
+        // `floor` of a non-negative quotient is its truncation, which the
+        // saturating cast does (no libm call; NaN and negative quotients
+        // give 0 either way, infinite ones saturate either way).
+        let k = (d / self.width) as usize;
+        // `d < max` guarantees k < n_bins except for rounding right at the edge.
+        Some(k.min(self.last))
     }
 }
 
@@ -243,6 +273,40 @@ mod tests {
         assert_eq!(c.bin_of(499.999_999), Some(9));
         assert_eq!(c.bin_of(500.0), None);
         assert_eq!(c.bin_of(f64::NAN), None);
+    }
+
+    /// The cast-based bin index equals the `floor` formula it replaced on
+    /// the default and odd bin widths, at and around every edge.
+    #[test]
+    fn bins_equal_floor_formula() {
+        let reference = |c: &EvalConfig, d: f64| {
+            if d.is_nan() || d < 0.0 || d >= c.max_distance_m {
+                return None;
+            }
+            let k = (d / c.bin_width_m).floor() as usize;
+            Some(k.min(c.n_bins() - 1))
+        };
+        for (w, max) in [
+            (50.0, 500.0),
+            (0.1, 0.3),
+            (7.0, 700.0),
+            (1e-3, 1.0),
+            (100.0, 100.0),
+        ] {
+            let c = EvalConfig {
+                bin_width_m: w,
+                max_distance_m: max,
+                ..EvalConfig::default()
+            };
+            let mut ds = vec![0.0, -0.0, -1.0, f64::NAN, f64::INFINITY, max, 5e-324];
+            for k in 0..=c.n_bins() + 1 {
+                let e = k as f64 * w;
+                ds.extend([e, e.next_up(), e.next_down(), e + 0.37 * w]);
+            }
+            for d in ds {
+                assert_eq!(c.bin_of(d), reference(&c, d), "{w} {max} {d:e}");
+            }
+        }
     }
 
     #[test]

@@ -34,10 +34,10 @@ pub mod v2x;
 pub use config::{ConfigError, EvalConfig};
 pub use hist::{DistanceHistogram, Percentiles};
 pub use scenario::{
-    AlignedTrack, ClusterBin, GospaMetrics, OarBin, ScenarioAccumulator, ScenarioMetrics,
-    TickError, TickEval, TickInput, evaluate_tick,
+    AlignedTrack, ClusterBin, EvalScratch, GospaMetrics, OarBin, ScenarioAccumulator,
+    ScenarioMetrics, TickError, TickEval, TickInput, evaluate_tick, evaluate_tick_with,
 };
-pub use v2x::{LinkSample, PdrBin, V2xAccumulator, V2xMetrics, V2xTickInput};
+pub use v2x::{LinkSample, PdrBin, V2xAccumulator, V2xMetrics, V2xScratch, V2xTickInput};
 
 /// Test inputs shared by the rounding tests of `hist` and `assign`.
 #[cfg(test)]

@@ -8,7 +8,8 @@ use ipc_types::{
 };
 
 use crate::{
-    AlignedTrack, EvalConfig, ScenarioAccumulator, TickInput, V2xAccumulator, V2xTickInput,
+    AlignedTrack, EvalConfig, EvalScratch, ScenarioAccumulator, TickInput, V2xAccumulator,
+    V2xScratch,
 };
 
 /// Everything the evaluation of one tick looks at.
@@ -40,6 +41,10 @@ pub struct EvalStage {
     /// V2X statistics (only for the stage that owns them).
     pub v2x: Option<V2xAccumulator>,
     aligned: Vec<AlignedTrack>,
+    /// The evaluation's per-tick buffers, reused from tick to tick.
+    scratch: EvalScratch,
+    /// The V2X statistics' per-tick buffers.
+    v2x_scratch: V2xScratch,
 }
 
 impl EvalStage {
@@ -105,31 +110,26 @@ impl EvalStage {
             aligned_inputs: &self.aligned,
             uses_v2x: t.uses_v2x,
         };
-        self.scenario.add_tick(cfg, &tick);
+        self.scenario.add_tick_with(cfg, &tick, &mut self.scratch);
         if let Some(v2x) = &mut self.v2x {
-            let cpm_labels: Vec<&TruthLabels> = t.cpms.iter().map(|(_, l)| *l).collect();
-            let links: Vec<crate::LinkSample> = t
-                .links
-                .map(|l| {
-                    l.samples()
-                        .iter()
-                        .map(|s| crate::LinkSample {
-                            distance_m: s.distance_m,
-                            received: s.received == 1,
-                        })
-                        .collect()
-                })
-                .unwrap_or_default();
-            v2x.add_tick(
+            // `V2xAccumulator::add_tick` on a `V2xTickInput` of these
+            // labels and samples, without collecting them.
+            let links = t.links.map(|l| l.samples()).unwrap_or_default();
+            let counted = v2x.try_add_parts(
                 cfg,
-                &V2xTickInput {
-                    gt: t.gt,
-                    ego_id,
-                    cav_view_labels: t.cav_view_labels,
-                    received_cpm_labels: &cpm_labels,
-                    links: &links,
-                },
+                t.gt,
+                ego_id,
+                t.cav_view_labels.iter().copied(),
+                t.cpms.iter().map(|(_, l)| *l),
+                links.iter().map(|s| crate::LinkSample {
+                    distance_m: s.distance_m,
+                    received: s.received == 1,
+                }),
+                &mut self.v2x_scratch,
             );
+            if counted.is_err() {
+                v2x.invalid_ticks += 1;
+            }
         }
     }
 }

@@ -115,6 +115,79 @@ fn norm(p: Point) -> f64 {
 /// frame: relative to the ego's TRUE centre (truth: road position minus the
 /// ego's; `Absolute` lists likewise; `EgoRelative` lists as they are).
 pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickError> {
+    let mut s = EvalScratch::default();
+    evaluate_tick_with(cfg, t, &mut s)?;
+    Ok(s.eval)
+}
+
+/// The working buffers of [`evaluate_tick_with`]: kept by the caller (the
+/// pipeline's `EvalStage`) from tick to tick, so that once they have grown
+/// to the study's sizes a tick allocates nothing in the evaluation except
+/// the unconstrained assignment's own result. Every buffer is cleared or
+/// overwritten before it is read: a reused scratch gives exactly what a
+/// fresh one gives.
+#[derive(Debug, Default)]
+pub struct EvalScratch {
+    truth_pos: Vec<Point>,
+    truth_idx: Vec<usize>,
+    truth_d: Vec<f64>,
+    fused_pos: Vec<Point>,
+    pairs: Vec<(usize, usize, f64)>,
+    region_pairs: Vec<(usize, usize, f64)>,
+    matches: Vec<Option<usize>>,
+    fused_matched: Vec<bool>,
+    region_fused: Vec<Point>,
+    fused_new: Vec<usize>,
+    region_truth: Vec<Point>,
+    truth_new: Vec<usize>,
+    lookup_table: Vec<u32>,
+    lookup_sorted: Vec<(u32, usize)>,
+    assign: assign::AssignScratch,
+    eval: TickEval,
+}
+
+impl TickEval {
+    /// Every field back to its value in a fresh evaluation (`nb` zeroed
+    /// bins), the vectors' capacity kept. Written as a full destructuring
+    /// so that a new field cannot be forgotten here.
+    fn reset(&mut self, uses_v2x: bool, nb: usize) {
+        let TickEval {
+            uses_v2x: v2x,
+            truth,
+            matched,
+            matched_unconstrained,
+            clusters,
+            loc_errors_m,
+            loc_unlabelled,
+            ghosts,
+            misses,
+            gospa,
+            nees,
+            nees_skipped,
+        } = self;
+        *v2x = uses_v2x;
+        for bins in [truth, matched, matched_unconstrained, clusters] {
+            bins.clear();
+            bins.resize(nb, 0);
+        }
+        loc_errors_m.clear();
+        *loc_unlabelled = 0;
+        *ghosts = 0;
+        *misses = 0;
+        *gospa = assign::Gospa::default();
+        nees.clear();
+        *nees_skipped = 0;
+    }
+}
+
+/// [`evaluate_tick`] in caller-owned buffers: the same steps on the same
+/// values (only the buffers outlive the call), so the same [`TickEval`],
+/// returned borrowed from `s`.
+pub fn evaluate_tick_with<'s>(
+    cfg: &EvalConfig,
+    t: &TickInput,
+    s: &'s mut EvalScratch,
+) -> Result<&'s TickEval, TickError> {
     let vehicles = t.gt.vehicles();
     let ego = vehicles
         .iter()
@@ -125,46 +198,64 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
         })?;
     let ego_pos = [ego.x, ego.y];
     let origin = frame_origin(t, ego_pos)?;
-    let nb = cfg.n_bins();
-    let mut out = TickEval {
-        uses_v2x: t.uses_v2x,
-        truth: vec![0; nb],
-        matched: vec![0; nb],
-        matched_unconstrained: vec![0; nb],
-        clusters: vec![0; nb],
-        ..TickEval::default()
-    };
+    let EvalScratch {
+        truth_pos,
+        truth_idx,
+        truth_d,
+        fused_pos,
+        pairs,
+        region_pairs,
+        matches: m,
+        fused_matched,
+        region_fused,
+        fused_new,
+        region_truth,
+        truth_new,
+        lookup_table,
+        lookup_sorted,
+        assign: scratch,
+        eval: out,
+    } = s;
+    out.reset(t.uses_v2x, cfg.n_bins());
+    let bins = cfg.bins();
 
-    // Ground truth within the truth range: every vehicle except the ego.
-    let mut truth_pos: Vec<Point> = Vec::new();
-    let mut truth_idx: Vec<usize> = Vec::new();
+    // Ground truth within the truth range: every vehicle except the ego
+    // (with its distance from the ego, used below).
+    truth_pos.clear();
+    truth_idx.clear();
+    truth_d.clear();
     for (k, v) in vehicles.iter().enumerate() {
         if v.id == t.ego_id {
             continue;
         }
         let p = [v.x - ego_pos[0], v.y - ego_pos[1]];
-        if norm(p) < cfg.truth_range_m {
+        let d = norm(p);
+        if d < cfg.truth_range_m {
             truth_pos.push(p);
             truth_idx.push(k);
+            truth_d.push(d);
         }
     }
     let objects = t.fused.objects();
-    let fused_pos: Vec<Point> = objects
-        .iter()
-        .map(|o| [o.state[0] - origin[0], o.state[1] - origin[1]])
-        .collect();
+    fused_pos.clear();
+    fused_pos.extend(
+        objects
+            .iter()
+            .map(|o| [o.state[0] - origin[0], o.state[1] - origin[1]]),
+    );
 
     // OAR, both assignments (fused anywhere, truth within the range).
-    let pairs = assign::near_pairs(&truth_pos, &fused_pos, cfg.match_threshold_m);
-    let m = assign::constrained_from_pairs(&truth_pos, &fused_pos, &pairs);
-    let mu = assign::unconstrained(&truth_pos, &fused_pos);
-    let mut fused_matched = vec![false; fused_pos.len()];
+    assign::near_pairs_into(truth_pos, fused_pos, cfg.match_threshold_m, scratch, pairs);
+    assign::constrained_from_pairs_into(truth_pos, fused_pos, pairs, scratch, m);
+    let mu = assign::unconstrained(truth_pos, fused_pos);
+    fused_matched.clear();
+    fused_matched.resize(fused_pos.len(), false);
     for (i, p) in truth_pos.iter().enumerate() {
-        let d = norm(*p);
+        let d = truth_d[i];
         if let Some(j) = m[i] {
             fused_matched[j] = true;
         }
-        if let Some(b) = cfg.bin_of(d) {
+        if let Some(b) = bins.bin_of(d) {
             out.truth[b] += 1;
             if m[i].is_some() {
                 out.matched[b] += 1;
@@ -202,11 +293,12 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
     // pairs restricted to the region (`assign::restrict_pairs`: the same
     // list `near_pairs` would build), else searched again.
     const DROPPED: usize = usize::MAX;
-    let mut region_fused: Vec<Point> = Vec::new();
-    let mut fused_new = vec![DROPPED; fused_pos.len()];
+    region_fused.clear();
+    fused_new.clear();
+    fused_new.resize(fused_pos.len(), DROPPED);
     for (j, p) in fused_pos.iter().enumerate() {
         let d = norm(*p);
-        if let Some(b) = cfg.bin_of(d) {
+        if let Some(b) = bins.bin_of(d) {
             out.clusters[b] += 1;
         }
         if d < cfg.region_m {
@@ -217,29 +309,45 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
             }
         }
     }
-    let mut region_truth: Vec<Point> = Vec::new();
-    let mut truth_new = vec![DROPPED; truth_pos.len()];
+    region_truth.clear();
+    truth_new.clear();
+    truth_new.resize(truth_pos.len(), DROPPED);
     for (i, p) in truth_pos.iter().enumerate() {
-        if norm(*p) < cfg.region_m {
+        if truth_d[i] < cfg.region_m {
             truth_new[i] = region_truth.len();
             region_truth.push(*p);
         }
     }
     out.gospa = if cfg.gospa_c_m == cfg.match_threshold_m {
-        let gp = assign::restrict_pairs(&pairs, &truth_new, &fused_new);
-        assign::gospa_from_pairs(
-            &region_truth,
-            &region_fused,
-            &gp,
+        assign::restrict_pairs_into(pairs, truth_new, fused_new, region_pairs);
+        assign::gospa_from_pairs_with(
+            region_truth,
+            region_fused,
+            region_pairs,
             cfg.gospa_c_m,
             cfg.gospa_p,
+            scratch,
         )
     } else {
-        assign::gospa(&region_truth, &region_fused, cfg.gospa_c_m, cfg.gospa_p)
+        assign::near_pairs_into(
+            region_truth,
+            region_fused,
+            cfg.gospa_c_m,
+            scratch,
+            region_pairs,
+        );
+        assign::gospa_from_pairs_with(
+            region_truth,
+            region_fused,
+            region_pairs,
+            cfg.gospa_c_m,
+            cfg.gospa_p,
+            scratch,
+        )
     };
 
     // Localisation error before fusion: every aligned input with a truth.
-    let lookup = VehicleLookup::new(vehicles);
+    let lookup = VehicleLookup::new(vehicles, lookup_table, lookup_sorted);
     for a in t.aligned_inputs {
         if a.truth_id == NO_TRUTH {
             continue;
@@ -266,17 +374,23 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
 /// small (the world and SUMO numbering), else a sorted list searched by
 /// bisection (the original path; with duplicate ids it finds the entry
 /// the sorted search finds). Both give the same vehicle for unique ids.
-enum VehicleLookup {
-    Dense(Vec<u32>),
-    Sorted(Vec<(u32, usize)>),
+/// Built in caller-owned buffers (reused from tick to tick).
+enum VehicleLookup<'b> {
+    Dense(&'b [u32]),
+    Sorted(&'b [(u32, usize)]),
 }
 
-impl VehicleLookup {
-    fn new(vehicles: &[ipc_types::VehicleState]) -> VehicleLookup {
+impl<'b> VehicleLookup<'b> {
+    fn new(
+        vehicles: &[ipc_types::VehicleState],
+        table: &'b mut Vec<u32>,
+        ids: &'b mut Vec<(u32, usize)>,
+    ) -> VehicleLookup<'b> {
         const EMPTY: u32 = u32::MAX;
         let max = vehicles.iter().map(|v| v.id).max().unwrap_or(0) as usize;
         if max < 4 * vehicles.len() + 1024 {
-            let mut table = vec![EMPTY; max + 1];
+            table.clear();
+            table.resize(max + 1, EMPTY);
             let mut unique = true;
             for (k, v) in vehicles.iter().enumerate() {
                 let slot = &mut table[v.id as usize];
@@ -287,11 +401,8 @@ impl VehicleLookup {
                 return VehicleLookup::Dense(table);
             }
         }
-        let mut ids: Vec<(u32, usize)> = vehicles
-            .iter()
-            .enumerate()
-            .map(|(k, v)| (v.id, k))
-            .collect();
+        ids.clear();
+        ids.extend(vehicles.iter().enumerate().map(|(k, v)| (v.id, k)));
         ids.sort_unstable();
         VehicleLookup::Sorted(ids)
     }
@@ -395,8 +506,26 @@ impl ScenarioAccumulator {
 
     /// Evaluates one tick and adds it; on error nothing is added.
     pub fn try_add_tick(&mut self, cfg: &EvalConfig, t: &TickInput) -> Result<(), TickError> {
-        let e = evaluate_tick(cfg, t)?;
-        self.add_eval(&e);
+        self.try_add_tick_with(cfg, t, &mut EvalScratch::default())
+    }
+
+    /// [`Self::add_tick`] with the evaluation's buffers in `s` (reused from
+    /// tick to tick; the same result as fresh buffers).
+    pub fn add_tick_with(&mut self, cfg: &EvalConfig, t: &TickInput, s: &mut EvalScratch) {
+        if self.try_add_tick_with(cfg, t, s).is_err() {
+            self.invalid_ticks += 1;
+        }
+    }
+
+    /// [`Self::try_add_tick`] with the evaluation's buffers in `s`.
+    pub fn try_add_tick_with(
+        &mut self,
+        cfg: &EvalConfig,
+        t: &TickInput,
+        s: &mut EvalScratch,
+    ) -> Result<(), TickError> {
+        let e = evaluate_tick_with(cfg, t, s)?;
+        self.add_eval(e);
         Ok(())
     }
 
@@ -868,6 +997,11 @@ pub(crate) mod tests {
 
     /// A deterministic pseudo-random scene for tick `k` (xorshift).
     fn random_tick(k: u64) -> (Box<GroundTruthFrame>, Box<FusedList>, Vec<AlignedTrack>) {
+        random_scene(k, 60)
+    }
+
+    /// [`random_tick`] with `n` vehicles besides the ego.
+    fn random_scene(k: u64, n: u32) -> (Box<GroundTruthFrame>, Box<FusedList>, Vec<AlignedTrack>) {
         let mut s = k.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
         let mut next = move || {
             s ^= s << 13;
@@ -876,7 +1010,7 @@ pub(crate) mod tests {
             (s >> 11) as f64 / (1u64 << 53) as f64
         };
         let mut others = Vec::new();
-        for id in 0..60u32 {
+        for id in 0..n {
             let lane = (next() * 4.0).floor();
             others.push((
                 100 + id,
@@ -950,6 +1084,45 @@ pub(crate) mod tests {
         assert!(total > 0 && total_u > 0);
     }
 
+    /// One scratch reused over ticks of very different sizes (growing,
+    /// shrinking, empty, failing, with the other GOSPA branch and another
+    /// bin count in between) gives exactly what fresh buffers give, tick
+    /// by tick and accumulated.
+    #[test]
+    fn reused_scratch_equals_fresh_buffers() {
+        let base = EvalConfig::default();
+        let other = EvalConfig {
+            gospa_c_m: 3.0,
+            bin_width_m: 100.0,
+            ..EvalConfig::default()
+        };
+        let mut s = EvalScratch::default();
+        let (mut fresh_acc, mut reused_acc) = (
+            ScenarioAccumulator::default(),
+            ScenarioAccumulator::default(),
+        );
+        let sizes = [60u32, 5, 200, 0, 30, 1, 150, 60, 0, 90];
+        for (k, &n) in sizes.iter().cycle().take(30).enumerate() {
+            let cfg = if k % 4 == 3 { &other } else { &base };
+            let (g, f, al) = random_scene(k as u64, n);
+            let mut t = input(&g, &f, &al, k % 2 == 0);
+            if k % 7 == 6 {
+                t.ego_id = 9999; // not in the frame: an invalid tick
+            }
+            let want = evaluate_tick(cfg, &t);
+            let got = evaluate_tick_with(cfg, &t, &mut s).cloned();
+            assert_eq!(got, want, "tick {k} with {n} vehicles");
+            fresh_acc.add_tick(cfg, &t);
+            reused_acc.add_tick_with(cfg, &t, &mut s);
+            if let Ok(e) = want {
+                assert_eq!(e.truth.len(), cfg.n_bins());
+            }
+        }
+        assert_eq!(reused_acc, fresh_acc);
+        assert!(fresh_acc.invalid_ticks > 0 && fresh_acc.ticks > 20);
+        assert!(fresh_acc.finish(&base).oar[0].matched > 0);
+    }
+
     /// The dense id table finds what the sorted search finds: unique ids
     /// (dense path), duplicates and huge ids (sorted path), absent ids.
     #[test]
@@ -962,6 +1135,8 @@ pub(crate) mod tests {
                 })
                 .collect()
         };
+        // Buffers reused (dirty) across the cases, as from tick to tick.
+        let (mut table, mut sorted_buf) = (vec![7u32; 3], vec![(1u32, 2usize); 9]);
         for ids in [
             vec![5u32, 0, 9, 3, 7],
             vec![5, 0, 9, 5, 7],
@@ -969,7 +1144,7 @@ pub(crate) mod tests {
             vec![],
         ] {
             let vs = mk(&ids);
-            let l = VehicleLookup::new(&vs);
+            let l = VehicleLookup::new(&vs, &mut table, &mut sorted_buf);
             let mut sorted: Vec<(u32, usize)> =
                 vs.iter().enumerate().map(|(k, v)| (v.id, k)).collect();
             sorted.sort_unstable();

@@ -49,12 +49,17 @@ pub struct V2xAccumulator {
 }
 
 /// Counts, per list, the truths of `ids` (sorted ids of the region's
-/// truths) that the list contains at least once.
-fn count_views(ids: &[u32], lists: &[&TruthLabels], stamp: &mut [usize]) -> u64 {
+/// truths) that the list contains at least once; `pos_of(id)` is the
+/// position of `id` in `ids` (`ids.binary_search(id).ok()`).
+fn count_views<'l>(
+    lists: impl IntoIterator<Item = &'l TruthLabels>,
+    stamp: &mut [usize],
+    pos_of: impl Fn(u32) -> Option<usize>,
+) -> u64 {
     let mut n = 0;
-    for (k, l) in lists.iter().enumerate() {
-        for id in l.labels() {
-            if let Ok(pos) = ids.binary_search(id)
+    for (k, l) in lists.into_iter().enumerate() {
+        for &id in l.labels() {
+            if let Some(pos) = pos_of(id)
                 && stamp[pos] != k
             {
                 stamp[pos] = k;
@@ -63,6 +68,17 @@ fn count_views(ids: &[u32], lists: &[&TruthLabels], stamp: &mut [usize]) -> u64 
         }
     }
     n
+}
+
+/// Working buffers of the V2X statistics, kept by the caller from tick to
+/// tick (cleared before use: the same counts as fresh buffers).
+#[derive(Debug, Default)]
+pub struct V2xScratch {
+    ids: Vec<u32>,
+    stamp: Vec<usize>,
+    /// Position in `ids` by id (`u32::MAX`: none); every entry is
+    /// `u32::MAX` between ticks (the entries set are reset after use).
+    table: Vec<u32>,
 }
 
 impl V2xAccumulator {
@@ -75,35 +91,95 @@ impl V2xAccumulator {
 
     /// Adds one tick; on error nothing is added.
     pub fn try_add_tick(&mut self, cfg: &EvalConfig, t: &V2xTickInput) -> Result<(), TickError> {
-        let vehicles = t.gt.vehicles();
+        self.try_add_parts(
+            cfg,
+            t.gt,
+            t.ego_id,
+            t.cav_view_labels.iter().copied(),
+            t.received_cpm_labels.iter().copied(),
+            t.links.iter().copied(),
+            &mut V2xScratch::default(),
+        )
+    }
+
+    /// [`Self::try_add_tick`] on the parts of a [`V2xTickInput`] given as
+    /// iterators (the pipeline passes its CPM labels and link samples
+    /// without collecting them) and with the buffers in `s`: the same
+    /// counts.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn try_add_parts<'l>(
+        &mut self,
+        cfg: &EvalConfig,
+        gt: &GroundTruthFrame,
+        ego_id: u32,
+        cav_view_labels: impl IntoIterator<Item = &'l TruthLabels>,
+        received_cpm_labels: impl IntoIterator<Item = &'l TruthLabels>,
+        links: impl IntoIterator<Item = LinkSample>,
+        s: &mut V2xScratch,
+    ) -> Result<(), TickError> {
+        let vehicles = gt.vehicles();
         let ego = vehicles
             .iter()
-            .find(|v| v.id == t.ego_id)
+            .find(|v| v.id == ego_id)
             .ok_or(TickError::EgoMissing {
-                ego_id: t.ego_id,
+                ego_id,
                 count: vehicles.len(),
             })?;
         // Every ground-truth vehicle within the region (the ego excluded).
-        let mut ids: Vec<u32> = vehicles
-            .iter()
-            .filter(|v| v.id != t.ego_id && (v.x - ego.x).hypot(v.y - ego.y) < cfg.region_m)
-            .map(|v| v.id)
-            .collect();
+        let ids = &mut s.ids;
+        ids.clear();
+        ids.extend(
+            vehicles
+                .iter()
+                .filter(|v| v.id != ego_id && (v.x - ego.x).hypot(v.y - ego.y) < cfg.region_m)
+                .map(|v| v.id),
+        );
         ids.sort_unstable();
         ids.dedup();
         self.ticks += 1;
         self.object_ticks += ids.len() as u64;
-        let mut stamp = vec![usize::MAX; ids.len()];
-        self.cav_views += count_views(&ids, t.cav_view_labels, &mut stamp);
-        stamp.fill(usize::MAX);
-        self.cpm_views += count_views(&ids, t.received_cpm_labels, &mut stamp);
+        let stamp = &mut s.stamp;
+        stamp.clear();
+        stamp.resize(ids.len(), usize::MAX);
+        // The position of an id in `ids`: a dense table when the ids are
+        // small (the world's numbering), else by bisection; the same
+        // position either way (the ids are distinct).
+        const NONE: u32 = u32::MAX;
+        let max = ids.last().copied().unwrap_or(0) as usize;
+        if max < 4 * ids.len() + 1024 {
+            let table = &mut s.table;
+            if table.len() <= max {
+                table.resize(max + 1, NONE);
+            }
+            for (pos, &id) in ids.iter().enumerate() {
+                table[id as usize] = pos as u32;
+            }
+            let pos_of = |id: u32| {
+                table
+                    .get(id as usize)
+                    .filter(|&&p| p != NONE)
+                    .map(|&p| p as usize)
+            };
+            self.cav_views += count_views(cav_view_labels, stamp, pos_of);
+            stamp.fill(usize::MAX);
+            self.cpm_views += count_views(received_cpm_labels, stamp, pos_of);
+            for &id in ids.iter() {
+                table[id as usize] = NONE;
+            }
+        } else {
+            let pos_of = |id: u32| ids.binary_search(&id).ok();
+            self.cav_views += count_views(cav_view_labels, stamp, pos_of);
+            stamp.fill(usize::MAX);
+            self.cpm_views += count_views(received_cpm_labels, stamp, pos_of);
+        }
         let nb = cfg.n_bins();
         if self.sent.len() < nb {
             self.sent.resize(nb, 0);
             self.received.resize(nb, 0);
         }
-        for l in t.links {
-            match cfg.bin_of(l.distance_m) {
+        let bins = cfg.bins();
+        for l in links {
+            match bins.bin_of(l.distance_m) {
                 Some(b) => {
                     self.sent[b] += 1;
                     self.received[b] += u64::from(l.received);
@@ -273,5 +349,61 @@ mod tests {
         assert_eq!(m2.object_ticks, 4);
         let v = serde_json::to_value(&m).unwrap();
         assert!(v["cavs_per_object"].is_number() && v["pdr"][0]["bin_m"].is_array());
+    }
+
+    /// The parts entry with one scratch reused over ticks of different
+    /// region sizes counts exactly what `add_tick` counts with fresh
+    /// buffers (the stamps of a larger earlier tick must not leak).
+    #[test]
+    fn reused_scratch_counts_like_fresh_buffers() {
+        let cfg = EvalConfig::default();
+        let (mut fresh, mut reused) = (V2xAccumulator::default(), V2xAccumulator::default());
+        let mut s = V2xScratch::default();
+        for k in 0..12u32 {
+            let n = [40u32, 3, 0, 25, 1, 60][k as usize % 6];
+            let mut others: Vec<_> = (0..n)
+                .map(|i| (100 + i, f64::from(i * 37 % 900) - 450.0, 0.0, 0.0, 0.0))
+                .collect();
+            let mut ids: Vec<u32> = (0..n)
+                .filter(|i| (i + k) % 3 != 0)
+                .map(|i| 100 + i)
+                .collect();
+            if k % 5 == 4 {
+                // a huge id: the bisection path
+                others.push((3_000_000, 5.0, 0.0, 0.0, 0.0));
+                ids.push(3_000_000);
+            }
+            let g = gt(&others);
+            let (a, b) = (labels(&ids), labels(&ids[ids.len() / 2..]));
+            let cavs = [&*a, &*b, &*a];
+            let cpms = [&*b];
+            let links = [LinkSample {
+                distance_m: f64::from(k * 50),
+                received: k % 2 == 0,
+            }];
+            let ego_id = if k == 7 { 9999 } else { EGO };
+            let t = V2xTickInput {
+                gt: &g,
+                ego_id,
+                cav_view_labels: &cavs,
+                received_cpm_labels: &cpms,
+                links: &links,
+            };
+            fresh.add_tick(&cfg, &t);
+            let r = reused.try_add_parts(
+                &cfg,
+                t.gt,
+                t.ego_id,
+                cavs.iter().copied(),
+                cpms.iter().copied(),
+                links.iter().copied(),
+                &mut s,
+            );
+            if r.is_err() {
+                reused.invalid_ticks += 1;
+            }
+        }
+        assert_eq!(reused, fresh);
+        assert!(fresh.invalid_ticks == 1 && fresh.cav_views > 0 && fresh.cpm_views > 0);
     }
 }
