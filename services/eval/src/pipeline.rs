@@ -75,8 +75,9 @@ impl EvalStage {
         self.aligned.clear();
         for (list, labels) in t.onboard {
             let origin = if relative { [0.0, 0.0] } else { ego_fix };
+            let ids = labels.labels(); // once per list, not per track
             for (i, tr) in list.tracks().iter().enumerate() {
-                let truth_id = labels.labels().get(i).copied().unwrap_or(NO_TRUTH);
+                let truth_id = ids.get(i).copied().unwrap_or(NO_TRUTH);
                 self.aligned.push(AlignedTrack {
                     x: origin[0] + tr.state[0],
                     y: origin[1] + tr.state[1],
@@ -91,8 +92,9 @@ impl EvalStage {
             } else {
                 r
             };
+            let ids = labels.labels();
             for (i, tr) in cpm.objects().iter().enumerate() {
-                let truth_id = labels.labels().get(i).copied().unwrap_or(NO_TRUTH);
+                let truth_id = ids.get(i).copied().unwrap_or(NO_TRUTH);
                 if truth_id == ego_id {
                     continue;
                 }
