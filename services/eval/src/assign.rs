@@ -354,6 +354,8 @@ struct SparseScratch {
     e_flat: Vec<(usize, usize, i64)>,
     cost: Vec<i64>,
     ws: RectScratch,
+    degree: Vec<u32>,
+    rest: Vec<(usize, usize, i64)>,
 }
 
 /// An integer whose order is `f64::total_cmp`'s order of `x` (the
@@ -432,7 +434,32 @@ fn sparse_assignment_with(
         e_flat,
         cost,
         ws,
+        degree,
+        rest,
     } = s;
+    // One-edge components (both ends of degree 1) decided at once, as the
+    // component loop below decides them; the rest keeps its order, so its
+    // components are the same node and edge lists in the same order (only
+    // numbered without the one-edge ones; components are independent).
+    refill(degree, na + nb, 0u32);
+    for &(i, j, _) in edges {
+        degree[i] += 1;
+        degree[na + j] += 1;
+    }
+    rest.clear();
+    for &(i, j, w) in edges {
+        if degree[i] == 1 && degree[na + j] == 1 {
+            if w < unpaired_cost(1, w) {
+                result[i] = Some(j);
+            }
+        } else {
+            rest.push((i, j, w));
+        }
+    }
+    if rest.is_empty() {
+        return;
+    }
+    let edges: &[(usize, usize, i64)] = rest;
     parent.clear();
     parent.extend(0..na + nb);
     for &(i, j, _) in edges {
