@@ -8,7 +8,8 @@ use ipc_types::{
 };
 
 use crate::{
-    AlignedTrack, EvalConfig, ScenarioAccumulator, TickInput, V2xAccumulator, V2xTickInput,
+    AlignedTrack, EvalConfig, EvalScratch, ScenarioAccumulator, TickInput, V2xAccumulator,
+    V2xScratch,
 };
 
 /// Everything the evaluation of one tick looks at.
@@ -40,6 +41,10 @@ pub struct EvalStage {
     /// V2X statistics (only for the stage that owns them).
     pub v2x: Option<V2xAccumulator>,
     aligned: Vec<AlignedTrack>,
+    /// The evaluation's per-tick buffers, reused from tick to tick.
+    scratch: EvalScratch,
+    /// The V2X statistics' per-tick buffers.
+    v2x_scratch: V2xScratch,
 }
 
 impl EvalStage {
@@ -70,8 +75,9 @@ impl EvalStage {
         self.aligned.clear();
         for (list, labels) in t.onboard {
             let origin = if relative { [0.0, 0.0] } else { ego_fix };
+            let ids = labels.labels(); // once per list, not per track
             for (i, tr) in list.tracks().iter().enumerate() {
-                let truth_id = labels.labels().get(i).copied().unwrap_or(NO_TRUTH);
+                let truth_id = ids.get(i).copied().unwrap_or(NO_TRUTH);
                 self.aligned.push(AlignedTrack {
                     x: origin[0] + tr.state[0],
                     y: origin[1] + tr.state[1],
@@ -86,8 +92,9 @@ impl EvalStage {
             } else {
                 r
             };
+            let ids = labels.labels();
             for (i, tr) in cpm.objects().iter().enumerate() {
-                let truth_id = labels.labels().get(i).copied().unwrap_or(NO_TRUTH);
+                let truth_id = ids.get(i).copied().unwrap_or(NO_TRUTH);
                 if truth_id == ego_id {
                     continue;
                 }
@@ -105,31 +112,26 @@ impl EvalStage {
             aligned_inputs: &self.aligned,
             uses_v2x: t.uses_v2x,
         };
-        self.scenario.add_tick(cfg, &tick);
+        self.scenario.add_tick_with(cfg, &tick, &mut self.scratch);
         if let Some(v2x) = &mut self.v2x {
-            let cpm_labels: Vec<&TruthLabels> = t.cpms.iter().map(|(_, l)| *l).collect();
-            let links: Vec<crate::LinkSample> = t
-                .links
-                .map(|l| {
-                    l.samples()
-                        .iter()
-                        .map(|s| crate::LinkSample {
-                            distance_m: s.distance_m,
-                            received: s.received == 1,
-                        })
-                        .collect()
-                })
-                .unwrap_or_default();
-            v2x.add_tick(
+            // `V2xAccumulator::add_tick` on a `V2xTickInput` of these
+            // labels and samples, without collecting them.
+            let links = t.links.map(|l| l.samples()).unwrap_or_default();
+            let counted = v2x.try_add_parts(
                 cfg,
-                &V2xTickInput {
-                    gt: t.gt,
-                    ego_id,
-                    cav_view_labels: t.cav_view_labels,
-                    received_cpm_labels: &cpm_labels,
-                    links: &links,
-                },
+                t.gt,
+                ego_id,
+                t.cav_view_labels.iter().copied(),
+                t.cpms.iter().map(|(_, l)| *l),
+                links.iter().map(|s| crate::LinkSample {
+                    distance_m: s.distance_m,
+                    received: s.received == 1,
+                }),
+                &mut self.v2x_scratch,
             );
+            if counted.is_err() {
+                v2x.invalid_ticks += 1;
+            }
         }
     }
 }
