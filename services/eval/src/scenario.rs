@@ -318,16 +318,8 @@ pub fn evaluate_tick_with<'s>(
             region_truth.push(*p);
         }
     }
-    out.gospa = if cfg.gospa_c_m == cfg.match_threshold_m {
+    if cfg.gospa_c_m == cfg.match_threshold_m {
         assign::restrict_pairs_into(pairs, truth_new, fused_new, region_pairs);
-        assign::gospa_from_pairs_with(
-            region_truth,
-            region_fused,
-            region_pairs,
-            cfg.gospa_c_m,
-            cfg.gospa_p,
-            scratch,
-        )
     } else {
         assign::near_pairs_into(
             region_truth,
@@ -336,15 +328,15 @@ pub fn evaluate_tick_with<'s>(
             scratch,
             region_pairs,
         );
-        assign::gospa_from_pairs_with(
-            region_truth,
-            region_fused,
-            region_pairs,
-            cfg.gospa_c_m,
-            cfg.gospa_p,
-            scratch,
-        )
-    };
+    }
+    out.gospa = assign::gospa_from_pairs_with(
+        region_truth,
+        region_fused,
+        region_pairs,
+        cfg.gospa_c_m,
+        cfg.gospa_p,
+        scratch,
+    );
 
     // Localisation error before fusion: every aligned input with a truth.
     let lookup = VehicleLookup::new(vehicles, lookup_table, lookup_sorted);
