@@ -3,6 +3,11 @@
 
 use ipc_types::VehicleState;
 
+/// Growth of [`Rect::bounds`] on every side, m: a micrometre, far above
+/// the rounding of the slab test on road coordinates (5 km: ~1e-12 m) and
+/// far below any footprint.
+pub const BOX_MARGIN: f64 = 1e-6;
+
 /// An oriented rectangle (a vehicle footprint, MODEL.md §1).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rect {
@@ -32,6 +37,21 @@ impl Rect {
     /// distance of its centre.
     pub fn radius(&self) -> f64 {
         self.hl.hypot(self.hw)
+    }
+
+    /// The axis-aligned bounding box `[x_lo, x_hi, y_lo, y_hi]`, grown by
+    /// [`BOX_MARGIN`] on every side: a point outside it is farther than
+    /// the margin from the rectangle, so no rounding of [`Rect::entry`]
+    /// (relative 1e-16 of road coordinates) can find it inside.
+    pub fn bounds(&self) -> [f64; 4] {
+        let ex = (self.u[0] * self.hl).abs() + (self.u[1] * self.hw).abs() + BOX_MARGIN;
+        let ey = (self.u[1] * self.hl).abs() + (self.u[0] * self.hw).abs() + BOX_MARGIN;
+        [
+            self.c[0] - ex,
+            self.c[0] + ex,
+            self.c[1] - ey,
+            self.c[1] + ey,
+        ]
     }
 
     /// Point `p` in the rectangle's local frame (along, across).

@@ -29,6 +29,9 @@ pub struct Scene<'a> {
     order: Vec<u32>,
     /// x of `order`, ascending.
     xs: Vec<f64>,
+    /// Bounding box of each footprint of `order` (same positions), grown
+    /// by [`crate::geometry::BOX_MARGIN`]: `[x_lo, x_hi, y_lo, y_hi]`.
+    boxes: Vec<[f64; 4]>,
     /// (id, index) sorted by id.
     by_id: Vec<(u32, u32)>,
     max_radius: f64,
@@ -42,6 +45,7 @@ impl<'a> Scene<'a> {
         let mut order: Vec<u32> = (0..vehicles.len() as u32).collect();
         order.sort_by(|&a, &b| vehicles[a as usize].x.total_cmp(&vehicles[b as usize].x));
         let xs = order.iter().map(|&i| vehicles[i as usize].x).collect();
+        let boxes = order.iter().map(|&i| rects[i as usize].bounds()).collect();
         let mut by_id: Vec<(u32, u32)> = vehicles
             .iter()
             .enumerate()
@@ -54,6 +58,7 @@ impl<'a> Scene<'a> {
             rects,
             order,
             xs,
+            boxes,
             by_id,
             max_radius,
             kind,
@@ -96,21 +101,37 @@ impl<'a> Scene<'a> {
         self.centres_in_x(lo - self.max_radius, hi + self.max_radius)
     }
 
+    /// [`Scene::occluder_candidates`] as a range of positions in `order`
+    /// (the sorted index only).
+    fn occluder_range(&self, lo: f64, hi: f64) -> std::ops::Range<usize> {
+        let (lo, hi) = (lo - self.max_radius, hi + self.max_radius);
+        let a = self.xs.partition_point(|&x| x < lo);
+        let b = self.xs.partition_point(|&x| x <= hi);
+        a..b.max(a)
+    }
+
     /// True if the segment a-b touches the footprint of any vehicle other
     /// than the frame indices in `skip`.
     pub fn segment_blocked(&self, a: [f64; 2], b: [f64; 2], skip: [usize; 2]) -> bool {
-        // A footprint lies within `max_radius` of its centre, so one whose
-        // centre is farther than that (plus a micrometre, far above any
-        // rounding of the exact test) from the segment's y-range cannot
-        // touch it: rejected before the slab test (the road is 14 m wide
-        // and most candidates are in other lanes).
-        let margin = self.max_radius + 1e-6;
-        let (ylo, yhi) = (a[1].min(b[1]) - margin, a[1].max(b[1]) + margin);
-        self.occluder_candidates(a[0].min(b[0]), a[0].max(b[0]))
+        // A footprint lies in its bounding box; one whose box (grown by
+        // BOX_MARGIN, a micrometre, far above any rounding of the exact
+        // test) misses the segment's box cannot touch the segment: rejected
+        // before the slab test (the road is 14 m wide, most candidates
+        // are in other lanes or beyond the segment's ends). The boxes are
+        // stored in x order, so this scan reads them sequentially.
+        let (xlo, xhi) = (a[0].min(b[0]), a[0].max(b[0]));
+        let (ylo, yhi) = (a[1].min(b[1]), a[1].max(b[1]));
+        let range = match self.kind {
+            OccluderIndexKind::SortedX => self.occluder_range(xlo, xhi),
+            OccluderIndexKind::BruteForce => 0..self.order.len(),
+        };
+        let order = &self.order[range.clone()];
+        self.boxes[range]
             .iter()
-            .map(|&i| i as usize)
+            .zip(order)
+            .filter(|(bx, _)| bx[0] <= xhi && bx[1] >= xlo && bx[2] <= yhi && bx[3] >= ylo)
+            .map(|(_, &i)| i as usize)
             .filter(|i| !skip.contains(i))
-            .filter(|&i| (ylo..=yhi).contains(&self.rects[i].c[1]))
             .any(|i| self.rects[i].hits_segment(a, b))
     }
 

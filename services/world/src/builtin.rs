@@ -55,6 +55,9 @@ pub struct Traffic {
     substeps: u32,
     idm_car: IdmParams,
     idm_truck: IdmParams,
+    /// `braking_term` of `idm_car` and `idm_truck`.
+    brake_car: f64,
+    brake_truck: f64,
     mobil: crate::config::MobilParams,
     search: LeaderSearch,
     /// All vehicles, index = id - 1.
@@ -90,6 +93,25 @@ fn truncated_normal(rng: &mut impl Rng, sigma: f64, lo: f64, hi: f64) -> f64 {
 /// `gap` (bumper to bumper) to a leader of speed `vl`; `None` = free road.
 #[inline]
 pub fn idm_accel(p: &IdmParams, v: f64, v0: f64, lead: Option<(f64, f64)>) -> f64 {
+    idm_accel_with(p, braking_term(p), v, v0, lead)
+}
+
+/// `2 sqrt(a b)` of `p`, the denominator of IDM's dynamic gap term.
+#[inline]
+fn braking_term(p: &IdmParams) -> f64 {
+    2.0 * (p.accel_mps2 * p.decel_mps2).sqrt()
+}
+
+/// [`idm_accel`] with `two_sqrt_ab = braking_term(p)` computed once (the
+/// same correctly rounded value, so the same result).
+#[inline]
+fn idm_accel_with(
+    p: &IdmParams,
+    two_sqrt_ab: f64,
+    v: f64,
+    v0: f64,
+    lead: Option<(f64, f64)>,
+) -> f64 {
     let ratio = v / v0;
     let free = if p.delta == 4.0 {
         let r2 = ratio * ratio;
@@ -100,8 +122,7 @@ pub fn idm_accel(p: &IdmParams, v: f64, v0: f64, lead: Option<(f64, f64)>) -> f6
     let mut a = p.accel_mps2 * (1.0 - free);
     if let Some((gap, vl)) = lead {
         let dv = v - vl;
-        let s_star = p.min_gap_m
-            + (v * p.time_gap_s + v * dv / (2.0 * (p.accel_mps2 * p.decel_mps2).sqrt())).max(0.0);
+        let s_star = p.min_gap_m + (v * p.time_gap_s + v * dv / two_sqrt_ab).max(0.0);
         let g = gap.max(0.01);
         let q = s_star / g;
         a -= p.accel_mps2 * q * q;
@@ -179,6 +200,8 @@ impl Traffic {
             lanes_per_dir: lpd,
             dt: 1.0 / TICKS_PER_S / cfg.substeps as f64,
             substeps: cfg.substeps,
+            brake_car: braking_term(&cfg.idm_car),
+            brake_truck: braking_term(&cfg.idm_truck),
             idm_car: cfg.idm_car.clone(),
             idm_truck: cfg.idm_truck.clone(),
             mobil: cfg.mobil.clone(),
@@ -243,7 +266,7 @@ impl Traffic {
             // Nearly sorted between steps: insertion sort is linear then.
             for k in 1..lane.len() {
                 let mut m = k;
-                while m > 0 && key(&veh[lane[m - 1]]) > key(&veh[lane[m]]) {
+                while m > 0 && key_gt(&veh[lane[m - 1]], &veh[lane[m]]) {
                     lane.swap(m - 1, m);
                     m -= 1;
                 }
@@ -256,7 +279,7 @@ impl Traffic {
     fn gap(&self, f: usize, l: usize) -> f64 {
         let a = &self.vehicles[f];
         let b = &self.vehicles[l];
-        (b.s - a.s).rem_euclid(self.road_m) - 0.5 * (a.length + b.length)
+        ring_rem(b.s - a.s, self.road_m) - 0.5 * (a.length + b.length)
     }
 
     /// Leader of vehicle `i`, which sits at index `k` of lane `q`.
@@ -289,8 +312,8 @@ impl Traffic {
                 {
                     return (None, None);
                 }
-                let me = (s, self.vehicles[skip].id);
-                let p = lane.partition_point(|&j| key(&self.vehicles[j]) <= me);
+                let id = self.vehicles[skip].id;
+                let p = lane.partition_point(|&j| key_le(&self.vehicles[j], s, id));
                 let n = lane.len();
                 let mut lead = p % n;
                 if lane[lead] == skip {
@@ -340,7 +363,12 @@ impl Traffic {
         let l = lead
             .filter(|&j| j != f)
             .map(|j| (self.gap(f, j), self.vehicles[j].v));
-        idm_accel(self.params(f), vf.v, vf.v0, l)
+        let (p, k) = if vf.truck {
+            (&self.idm_truck, self.brake_truck)
+        } else {
+            (&self.idm_car, self.brake_car)
+        };
+        idm_accel_with(p, k, vf.v, vf.v0, l)
     }
 
     /// MOBIL for vehicle `i`: returns true if it should change lane.
@@ -403,9 +431,9 @@ impl Traffic {
         v.r = 1 - v.r;
         v.last_change_s = self.time_s;
         let qt = self.lane_of(i);
-        let me = key(&self.vehicles[i]);
+        let (s, id) = key(&self.vehicles[i]);
         let veh = &self.vehicles;
-        let p = self.order[qt].partition_point(|&j| key(&veh[j]) <= me);
+        let p = self.order[qt].partition_point(|&j| key_le(&veh[j], s, id));
         self.order[qt].insert(p, i);
         self.lane_changes += 1;
     }
@@ -449,6 +477,7 @@ impl Traffic {
     /// behind it at the leader's speed. Counted in `guard_events`.
     fn guard(&mut self) {
         self.sort_lanes();
+        let events = self.guard_events;
         for q in 0..self.order.len() {
             let n = self.order[q].len();
             if n < 2 {
@@ -468,7 +497,11 @@ impl Traffic {
                 }
             }
         }
-        self.sort_lanes();
+        // Nothing moved: the lanes are still sorted (the sort would be a
+        // pass of comparisons without a swap).
+        if self.guard_events != events {
+            self.sort_lanes();
+        }
     }
 
     /// Advances one 0.1 s tick (`substeps` integration steps).
@@ -497,9 +530,41 @@ fn key(v: &Vehicle) -> (f64, u32) {
     (v.s, v.id)
 }
 
+/// `key(v) <= (s, id)` without the tuple's `partial_cmp` chain: the same
+/// lexicographic test (false when either position is NaN, as the tuple's).
+#[inline]
+fn key_le(v: &Vehicle, s: f64, id: u32) -> bool {
+    v.s < s || (v.s == s && v.id <= id)
+}
+
+/// `key(a) > key(b)`, likewise.
+#[inline]
+fn key_gt(a: &Vehicle, b: &Vehicle) -> bool {
+    a.s > b.s || (a.s == b.s && a.id > b.id)
+}
+
 fn wrap(s: f64, l: f64) -> f64 {
-    let w = s.rem_euclid(l);
+    let w = ring_rem(s, l);
     if w >= l { 0.0 } else { w }
+}
+
+/// `x.rem_euclid(l)` (`l > 0`), bit for bit, without the `fmod` call in
+/// the cases the ring produces: a difference of two positions in `[0, l)`
+/// (so `-l < x < l`) or a position moved by less than `l` (`x < 2 l`).
+/// `fmod` is exact: for `-l < x < l` it returns `x` itself (so
+/// `rem_euclid` gives `x`, or `x + l` rounded when `x < 0`), and for
+/// `l <= x < 2 l` it returns `x - l`, which the subtraction computes
+/// exactly (Sterbenz: `l <= x <= 2 l`). Anything else (larger values,
+/// NaN, infinities) takes `rem_euclid` itself.
+#[inline]
+fn ring_rem(x: f64, l: f64) -> f64 {
+    if x > -l && x < l {
+        if x < 0.0 { x + l } else { x }
+    } else if x >= l && x < 2.0 * l {
+        x - l
+    } else {
+        x.rem_euclid(l)
+    }
 }
 
 #[cfg(test)]
@@ -516,6 +581,107 @@ mod tests {
         // v = 20, vl = 20, gap 44: s* = 2 + 20 = 22, a = 1 (1 - (20/30)^4 - 1/4).
         let want = 1.0 - (20.0f64 / 30.0).powi(4) - 0.25;
         assert!((idm_accel(&p, 20.0, 30.0, Some((44.0, 20.0))) - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn ring_rem_is_rem_euclid_bit_for_bit() {
+        // the ring's cases (differences of positions in [0, l), positions
+        // moved by less than l), their boundaries, and everything else
+        let mut rng = stream_rng(1, Stream::Mobility, 0, 0);
+        for l in [5000.0, 1000.0, 0.3, 7.0e-300, 1.0e300] {
+            let mut xs = vec![
+                0.0,
+                -0.0,
+                l,
+                -l,
+                2.0 * l,
+                -2.0 * l,
+                3.5 * l,
+                -3.5 * l,
+                f64::NAN,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::MIN_POSITIVE,
+                -f64::MIN_POSITIVE,
+            ];
+            for b in [l, -l, 2.0 * l, 0.0] {
+                let mut up = b;
+                let mut down = b;
+                for _ in 0..4 {
+                    up = up.next_up();
+                    down = down.next_down();
+                    xs.extend([up, down]);
+                }
+            }
+            for _ in 0..20_000 {
+                let a: f64 = rng.random_range(0.0..l);
+                let b: f64 = rng.random_range(0.0..l);
+                let d: f64 = rng.random_range(-1.0..40.0);
+                xs.extend([a - b, a + d, a + d * l, a - b * 3.0]);
+            }
+            for x in xs {
+                let want = x.rem_euclid(l);
+                assert_eq!(ring_rem(x, l).to_bits(), want.to_bits(), "{x} mod {l}");
+            }
+        }
+    }
+
+    #[test]
+    fn key_tests_equal_the_tuple_order() {
+        let vals = [-1.0, 0.0, -0.0, 1.0, 2.5, f64::NAN, f64::INFINITY];
+        for &a in &vals {
+            for &b in &vals {
+                for (ia, ib) in [(1u32, 1u32), (1, 2), (2, 1)] {
+                    let va = Vehicle {
+                        id: ia,
+                        truck: false,
+                        dir: 0,
+                        r: 0,
+                        s: a,
+                        v: 0.0,
+                        v0: 1.0,
+                        length: 1.0,
+                        width: 1.0,
+                        last_change_s: 0.0,
+                    };
+                    let vb = Vehicle {
+                        id: ib,
+                        s: b,
+                        ..va.clone()
+                    };
+                    assert_eq!(key_le(&va, b, ib), key(&va) <= (b, ib), "{a} {ia} {b} {ib}");
+                    assert_eq!(key_gt(&va, &vb), key(&va) > key(&vb), "{a} {ia} {b} {ib}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn idm_with_the_braking_term_once_is_the_formula() {
+        // the old expression, inline, against the precomputed denominator
+        for p in [IdmParams::default(), WorldConfig::default().idm_truck] {
+            let mut rng = stream_rng(2, Stream::Mobility, 0, 0);
+            for _ in 0..5000 {
+                let v: f64 = rng.random_range(0.0..40.0);
+                let v0: f64 = rng.random_range(20.0..40.0);
+                let gap: f64 = rng.random_range(-1.0..200.0);
+                let vl: f64 = rng.random_range(0.0..40.0);
+                let old = {
+                    let r = v / v0;
+                    let r2 = r * r;
+                    let mut a = p.accel_mps2 * (1.0 - r2 * r2);
+                    let s_star = p.min_gap_m
+                        + (v * p.time_gap_s
+                            + v * (v - vl) / (2.0 * (p.accel_mps2 * p.decel_mps2).sqrt()))
+                        .max(0.0);
+                    let q = s_star / gap.max(0.01);
+                    a -= p.accel_mps2 * q * q;
+                    a
+                };
+                let new = idm_accel(&p, v, v0, Some((gap, vl)));
+                assert_eq!(new.to_bits(), old.to_bits());
+            }
+        }
     }
 
     #[test]
