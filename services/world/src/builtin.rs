@@ -290,7 +290,7 @@ impl Traffic {
                 if lane.len() < 2 {
                     None
                 } else {
-                    Some(lane[(k + 1) % lane.len()])
+                    Some(lane[next_on_ring(k, lane.len())])
                 }
             }
             LeaderSearch::Naive => self.naive_neighbours(q, i, self.vehicles[i].s).0,
@@ -485,7 +485,7 @@ impl Traffic {
             }
             for k in 0..n {
                 let f = self.order[q][k];
-                let ld = self.order[q][(k + 1) % n];
+                let ld = self.order[q][next_on_ring(k, n)];
                 let g = self.gap(f, ld);
                 if g < 0.0 {
                     self.guard_events += 1;
@@ -523,6 +523,13 @@ impl Traffic {
     pub fn mean_speed(&self) -> f64 {
         self.vehicles.iter().map(|v| v.v).sum::<f64>() / self.vehicles.len().max(1) as f64
     }
+}
+
+/// `(k + 1) % n` for `k < n` (the next index around a lane), without
+/// the division.
+#[inline]
+fn next_on_ring(k: usize, n: usize) -> usize {
+    if k + 1 >= n { (k + 1) % n } else { k + 1 }
 }
 
 #[inline]

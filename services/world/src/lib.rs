@@ -100,8 +100,15 @@ pub enum WorldError {
 /// Where the frames come from.
 #[derive(Debug)]
 enum Source {
-    /// Built-in traffic, advanced tick by tick.
-    Builtin(Box<builtin::Traffic>),
+    /// Built-in traffic, advanced tick by tick; the states of the ticks
+    /// `0..early.len()` already computed (the pre-roll to the first
+    /// recorded tick), the traffic standing at the last of them.
+    Builtin {
+        /// The traffic at tick `early.len() - 1` (or at tick 0 if empty).
+        traffic: Box<builtin::Traffic>,
+        /// States of the first ticks, taken by `next_frame`.
+        early: Vec<Vec<VehicleState>>,
+    },
     /// Pre-parsed frames (SUMO / FCD), one vector per tick.
     Recorded(Vec<Vec<VehicleState>>),
 }
@@ -146,14 +153,21 @@ impl World {
             Mobility::Builtin => {
                 let mut t = builtin::Traffic::new(cfg, run_seed)?;
                 t.advance(cfg.mobility_warmup_s);
-                // Pre-roll a copy over the sensing warm-up to know the ego.
-                let mut pre = t.clone();
+                // Roll over the sensing warm-up to know the ego, keeping
+                // the states of those ticks for the frames (the same
+                // states a second pass from tick 0 would compute).
+                let mut early = Vec::with_capacity(first_recorded as usize + 1);
+                early.push(w.states(&t));
                 for _ in 0..first_recorded {
-                    pre.tick();
+                    t.tick();
+                    early.push(w.states(&t));
                 }
-                let at_first = w.states(&pre);
+                let at_first = early[first_recorded as usize].clone();
                 let max_id = t.vehicles.len() as u32;
-                w.source = Source::Builtin(Box::new(t));
+                w.source = Source::Builtin {
+                    traffic: Box::new(t),
+                    early,
+                };
                 (at_first, max_id)
             }
             Mobility::Sumo => {
@@ -320,12 +334,13 @@ impl World {
             return None;
         }
         let mut states = match &mut self.source {
-            Source::Builtin(t) => {
-                if tick > 0 {
-                    t.tick();
+            Source::Builtin { traffic, early } => match early.get_mut(tick as usize) {
+                Some(s) => std::mem::take(s),
+                None => {
+                    traffic.tick();
+                    states_of(traffic, self.road_m, &self.lane_y)
                 }
-                states_of(t, self.road_m, &self.lane_y)
-            }
+            },
             Source::Recorded(frames) => std::mem::take(&mut frames[tick as usize]),
         };
         self.next_tick += 1;
@@ -345,5 +360,41 @@ impl World {
             *slot = v;
         }
         Some(frame)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The frames of the pre-rolled ticks (kept from the ego pre-roll)
+    /// and of the later ones equal the traffic stepped once per tick from
+    /// the warmed-up state, as the world did before it kept them.
+    #[test]
+    fn kept_pre_roll_frames_equal_stepping_again() {
+        let cfg = WorldConfig::default();
+        let mut w = World::new(&cfg, 5).unwrap();
+        let lane_y: Vec<f64> = (0..cfg.lanes).map(|l| cfg.lane_y(l)).collect();
+        let mut t = builtin::Traffic::new(&cfg, 5).unwrap();
+        t.advance(cfg.mobility_warmup_s);
+        let mut n = 0;
+        while let Some(f) = w.next_frame() {
+            if n > 0 {
+                t.tick();
+            }
+            let want = states_of(&t, cfg.road_length_m, &lane_y);
+            assert_eq!(f.vehicles().len(), want.len());
+            for (got, want) in f.vehicles().iter().zip(&want) {
+                let mut got = *got;
+                got.flags &= !(FLAG_CAV | FLAG_EGO);
+                assert_eq!(
+                    bytemuck::bytes_of(&got),
+                    bytemuck::bytes_of(want),
+                    "tick {n}"
+                );
+            }
+            n += 1;
+        }
+        assert_eq!(n, w.total_ticks());
     }
 }
