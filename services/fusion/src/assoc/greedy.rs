@@ -88,23 +88,31 @@ fn exact_key(p: &Pair) -> u128 {
 
 /// Appends the indices of `pairs[s..e]` to `order` in exact key order.
 fn sort_group(pairs: &[Pair], s: usize, e: usize, keys: &mut Vec<u64>, order: &mut Vec<u32>) {
-    let len = e - s;
+    sort_by_exact_key(pairs, e - s, |j| (s + j) as u32, keys, order);
+}
+
+/// Appends the `len` pair indices `at(0..len)` to `order` in exact key
+/// order.
+fn sort_by_exact_key(
+    pairs: &[Pair],
+    len: usize,
+    at: impl Fn(usize) -> u32,
+    keys: &mut Vec<u64>,
+    order: &mut Vec<u32>,
+) {
     if len <= 1 || len > LOCAL_MASK as usize + 1 {
         let start = order.len();
-        order.extend(s as u32..e as u32);
+        order.extend((0..len).map(&at));
         order[start..].sort_unstable_by_key(|&k| exact_key(&pairs[k as usize]));
         return;
     }
     keys.clear();
     keys.extend(
-        pairs[s..e]
-            .iter()
-            .enumerate()
-            .map(|(j, p)| ((p.cost + 0.0).to_bits() & !LOCAL_MASK) | j as u64),
+        (0..len).map(|j| ((pairs[at(j) as usize].cost + 0.0).to_bits() & !LOCAL_MASK) | j as u64),
     );
     keys.sort_unstable();
     let start = order.len();
-    order.extend(keys.iter().map(|&k| s as u32 + (k & LOCAL_MASK) as u32));
+    order.extend(keys.iter().map(|&k| at((k & LOCAL_MASK) as usize)));
     // Runs whose costs agree above the local bits: exact order.
     let mut i = 0;
     while i < len {
@@ -153,21 +161,38 @@ pub struct Greedy {
     /// Components of order-free groups so far, and their dense labels.
     free_used: u32,
     free_remap: Vec<u32>,
+    /// Tight-block contraction (`contract_group`): the cluster of each
+    /// union-find root, the tracks seeded, the pairs left to sort and the
+    /// best pair per block pair.
+    root_cl: Vec<u32>,
+    seeded: Vec<u32>,
+    rest: Vec<u32>,
+    best: Vec<u32>,
+    best_used: Vec<u32>,
+    /// Groups decided by the contraction (for tests and diagnostics).
+    contracted: u64,
 }
+
+/// Union-find root with path halving.
+#[inline]
+fn find_root(parent: &mut [u32], mut t: u32) -> u32 {
+    while parent[t as usize] != t {
+        let up = parent[parent[t as usize] as usize];
+        parent[t as usize] = up;
+        t = up;
+    }
+    t
+}
+
+/// Smallest group (pairs) worth trying the contraction on.
+const CONTRACT_MIN_PAIRS: usize = 24;
 
 impl Greedy {
     /// An order-free group (see `associate`): its clusters are the connected
     /// components of its pairs, found by union-find; each component gets a
     /// fresh id from `FREE_BASE` in `cluster_of`.
     fn free_components(&mut self, s: usize, e: usize) {
-        fn find(parent: &mut [u32], mut t: u32) -> u32 {
-            while parent[t as usize] != t {
-                let up = parent[parent[t as usize] as usize];
-                parent[t as usize] = up;
-                t = up;
-            }
-            t
-        }
+        let find = find_root;
         for p in &self.pairs[s..e] {
             for t in [p.a, p.b] {
                 self.parent[t as usize] = t;
@@ -227,6 +252,136 @@ impl Greedy {
             }
         }
         !(ego && not_ego)
+    }
+
+    /// Tight-block contraction of a group whose order matters (see
+    /// `associate`, where the argument is given): its tight pairs (cost
+    /// below `tight`) are decided by union-find when every tight component
+    /// may be one cluster, the components become clusters, and of the
+    /// other pairs only those the visiting order can act on are sorted and
+    /// appended to `order`. Returns false, with nothing changed, when the
+    /// group is small, has few tight pairs, or a tight component holds two
+    /// tracks of one source or the ego track with an onboard or CAM track.
+    fn contract_group(
+        &mut self,
+        s: usize,
+        e: usize,
+        items: &[AssocItem],
+        tight: f64,
+        wide: bool,
+    ) -> bool {
+        let len = e - s;
+        if len < CONTRACT_MIN_PAIRS {
+            return false;
+        }
+        let n_tight: usize = self.pairs[s..e]
+            .iter()
+            .map(|p| (p.cost < tight) as usize)
+            .sum();
+        if n_tight * 3 < len {
+            return false;
+        }
+        for p in &self.pairs[s..e] {
+            for t in [p.a, p.b] {
+                self.parent[t as usize] = t;
+                self.root_cl[t as usize] = NONE;
+            }
+        }
+        for p in &self.pairs[s..e] {
+            if p.cost < tight {
+                let ra = find_root(&mut self.parent, p.a);
+                let rb = find_root(&mut self.parent, p.b);
+                if ra != rb {
+                    self.parent[ra.max(rb) as usize] = ra.min(rb);
+                }
+            }
+        }
+        let used0 = self.used;
+        self.seeded.clear();
+        for k in s..e {
+            let Pair { cost, a, b } = self.pairs[k];
+            if !(cost < tight) {
+                continue;
+            }
+            for t in [a, b] {
+                if self.cluster_of[t as usize] != NONE {
+                    continue;
+                }
+                let r = find_root(&mut self.parent, t) as usize;
+                let c = if self.root_cl[r] == NONE {
+                    let c = self.new_cluster();
+                    self.root_cl[r] = c;
+                    c
+                } else {
+                    self.root_cl[r]
+                };
+                let it = &items[t as usize];
+                let cl = &mut self.clusters[c as usize];
+                if !cl.accepts(it, wide) {
+                    for &u in &self.seeded {
+                        self.cluster_of[u as usize] = NONE;
+                    }
+                    self.used = used0;
+                    return false;
+                }
+                cl.add(t, it, wide);
+                self.cluster_of[t as usize] = c;
+                self.seeded.push(t);
+            }
+        }
+        self.contracted += 1;
+        // The other pairs. One inside a block is a skip; of the pairs
+        // between two blocks only the first in the visiting order can act.
+        let m = self.used - used0;
+        let dedup = m * m <= 8 * len;
+        if dedup {
+            self.best.clear();
+            self.best.resize(m * m, NONE);
+            self.best_used.clear();
+        }
+        self.rest.clear();
+        for k in s..e {
+            let p = &self.pairs[k];
+            if p.cost < tight {
+                continue;
+            }
+            let (ca, cb) = (self.cluster_of[p.a as usize], self.cluster_of[p.b as usize]);
+            if ca == NONE || cb == NONE {
+                self.rest.push(k as u32);
+                continue;
+            }
+            if ca == cb {
+                continue;
+            }
+            if !dedup {
+                self.rest.push(k as u32);
+                continue;
+            }
+            let (i, j) = ((ca as usize - used0), (cb as usize - used0));
+            let slot = i.min(j) * m + i.max(j);
+            let cur = self.best[slot];
+            if cur == NONE {
+                self.best[slot] = k as u32;
+                self.best_used.push(slot as u32);
+            } else if exact_key(p) < exact_key(&self.pairs[cur as usize]) {
+                self.best[slot] = k as u32;
+            }
+        }
+        if dedup {
+            for &slot in &self.best_used {
+                self.rest.push(self.best[slot as usize]);
+            }
+        }
+        let rest = std::mem::take(&mut self.rest);
+        sort_by_exact_key(
+            &self.pairs,
+            rest.len(),
+            |j| rest[j],
+            &mut self.keys64,
+            &mut self.order,
+        );
+        self.rest = rest;
+        true
     }
 
     fn new_cluster(&mut self) -> u32 {
@@ -341,6 +496,10 @@ impl Associator for Greedy {
         let max_source = items.iter().map(|it| it.source).max().unwrap_or(0);
         self.source_seen.clear();
         self.source_seen.resize(max_source as usize + 1, 0);
+        self.root_cl.resize(items.len(), NONE);
+        let wide = items.iter().any(|it| it.source >= 128);
+        self.used = 0;
+        let tight = ctx.gate.limit() / 16.0;
         let groups = std::mem::take(&mut self.groups);
         for (g, w) in groups.windows(2).enumerate() {
             let (s, e) = (w[0] as usize, w[1] as usize);
@@ -352,13 +511,11 @@ impl Associator for Greedy {
                 g as u32 + 1,
             ) {
                 self.free_components(s, e);
-            } else {
+            } else if !self.contract_group(s, e, items, tight, wide) {
                 sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
             }
         }
         self.groups = groups;
-        let wide = items.iter().any(|it| it.source >= 128);
-        self.used = 0;
         let order = std::mem::take(&mut self.order);
         for &k in &order {
             let Pair { a, b, .. } = self.pairs[k as usize];
@@ -624,5 +781,94 @@ mod component_tests {
             let nb = GreedyReference::default().associate(&items, &ctx, &mut b);
             assert_eq!((na, &a), (nb, &b), "case {case}");
         }
+    }
+}
+
+#[cfg(test)]
+mod contraction_tests {
+    use super::*;
+    use crate::assoc::GreedyReference;
+    use crate::config::CandidateSearch;
+    use crate::gate::Gate;
+
+    /// Scenes as the study's noise-free and low-noise ego frames make them:
+    /// many sources per object, copies centimetres (or 1e-13 m) apart,
+    /// vehicles side by side in adjacent lanes (3.5 m, inside the gate) and
+    /// bumper to bumper, seen by overlapping sources, so the groups need an
+    /// order; some with a source's second track inside a tight block or the
+    /// ego track next to onboard copies (the contraction must decline), some
+    /// spread beyond the tight cost, some under the Mahalanobis gate.
+    /// Labels equal the reference greedy; both the contraction and its
+    /// refusal are exercised.
+    #[test]
+    fn contracted_groups_equal_the_reference() {
+        let mut s = 21u64;
+        let mut u = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut contracted, mut declined) = (0u64, 0u64);
+        for case in 0..300 {
+            let spread = [1e-13, 0.05, 0.3, 0.8, 2.0][case % 5];
+            let gate = if case % 7 == 3 {
+                Gate {
+                    kind: crate::config::GateKind::Mahalanobis,
+                    ..Gate::euclidean(5.0)
+                }
+            } else {
+                Gate::euclidean(5.0)
+            };
+            let ctx = AssocContext {
+                gate,
+                search: CandidateSearch::Sweep,
+            };
+            let n_sources = 4 + case % 9;
+            let mut items = Vec::new();
+            let lanes = [-5.25, -1.75, 1.75, 5.25];
+            for obj in 0..(3 + case % 5) {
+                let x = 4.0 * (obj / 2) as f64 + 2.0 * u();
+                let y = lanes[(obj + case) % 4];
+                for src in 0..n_sources as u32 {
+                    if u() < 0.25 {
+                        continue; // this source does not see it
+                    }
+                    let class = if src == 0 && case % 6 == 1 {
+                        TrackClass::Ego
+                    } else if src < 3 {
+                        TrackClass::Onboard
+                    } else {
+                        TrackClass::Cpm
+                    };
+                    if class == TrackClass::Ego && obj > 0 {
+                        continue;
+                    }
+                    items.push(AssocItem {
+                        pos: [x + spread * (u() - 0.5), y + spread * (u() - 0.5)],
+                        pos_cov: [0.5 + u(), 0.1 * u(), 0.5 + u()],
+                        source: src,
+                        class,
+                    });
+                    if (case + obj + src as usize).is_multiple_of(11) {
+                        let mut dup = *items.last().unwrap();
+                        dup.pos[0] += spread * u();
+                        items.push(dup);
+                    }
+                }
+            }
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            let mut g = Greedy::default();
+            let na = g.associate(&items, &ctx, &mut a);
+            let nb = GreedyReference::default().associate(&items, &ctx, &mut b);
+            assert_eq!((na, &a), (nb, &b), "case {case}");
+            if g.contracted > 0 {
+                contracted += 1;
+            } else {
+                declined += 1;
+            }
+        }
+        assert!(contracted > 30, "contracted {contracted}");
+        assert!(declined > 20, "declined {declined}");
     }
 }
