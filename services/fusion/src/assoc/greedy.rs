@@ -300,7 +300,7 @@ impl Greedy {
         self.seeded.clear();
         for k in s..e {
             let Pair { cost, a, b } = self.pairs[k];
-            if !(cost < tight) {
+            if cost >= tight {
                 continue;
             }
             for t in [a, b] {
