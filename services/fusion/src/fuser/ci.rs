@@ -891,15 +891,21 @@ impl Ci {
         if self.reference || n < 2 || self.crit == CiCriterion::Determinant {
             return None;
         }
-        let ck = tracks.get(0).cov;
-        // Equal bit for bit (the usual case, one cheap comparison) implies
-        // equal as numbers unless NaN; otherwise the numeric comparison
-        // decides (-0.0 == 0.0). A NaN covariance gets a non-finite gradient
-        // below and takes the general path, as before.
-        let same = |c: &M4| bytemuck::bytes_of(c) == bytemuck::bytes_of(&ck) || *c == ck;
+        let ck_ref = &tracks.get(0).cov;
+        // Equal bit for bit (the usual case, one cheap comparison; the same
+        // entry, as the copies of one list are, needs none) implies equal as
+        // numbers unless NaN; otherwise the numeric comparison decides
+        // (-0.0 == 0.0). A NaN covariance gets a non-finite gradient below
+        // and takes the general path, as before.
+        let same = |c: &M4| {
+            std::ptr::eq(c, ck_ref)
+                || bytemuck::bytes_of(c) == bytemuck::bytes_of(ck_ref)
+                || *c == *ck_ref
+        };
         if !tracks.iter().skip(1).all(|t| same(&t.cov)) {
             return None;
         }
+        let ck = *ck_ref;
         // k = 0: every criterion value is the same, the first is kept.
         let gk = if !self.dense_only && axis_separable(&ck) {
             let [cx, cy] = split_axes(&ck);
