@@ -732,6 +732,17 @@ mod component_tests {
     use crate::config::CandidateSearch;
     use crate::gate::Gate;
 
+    /// Uniform draws in [0, 1) from a seeded LCG (test scenes).
+    fn unit_stream(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     /// Sweep groups that hold several components (vehicles side by side in
     /// lanes too far apart to pair, seen by the same sources), some of them
     /// order-free and some not (a source with two tracks inside the gate,
@@ -743,13 +754,7 @@ mod component_tests {
             gate: Gate::euclidean(5.0),
             search: CandidateSearch::Sweep,
         };
-        let mut s = 9u64;
-        let mut u = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut u = unit_stream(9);
         for case in 0..200 {
             let mut items = Vec::new();
             for obj in 0..(2 + case % 6) {
@@ -782,14 +787,47 @@ mod component_tests {
             assert_eq!((na, &a), (nb, &b), "case {case}");
         }
     }
-}
 
-#[cfg(test)]
-mod contraction_tests {
-    use super::*;
-    use crate::assoc::GreedyReference;
-    use crate::config::CandidateSearch;
-    use crate::gate::Gate;
+    /// Three tight blocks, A = sources 0..6 at x = 0, B = sources 6..12
+    /// spread over x = 3.5..4.4, C = sources 6 and 12..17 at y = 3.7 (B and
+    /// C share source 6, and are out of the gate of each other). Visited in
+    /// order, the A-B pair at 3.5 m merges A and B before the A-C pairs at
+    /// 3.7 m, which are then refused: {A, B}, {C}. Keeping an A-B pair other
+    /// than the first (up to 4.4 m) would merge A and C instead.
+    #[test]
+    fn block_pairs_keep_their_first_pair() {
+        let ctx = AssocContext {
+            gate: Gate::euclidean(5.0),
+            search: CandidateSearch::Sweep,
+        };
+        let mut items = Vec::new();
+        let mut push = |x: f64, y: f64, source: u32| {
+            items.push(AssocItem {
+                pos: [x, y],
+                pos_cov: [1.0, 0.0, 1.0],
+                source,
+                class: TrackClass::Cpm,
+            })
+        };
+        for k in 0..6u32 {
+            push(0.001 * k as f64, 0.0, k);
+        }
+        for k in 0..6u32 {
+            push(3.5 + 0.18 * k as f64, 0.0, 6 + k);
+        }
+        for (k, src) in [6u32, 12, 13, 14, 15, 16].into_iter().enumerate() {
+            push(0.001 * k as f64, 3.7, src);
+        }
+        let mut g = Greedy::default();
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let na = g.associate(&items, &ctx, &mut a);
+        let nb = GreedyReference::default().associate(&items, &ctx, &mut b);
+        assert_eq!(g.contracted, 1, "the group is contracted");
+        assert_eq!((na, &a), (nb, &b));
+        assert_eq!(na, 2);
+        assert!(a[..12].iter().all(|&l| l == a[0]), "{a:?}");
+        assert!(a[12..].iter().all(|&l| l == a[12] && l != a[0]), "{a:?}");
+    }
 
     /// Scenes as the study's noise-free and low-noise ego frames make them:
     /// many sources per object, copies centimetres (or 1e-13 m) apart,
@@ -802,13 +840,7 @@ mod contraction_tests {
     /// refusal are exercised.
     #[test]
     fn contracted_groups_equal_the_reference() {
-        let mut s = 21u64;
-        let mut u = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut u = unit_stream(21);
         let (mut contracted, mut declined) = (0u64, 0u64);
         for case in 0..300 {
             let spread = [1e-13, 0.05, 0.3, 0.8, 2.0][case % 5];
