@@ -10,7 +10,11 @@
 //! result, see `associate`), sorted on 64-bit keys with an exact re-sort of
 //! near-tie runs (`sort_group`); a cluster's source set is a `u128`
 //! bit mask when there are at most 128 sources (the common case), else a
-//! sorted list. [`super::GreedyReference`] is the previous implementation,
+//! sorted list. A group with many tight pairs (copies of one object
+//! centimetres apart, as noise-free and low-noise frames have them) is
+//! first contracted: its tight blocks become clusters by union-find and only
+//! the first pair between two blocks is sorted (`Greedy::contract_group`).
+//! [`super::GreedyReference`] is the previous implementation,
 //! kept as the test oracle and benchmark baseline.
 
 use super::{AssocContext, Associator};
@@ -192,7 +196,6 @@ impl Greedy {
     /// components of its pairs, found by union-find; each component gets a
     /// fresh id from `FREE_BASE` in `cluster_of`.
     fn free_components(&mut self, s: usize, e: usize) {
-        let find = find_root;
         for p in &self.pairs[s..e] {
             for t in [p.a, p.b] {
                 self.parent[t as usize] = t;
@@ -200,7 +203,10 @@ impl Greedy {
         }
         for k in s..e {
             let Pair { a, b, .. } = self.pairs[k];
-            let (ra, rb) = (find(&mut self.parent, a), find(&mut self.parent, b));
+            let (ra, rb) = (
+                find_root(&mut self.parent, a),
+                find_root(&mut self.parent, b),
+            );
             if ra != rb {
                 self.parent[ra.max(rb) as usize] = ra.min(rb);
             }
@@ -211,7 +217,7 @@ impl Greedy {
                 if self.cluster_of[t as usize] != NONE {
                     continue;
                 }
-                let r = find(&mut self.parent, t);
+                let r = find_root(&mut self.parent, t);
                 if self.cluster_of[r as usize] == NONE {
                     self.cluster_of[r as usize] = FREE_BASE + self.free_used;
                     self.free_used += 1;
