@@ -100,4 +100,13 @@ fn main() {
     }
     println!("parallel speed-up (all cores / --jobs 1): {:.2}x", t1 / tn);
     println!("target: the full 1000-run study in under 2 minutes on 2 cores");
+    // On another core count, scale the all-cores rate to 2 cores (the
+    // speed-up above is near linear); the ratio is how far the run is
+    // from the target on this machine's cores.
+    let on_two = 1000.0 * tn / rn as f64 / 60.0 * (cores as f64 / 2.0);
+    println!(
+        "  projected on 2 cores of this machine: {on_two:.1} min ({}: {:.2}x the target)",
+        if on_two < 2.0 { "met" } else { "not met" },
+        on_two / 2.0
+    );
 }
