@@ -348,6 +348,11 @@ fn stop_all(g: &mut RunGuard, grace: Duration) -> Result<()> {
             m.flags = DONE_STOP;
         })?;
     }
+    // The stages sleep on their wake-up services, not on the control
+    // topic: wake each so that it reads the request at once.
+    if let Some(t) = &g.topology {
+        t.wake_all();
+    }
     let order = ["world", "sensing", "channel", "fusion", "eval"];
     g.procs
         .sort_by_key(|p| order.iter().position(|o| p.name.starts_with(o)));

@@ -14,16 +14,17 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use channel::ChannelModel;
 use channel::config::{BetaSource, LinkKind};
-use channel::pipeline::{ChannelStage, ViewRef, exact_fixes};
+use channel::pipeline::{ChannelStage, ViewRef, exact_fixes_into};
 use clap::Parser;
 use ipc_types::{
-    Cpm, FrameHeader, GnssFixes, GroundTruthFrame, LinkReport, SourceKind, Stage, TrackList,
-    TruthLabels,
+    Cpm, FrameHeader, GnssFixes, GroundTruthFrame, LinkReport, MAX_TRACKS, MAX_VEHICLES,
+    SourceKind, Stage, TrackList, TruthLabels,
 };
+use stage_runtime::fusion_process::recycle;
 use stage_runtime::{
-    DoneInbox, Inbox, InputStats, ScenarioFlags, StageArgs, StageRuntime, publish_stamped, topics,
+    DoneInbox, Inbox, Input, ScenarioFlags, StageArgs, StageRuntime, stamp, topics,
 };
-use transport::{Waitable, now_ns};
+use transport::{Message, now_ns};
 
 /// A CPM held back by `--fault lag@T`: the message, its labels, its
 /// tick's header and stamps.
@@ -40,6 +41,9 @@ struct Args {
     #[command(flatten)]
     common: StageArgs,
 }
+
+#[global_allocator]
+static ALLOC: stage_runtime::alloc::CountingAllocator = &stage_runtime::alloc::INSTRUMENTED_SYSTEM;
 
 fn main() -> ExitCode {
     stage_runtime::stage::exit(run(Args::parse()))
@@ -88,28 +92,28 @@ fn run(args: Args) -> Result<()> {
         labels_in.push(Inbox::<TruthLabels>::open(&rt.ep, &t.view_labels(i))?);
         done_in.push(DoneInbox::open(&rt.ep, &t.done(Stage::Sensing, i))?);
     }
+    // Quiet: consumers are woken once per tick by the marker.
     let s = Some(Stage::Channel);
-    let mut gnss_pub = topics::open::<GnssFixes>(&rt.ep, &t.gnss())?.publisher(s)?;
-    let mut cpm_pub = topics::open::<Cpm>(&rt.ep, &t.cpms())?.publisher(s)?;
-    let mut cpm_lab = topics::open::<TruthLabels>(&rt.ep, &t.cpm_labels())?.publisher(s)?;
-    let mut links_pub = topics::open::<LinkReport>(&rt.ep, &t.links())?.publisher(s)?;
+    let mut gnss_pub = topics::open::<GnssFixes>(&rt.ep, &t.gnss())?.quiet_publisher(s)?;
+    let mut cpm_pub = topics::open::<Cpm>(&rt.ep, &t.cpms())?.quiet_publisher(s)?;
+    let mut cpm_lab = topics::open::<TruthLabels>(&rt.ep, &t.cpm_labels())?.quiet_publisher(s)?;
+    let mut links_pub = topics::open::<LinkReport>(&rt.ep, &t.links())?.quiet_publisher(s)?;
     // `--fault lag@T`: from tick T on, each tick's CPMs (and their labels)
     // go out one tick late, before the next tick's outputs, with their own
     // tick's header: a V2X latency of one tick (supervision tests of late
     // inputs, docs/pipeline.md).
     let lag_from = rt.lag_from();
     let mut lagged: Vec<Lagged> = Vec::new();
+    let mut exact: Box<GnssFixes> = bytemuck::zeroed_box();
+    let mut pairs_store: Vec<(&TrackList, &TruthLabels)> = Vec::with_capacity(4 * MAX_TRACKS);
+    let mut views_store: Vec<ViewRef> = Vec::with_capacity(MAX_VEHICLES);
     rt.ready()?;
 
     let mut next = 0u64;
     loop {
         let scheduled = pending_scheduled(&gt_in);
         let deadline = rt.wait_deadline(scheduled);
-        let mut subs: Vec<&dyn Waitable> = vec![gt_in.waitable()];
-        subs.extend(views_in.iter().map(|i| i.waitable()));
-        subs.extend(labels_in.iter().map(|i| i.waitable()));
-        subs.extend(done_in.iter().map(|i| i.waitable()));
-        if !rt.wait(&subs, deadline)? {
+        if !rt.wait(deadline)? {
             break;
         }
         // Markers first: a marker's data were queued before it was sent,
@@ -128,31 +132,44 @@ fn run(args: Args) -> Result<()> {
             if !all_done && !rt.past_deadline(sched) {
                 break;
             }
-            let Some(item) = gt_in.take(tick).into_iter().next() else {
+            if gt_in.take(tick).is_empty() {
                 continue;
-            };
+            }
             next = tick + 1;
-            let gt = &*item.msg;
-            let mut completed = item.received_ns;
-            // Each shard's lists and labels in publication order, paired.
-            let mut pairs: Vec<(Box<TrackList>, Box<TruthLabels>)> = Vec::new();
             let mut incomplete = !all_done;
+            let mut completed = 0;
             for i in 0..shards as usize {
                 completed = completed.max(done_in[i].received_ns(tick));
-                let lists = views_in[i].take(tick);
-                let labels = labels_in[i].take(tick);
+                let lists = views_in[i].take(tick).len();
+                let labels = labels_in[i].take(tick).len();
                 if let Some(d) = done_in[i].get(tick)
-                    && (d.published[1] as usize != lists.len() || lists.len() != labels.len())
+                    && (d.published[1] as usize != lists || lists != labels)
                 {
                     incomplete = true;
                 }
-                pairs.extend(lists.into_iter().zip(labels).map(|(l, b)| (l.msg, b.msg)));
                 done_in[i].consume(tick);
             }
-            // Merge order-independently: by host id, sensors in order.
-            pairs.sort_by_key(|(l, _)| (l.host_id, l.header.sensor_index));
+            let Some(gt) = gt_in.current().first() else {
+                continue;
+            };
+            let completed = completed.max(gt.received_ns());
+            // Each shard's lists and labels in publication order, paired,
+            // read in place; merged order-independently: by host id,
+            // sensors in order (ids and indices are unique: unstable sort).
+            let mut pairs: Vec<(&TrackList, &TruthLabels)> =
+                recycle(std::mem::take(&mut pairs_store));
+            for i in 0..shards as usize {
+                pairs.extend(
+                    views_in[i]
+                        .current()
+                        .iter()
+                        .zip(labels_in[i].current())
+                        .map(|(l, b)| (&**l, &**b)),
+                );
+            }
+            pairs.sort_unstable_by_key(|(l, _)| (l.host_id, l.header.sensor_index));
             let start = now_ns();
-            let mut views: Vec<ViewRef> = Vec::new();
+            let mut views: Vec<ViewRef> = recycle(std::mem::take(&mut views_store));
             for (l, b) in &pairs {
                 match views.last_mut() {
                     Some(v) if v.host_id == l.host_id => {
@@ -166,50 +183,68 @@ fn run(args: Args) -> Result<()> {
                     }),
                 }
             }
-            let out = stage.as_mut().map(|s| s.step(gt, gt.ego_id, &views));
-            let exact = if out.is_none() {
-                Some(exact_fixes(gt))
-            } else {
-                None
-            };
-            let end = now_ns();
-            let times = [completed, start, end];
-            let fixes = out.as_ref().map(|o| &*o.fixes).or(exact.as_deref());
-            if let Some(f) = fixes {
-                publish_stamped(&mut gnss_pub, f, &gt.header, Stage::Channel, times)?;
+            let out = stage.as_mut().map(|s| s.step_ref(gt, gt.ego_id, &views));
+            if out.is_none() {
+                exact_fixes_into(gt, &mut exact);
             }
+            let end = now_ns();
+            let h = gt.header;
+            let times = [completed, start, end];
+            let st = |m: &mut FrameHeader, h: &FrameHeader, ts: &[u64; 3]| {
+                stamp(m, h, Stage::Channel, ts[0], ts[1], ts[2]);
+            };
+            let fixes = out.map_or(&*exact, |o| &*o.fixes);
+            gnss_pub.publish_with(|m| {
+                m.copy_used_from(fixes);
+                st(&mut m.header, &h, &times);
+            })?;
             let mut cpms = 0u32;
             let mut links = 0u32;
-            for (c, l, h, ts) in lagged.drain(..) {
-                publish_stamped(&mut cpm_pub, &c, &h, Stage::Channel, ts)?;
-                publish_stamped(&mut cpm_lab, &l, &h, Stage::Channel, ts)?;
+            for (c, l, lh, ts) in lagged.drain(..) {
+                cpm_pub.publish_with(|m| {
+                    m.copy_used_from(&c);
+                    st(&mut m.header, &lh, &ts);
+                })?;
+                cpm_lab.publish_with(|m| {
+                    m.copy_used_from(&l);
+                    st(&mut m.header, &lh, &ts);
+                })?;
             }
             if let Some(o) = out {
-                if lag_from.is_some_and(|t| tick >= t) {
-                    for d in o.delivered {
-                        lagged.push((d.cpm, d.labels, gt.header, times));
+                for d in &o.delivered {
+                    if lag_from.is_some_and(|t| tick >= t) {
+                        lagged.push((d.cpm.clone(), d.labels.clone(), h, times));
+                        continue;
                     }
-                } else {
-                    for d in &o.delivered {
-                        publish_stamped(&mut cpm_pub, &d.cpm, &gt.header, Stage::Channel, times)?;
-                        publish_stamped(
-                            &mut cpm_lab,
-                            &d.labels,
-                            &gt.header,
-                            Stage::Channel,
-                            times,
-                        )?;
-                        cpms += 1;
-                    }
+                    cpm_pub.publish_with(|m| {
+                        m.copy_used_from(&d.cpm);
+                        st(&mut m.header, &h, &times);
+                    })?;
+                    cpm_lab.publish_with(|m| {
+                        m.copy_used_from(&d.labels);
+                        st(&mut m.header, &h, &times);
+                    })?;
+                    cpms += 1;
                 }
-                publish_stamped(&mut links_pub, &o.links, &gt.header, Stage::Channel, times)?;
+                links_pub.publish_with(|m| {
+                    m.copy_used_from(&o.links);
+                    st(&mut m.header, &h, &times);
+                })?;
                 links = 1;
+            }
+            let ego_id = gt.ego_id;
+            views_store = recycle(views);
+            pairs_store = recycle(pairs);
+            gt_in.release();
+            for i in 0..shards as usize {
+                views_in[i].release();
+                labels_in[i].release();
             }
             rt.finish_tick(
                 tick,
-                &gt.header,
+                &h,
                 SourceKind::Cpm,
-                gt.ego_id,
+                ego_id,
                 incomplete,
                 completed,
                 start,
@@ -221,11 +256,11 @@ fn run(args: Args) -> Result<()> {
     rt.stats.late_inputs = gt_in.late
         + views_in.iter().map(|i| i.late).sum::<u64>()
         + labels_in.iter().map(|i| i.late).sum::<u64>();
-    let mut inputs = vec![InputStats::of(gt_in.subscriber())];
-    inputs.extend(views_in.iter().map(|i| InputStats::of(i.subscriber())));
-    inputs.extend(labels_in.iter().map(|i| InputStats::of(i.subscriber())));
-    inputs.extend(done_in.iter().map(|i| InputStats::of(i.subscriber())));
-    rt.write_reports(inputs)?;
+    let mut inputs: Vec<&dyn Input> = vec![&gt_in];
+    inputs.extend(views_in.iter().map(|i| i as &dyn Input));
+    inputs.extend(labels_in.iter().map(|i| i as &dyn Input));
+    inputs.extend(done_in.iter().map(|i| i as &dyn Input));
+    rt.write_reports(&inputs)?;
     Ok(())
 }
 

@@ -13,14 +13,15 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use eval::pipeline::{EvalStage, EvalTick, union_labels};
+use eval::pipeline::{EvalStage, EvalTick, union_labels_into};
 use ipc_types::{
-    Cpm, FusedList, GnssFixes, GroundTruthFrame, LinkReport, SourceKind, Stage, TrackList,
-    TruthLabels,
+    Cpm, FusedList, GnssFixes, GroundTruthFrame, LinkReport, MAX_TRACKS, MAX_VEHICLES, SourceKind,
+    Stage, TrackList, TruthLabels,
 };
+use stage_runtime::fusion_process::recycle;
 use stage_runtime::latency::Metric;
-use stage_runtime::{DoneInbox, Inbox, InputStats, ScenarioFlags, StageArgs, StageRuntime};
-use transport::{Waitable, now_ns};
+use stage_runtime::{DoneInbox, Inbox, Input, ScenarioFlags, StageArgs, StageRuntime};
+use transport::now_ns;
 
 /// The evaluation stage process.
 #[derive(Parser, Debug)]
@@ -49,6 +50,9 @@ pub struct EvalOutput {
     /// V2X statistics (V2X scenarios).
     pub v2x_acc: Option<eval::V2xAccumulator>,
 }
+
+#[global_allocator]
+static ALLOC: stage_runtime::alloc::CountingAllocator = &stage_runtime::alloc::INSTRUMENTED_SYSTEM;
 
 fn main() -> ExitCode {
     stage_runtime::stage::exit(run(Args::parse()))
@@ -79,6 +83,16 @@ fn run(args: Args) -> Result<()> {
     let mut fused_in = Inbox::<FusedList>::open(&rt.ep, &t.fused())?;
     let mut cdone = DoneInbox::open(&rt.ep, &t.done(Stage::Channel, 0))?;
     let mut fdone = DoneInbox::open(&rt.ep, &t.done(Stage::Fusion, 0))?;
+    // Per-tick buffers, kept across ticks (the steady state allocates
+    // nothing): the pairings of the inputs read in place, and one union of
+    // labels per CAV.
+    let mut onboard_store: Vec<(&TrackList, &TruthLabels)> = Vec::with_capacity(64);
+    let mut cpm_store: Vec<(&Cpm, &TruthLabels)> = Vec::with_capacity(MAX_VEHICLES);
+    let mut vlab_store: Vec<&TruthLabels> = Vec::with_capacity(4 * MAX_VEHICLES);
+    let mut group_store: Vec<&TruthLabels> = Vec::with_capacity(16);
+    let mut union_store: Vec<&TruthLabels> = Vec::with_capacity(MAX_VEHICLES);
+    let mut unions: Vec<Box<TruthLabels>> = Vec::with_capacity(MAX_VEHICLES);
+    let mut union_ids: Vec<u32> = Vec::with_capacity(4 * MAX_TRACKS);
     rt.ready()?;
 
     let mut next = 0u64;
@@ -89,28 +103,8 @@ fn run(args: Args) -> Result<()> {
             .and_then(|k| gt_in.peek(k))
             .map_or(0, |g| g.header.scheduled_ns);
         let deadline = rt.wait_deadline(sched);
-        {
-            let mut subs: Vec<&dyn Waitable> = vec![
-                gt_in.waitable(),
-                cpms_in.waitable(),
-                clab_in.waitable(),
-                gnss_in.waitable(),
-                links_in.waitable(),
-                fused_in.waitable(),
-                cdone.waitable(),
-                fdone.waitable(),
-            ];
-            for i in 0..shards as usize {
-                subs.extend([
-                    lists_in[i].waitable(),
-                    lab_in[i].waitable(),
-                    vlab_in[i].waitable(),
-                    sdone[i].waitable(),
-                ]);
-            }
-            if !rt.wait(&subs, deadline)? {
-                break;
-            }
+        if !rt.wait(deadline)? {
+            break;
         }
         // Markers first: a marker's data were queued before it was sent,
         // so draining the data after the markers never misses any.
@@ -140,81 +134,98 @@ fn run(args: Args) -> Result<()> {
             }
             next = tick + 1;
             ticks += 1;
-            let Some(gt) = gt_in.take(tick).into_iter().next() else {
+            if gt_in.take(tick).is_empty() {
                 continue;
-            };
-            let mut completed = gt
-                .received_ns
-                .max(cdone.received_ns(tick))
-                .max(fdone.received_ns(tick));
-            for d in &sdone {
+            }
+            let mut completed = cdone.received_ns(tick).max(fdone.received_ns(tick));
+            for d in sdone.iter_mut() {
                 completed = completed.max(d.received_ns(tick));
+                d.consume(tick);
             }
-            let mut onboard: Vec<(Box<TrackList>, Box<TruthLabels>)> = Vec::new();
-            let mut view_labels: Vec<Box<TruthLabels>> = Vec::new();
-            for i in 0..shards as usize {
-                let l = lists_in[i].take(tick);
-                let b = lab_in[i].take(tick);
-                onboard.extend(l.into_iter().zip(b).map(|(l, b)| (l.msg, b.msg)));
-                view_labels.extend(vlab_in[i].take(tick).into_iter().map(|i| i.msg));
-                sdone[i].consume(tick);
-            }
-            onboard.sort_by_key(|(l, _)| l.header.sensor_index);
-            let cpms = cpms_in.take(tick);
-            let clabs = clab_in.take(tick);
-            let mut cpm_pairs: Vec<(Box<Cpm>, Box<TruthLabels>)> = cpms
-                .into_iter()
-                .zip(clabs)
-                .map(|(c, l)| (c.msg, l.msg))
-                .collect();
-            cpm_pairs.sort_by_key(|(c, _)| c.transmitter_id);
-            view_labels.sort_by_key(|l| (l.header.source_id, l.header.sensor_index));
-            let gnss = gnss_in.take(tick);
-            let links = links_in.take(tick);
-            let fused = fused_in.take(tick);
             cdone.consume(tick);
             fdone.consume(tick);
+            for i in 0..shards as usize {
+                lists_in[i].take(tick);
+                lab_in[i].take(tick);
+                vlab_in[i].take(tick);
+            }
+            cpms_in.take(tick);
+            clab_in.take(tick);
+            gnss_in.take(tick);
+            links_in.take(tick);
+            fused_in.take(tick);
+            let Some(gt) = gt_in.current().first() else {
+                continue;
+            };
+            let completed = completed.max(gt.received_ns());
+            // The inputs in place, in the campaign's order (sensor index,
+            // transmitter id, host id: unique, so an unstable sort).
+            let mut onboard: Vec<(&TrackList, &TruthLabels)> =
+                recycle(std::mem::take(&mut onboard_store));
+            let mut view_labels: Vec<&TruthLabels> = recycle(std::mem::take(&mut vlab_store));
+            for i in 0..shards as usize {
+                onboard.extend(
+                    lists_in[i]
+                        .current()
+                        .iter()
+                        .zip(lab_in[i].current())
+                        .map(|(l, b)| (&**l, &**b)),
+                );
+                view_labels.extend(vlab_in[i].current().iter().map(|l| &**l));
+            }
+            onboard.sort_unstable_by_key(|(l, _)| l.header.sensor_index);
+            let mut cpm_pairs: Vec<(&Cpm, &TruthLabels)> = recycle(std::mem::take(&mut cpm_store));
+            cpm_pairs.extend(
+                cpms_in
+                    .current()
+                    .iter()
+                    .zip(clab_in.current())
+                    .map(|(c, l)| (&**c, &**l)),
+            );
+            cpm_pairs.sort_unstable_by_key(|(c, _)| c.transmitter_id);
+            view_labels.sort_unstable_by_key(|l| (l.header.source_id, l.header.sensor_index));
             let start = now_ns();
             let incomplete = !all;
-            if let (Some(fixes), Some(fused)) = (gnss.first(), fused.first()) {
+            if let (Some(fixes), Some(fused)) =
+                (gnss_in.current().first(), fused_in.current().first())
+            {
                 rt.latency.record(
                     Metric::EndToEnd,
                     tick,
-                    rt.reference_ns(&gt.msg.header),
-                    fused.received_ns,
+                    rt.reference_ns(&gt.header),
+                    fused.received_ns(),
                 );
                 if tick >= first {
-                    let onboard_l: Vec<(&TrackList, &TruthLabels)> =
-                        onboard.iter().map(|(l, b)| (&**l, &**b)).collect();
-                    let cpms_l: Vec<(&Cpm, &TruthLabels)> =
-                        cpm_pairs.iter().map(|(c, b)| (&**c, &**b)).collect();
                     // One union per CAV (labels grouped by host id).
-                    let mut unions: Vec<Box<TruthLabels>> = Vec::new();
+                    let mut n_unions = 0;
                     if stage.v2x.is_some() {
-                        let mut k = 0;
-                        while k < view_labels.len() {
-                            let host = view_labels[k].header.source_id;
-                            let mut j = k;
-                            while j < view_labels.len() && view_labels[j].header.source_id == host {
-                                j += 1;
+                        for group in
+                            view_labels.chunk_by(|a, b| a.header.source_id == b.header.source_id)
+                        {
+                            if unions.len() == n_unions {
+                                unions.push(bytemuck::zeroed_box());
                             }
-                            let group: Vec<&TruthLabels> =
-                                view_labels[k..j].iter().map(|l| &**l).collect();
-                            unions.push(union_labels(&group));
-                            k = j;
+                            let mut g: Vec<&TruthLabels> =
+                                recycle(std::mem::take(&mut group_store));
+                            g.extend(group.iter().copied());
+                            union_labels_into(&g, &mut unions[n_unions], &mut union_ids);
+                            group_store = recycle(g);
+                            n_unions += 1;
                         }
                     }
-                    let union_refs: Vec<&TruthLabels> = unions.iter().map(|l| &**l).collect();
+                    let mut union_refs: Vec<&TruthLabels> =
+                        recycle(std::mem::take(&mut union_store));
+                    union_refs.extend(unions[..n_unions].iter().map(|l| &**l));
                     stage.step(
                         &ecfg,
                         &EvalTick {
-                            gt: &gt.msg,
-                            fused: &fused.msg,
-                            onboard: &onboard_l,
-                            cpms: &cpms_l,
-                            fixes: &fixes.msg,
+                            gt,
+                            fused,
+                            onboard: &onboard,
+                            cpms: &cpm_pairs,
+                            fixes,
                             links: if flags.uses_v2x {
-                                links.first().map(|l| &*l.msg)
+                                links_in.current().first().map(|l| &**l)
                             } else {
                                 None
                             },
@@ -222,16 +233,32 @@ fn run(args: Args) -> Result<()> {
                             uses_v2x: flags.uses_v2x,
                         },
                     );
+                    union_store = recycle(union_refs);
                 }
             } else {
                 rt.stats.incomplete_ticks += u64::from(!incomplete);
             }
             let end = now_ns();
+            let (header, ego_id) = (gt.header, gt.ego_id);
+            onboard_store = recycle(onboard);
+            cpm_store = recycle(cpm_pairs);
+            vlab_store = recycle(view_labels);
+            gt_in.release();
+            for i in 0..shards as usize {
+                lists_in[i].release();
+                lab_in[i].release();
+                vlab_in[i].release();
+            }
+            cpms_in.release();
+            clab_in.release();
+            gnss_in.release();
+            links_in.release();
+            fused_in.release();
             rt.finish_tick(
                 tick,
-                &gt.msg.header,
+                &header,
                 SourceKind::Eval,
-                gt.msg.ego_id,
+                ego_id,
                 incomplete,
                 completed,
                 start,
@@ -251,22 +278,17 @@ fn run(args: Args) -> Result<()> {
     std::fs::write(&p, serde_json::to_vec(&out)?)
         .with_context(|| format!("writing {}", p.display()))?;
     rt.stats.late_inputs = gt_in.late + cpms_in.late + fused_in.late + gnss_in.late;
-    let mut inputs = vec![
-        InputStats::of(gt_in.subscriber()),
-        InputStats::of(cpms_in.subscriber()),
-        InputStats::of(clab_in.subscriber()),
-        InputStats::of(gnss_in.subscriber()),
-        InputStats::of(links_in.subscriber()),
-        InputStats::of(fused_in.subscriber()),
-        InputStats::of(cdone.subscriber()),
-        InputStats::of(fdone.subscriber()),
+    let mut inputs: Vec<&dyn Input> = vec![
+        &gt_in, &cpms_in, &clab_in, &gnss_in, &links_in, &fused_in, &cdone, &fdone,
     ];
     for i in 0..shards as usize {
-        inputs.push(InputStats::of(lists_in[i].subscriber()));
-        inputs.push(InputStats::of(lab_in[i].subscriber()));
-        inputs.push(InputStats::of(vlab_in[i].subscriber()));
-        inputs.push(InputStats::of(sdone[i].subscriber()));
+        inputs.extend([
+            &lists_in[i] as &dyn Input,
+            &lab_in[i],
+            &vlab_in[i],
+            &sdone[i],
+        ]);
     }
-    rt.write_reports(inputs)?;
+    rt.write_reports(&inputs)?;
     Ok(())
 }

@@ -32,6 +32,9 @@ struct Args {
     fuser: Option<String>,
 }
 
+#[global_allocator]
+static ALLOC: stage_runtime::alloc::CountingAllocator = &stage_runtime::alloc::INSTRUMENTED_SYSTEM;
+
 fn main() -> ExitCode {
     stage_runtime::stage::exit(run(Args::parse()))
 }

@@ -11,11 +11,11 @@
 //! the counts `[fused lists]`.
 
 use anyhow::{Result, bail};
-use ipc_types::{Cpm, FusedList, GnssFix, GnssFixes, SourceKind, Stage, TrackList};
-use transport::{Waitable, now_ns};
+use ipc_types::{Cpm, FusedList, GnssFix, GnssFixes, MAX_VEHICLES, SourceKind, Stage, TrackList};
+use transport::{Message, now_ns};
 
-use crate::inbox::{DoneInbox, Inbox};
-use crate::stage::{InputStats, StageRuntime, stamp};
+use crate::inbox::{DoneInbox, Inbox, Input, Item};
+use crate::stage::{StageRuntime, stamp};
 use crate::{StageArgs, topics};
 
 /// The inputs of one tick of the ego's fusion.
@@ -49,45 +49,56 @@ pub struct LateUse {
 }
 
 /// Late inputs kept per source (CPM transmitter, onboard sensor): the
-/// newest message of each.
+/// newest message of each, in place (`M` is a received sample, or a box in
+/// tests).
 #[derive(Debug)]
-pub struct LateHold<T> {
-    by_source: std::collections::BTreeMap<u32, Box<T>>,
+pub struct LateHold<M> {
+    by_source: Vec<(u32, M)>,
 }
 
-impl<T> Default for LateHold<T> {
+impl<M> Default for LateHold<M> {
     fn default() -> Self {
         LateHold {
-            by_source: Default::default(),
+            by_source: Vec::new(),
         }
     }
 }
 
-impl<T: transport::Message> LateHold<T> {
-    /// Keeps `msg` of source `key` unless a newer (or equal) tick is held.
-    pub fn add(&mut self, key: u32, msg: Box<T>) {
-        let tick = msg.header().tick;
-        match self.by_source.get(&key) {
-            Some(h) if h.header().tick >= tick => {}
-            _ => {
-                self.by_source.insert(key, msg);
-            }
+impl<M> LateHold<M>
+where
+    M: core::ops::Deref,
+    M::Target: transport::Message,
+{
+    /// Room for `n` sources without allocating later.
+    pub fn with_capacity(n: usize) -> Self {
+        LateHold {
+            by_source: Vec::with_capacity(n),
         }
     }
 
-    /// For `tick`: the held messages (by source) of the sources not in
+    /// Keeps `msg` of source `key` unless a newer (or equal) tick is held.
+    pub fn add(&mut self, key: u32, msg: M) {
+        let tick = msg.header().tick;
+        match self.by_source.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, h)) if h.header().tick >= tick => {}
+            Some((_, h)) => *h = msg,
+            None => self.by_source.push((key, msg)),
+        }
+    }
+
+    /// For `tick`: moves into `out` the held messages of the sources not in
     /// `fresh` and at most `max_age` ticks older than `tick`. Every held
     /// message is used at most once; those of sources with a fresh input,
-    /// or too old, are discarded.
-    pub fn take_for(&mut self, tick: u64, fresh: &[u32], max_age: u64) -> Vec<Box<T>> {
-        let held = std::mem::take(&mut self.by_source);
-        held.into_iter()
-            .filter(|(k, m)| {
-                let t = m.header().tick;
-                !fresh.contains(k) && t < tick && tick - t <= max_age
-            })
-            .map(|(_, m)| m)
-            .collect()
+    /// or too old, are discarded. Returns the number moved.
+    pub fn take_for(&mut self, tick: u64, fresh: &[u32], max_age: u64, out: &mut Vec<M>) -> usize {
+        let before = out.len();
+        for (k, m) in self.by_source.drain(..) {
+            let t = m.header().tick;
+            if !fresh.contains(&k) && t < tick && tick - t <= max_age {
+                out.push(m);
+            }
+        }
+        out.len() - before
     }
 
     /// Number of sources held.
@@ -101,8 +112,21 @@ impl<T: transport::Message> LateHold<T> {
     }
 }
 
+/// A vector emptied for reuse as a vector of another item type of the same
+/// size and alignment, typically the same references under a new lifetime:
+/// keeps the allocation of a per-tick `Vec<&T>` across ticks without unsafe
+/// code (the in-place `collect` of an empty iterator of same-layout items
+/// reuses the buffer; were the layouts different it would allocate, which
+/// the stage allocation test would catch).
+pub fn recycle<T, U>(mut v: Vec<T>) -> Vec<U> {
+    v.clear();
+    v.into_iter().map(|_| unreachable!()).collect()
+}
+
 /// Runs the fusion process loop with `step` until stopped; `late` says
-/// what becomes of late inputs.
+/// what becomes of late inputs. The inputs of a tick are read in place in
+/// shared memory and the fused list is written in place into its loan;
+/// the steady-state loop allocates nothing.
 pub fn run(
     args: StageArgs,
     late: LateUse,
@@ -121,24 +145,26 @@ pub fn run(
     let mut gnss_in = Inbox::<GnssFixes>::open(&rt.ep, &t.gnss())?;
     let mut cdone = DoneInbox::open(&rt.ep, &t.done(Stage::Channel, 0))?;
     let mut fused_pub =
-        topics::open::<FusedList>(&rt.ep, &t.fused())?.publisher(Some(Stage::Fusion))?;
+        topics::open::<FusedList>(&rt.ep, &t.fused())?.quiet_publisher(Some(Stage::Fusion))?;
     cpms_in.keep_late(late.keep);
     for l in lists_in.iter_mut() {
         l.keep_late(late.keep);
     }
-    let mut held_cpms = LateHold::<Cpm>::default();
-    let mut held_lists = LateHold::<TrackList>::default();
+    let cap = MAX_VEHICLES;
+    let mut held_cpms = LateHold::<Item<Cpm>>::with_capacity(cap);
+    let mut held_lists = LateHold::<Item<TrackList>>::with_capacity(cap);
+    let mut used_cpms: Vec<Item<Cpm>> = Vec::with_capacity(cap);
+    let mut used_lists: Vec<Item<TrackList>> = Vec::with_capacity(cap);
+    let mut fresh: Vec<u32> = Vec::with_capacity(cap);
+    let mut onboard_store: Vec<&TrackList> = Vec::with_capacity(cap);
+    let mut cpm_store: Vec<&Cpm> = Vec::with_capacity(cap);
     rt.ready()?;
 
     let mut next = 0u64;
     loop {
         let sched = pending_scheduled(&cdone, &sdone);
         let deadline = rt.wait_deadline(sched);
-        let mut subs: Vec<&dyn Waitable> = vec![cpms_in.waitable(), gnss_in.waitable()];
-        subs.push(cdone.waitable());
-        subs.extend(lists_in.iter().map(|i| i.waitable()));
-        subs.extend(sdone.iter().map(|i| i.waitable()));
-        if !rt.wait(&subs, deadline)? {
+        if !rt.wait(deadline)? {
             break;
         }
         // Markers first: a marker's data were queued before it was sent,
@@ -176,45 +202,42 @@ pub fn run(
             for d in &sdone {
                 completed = completed.max(d.received_ns(tick));
             }
-            let gnss = gnss_in.take(tick);
-            let mut onboard: Vec<Box<TrackList>> = Vec::new();
-            for l in lists_in.iter_mut() {
-                onboard.extend(l.take(tick).into_iter().map(|i| i.msg));
+            cdone.consume(tick);
+            for d in sdone.iter_mut() {
+                d.consume(tick);
             }
-            let mut cpms: Vec<Box<Cpm>> = cpms_in.take(tick).into_iter().map(|i| i.msg).collect();
+            let fix = gnss_in
+                .take(tick)
+                .first()
+                .and_then(|g| g.fixes().iter().find(|f| f.vehicle_id == ego_id).copied());
+            for l in lists_in.iter_mut() {
+                l.take(tick);
+            }
+            cpms_in.take(tick);
+            used_cpms.clear();
+            used_lists.clear();
             if late.keep {
                 // Late inputs (taken after `take`, which moves the older
                 // pending ones there): each source's newest, where this
                 // tick has nothing fresh from it.
                 for i in cpms_in.take_late() {
-                    held_cpms.add(i.msg.transmitter_id, i.msg);
+                    held_cpms.add(i.transmitter_id, i);
                 }
                 for l in lists_in.iter_mut() {
                     for i in l.take_late() {
-                        held_lists.add(i.msg.header.sensor_index, i.msg);
+                        held_lists.add(i.header.sensor_index, i);
                     }
                 }
-                let fresh: Vec<u32> = cpms.iter().map(|c| c.transmitter_id).collect();
-                let used = held_cpms.take_for(tick, &fresh, late.max_age_ticks);
-                let fresh: Vec<u32> = onboard.iter().map(|l| l.header.sensor_index).collect();
-                let used_lists = held_lists.take_for(tick, &fresh, late.max_age_ticks);
-                rt.stats.late_used += (used.len() + used_lists.len()) as u64;
-                cpms.extend(used);
-                onboard.extend(used_lists);
+                fresh.clear();
+                fresh.extend(cpms_in.current().iter().map(|c| c.transmitter_id));
+                held_cpms.take_for(tick, &fresh, late.max_age_ticks, &mut used_cpms);
+                fresh.clear();
+                for l in &lists_in {
+                    fresh.extend(l.current().iter().map(|l| l.header.sensor_index));
+                }
+                held_lists.take_for(tick, &fresh, late.max_age_ticks, &mut used_lists);
+                rt.stats.late_used += (used_cpms.len() + used_lists.len()) as u64;
             }
-            onboard.sort_by_key(|l| l.header.sensor_index);
-            cpms.sort_by_key(|c| c.transmitter_id);
-            cdone.consume(tick);
-            for d in sdone.iter_mut() {
-                d.consume(tick);
-            }
-            let fix = gnss.first().and_then(|g| {
-                g.msg
-                    .fixes()
-                    .iter()
-                    .find(|f| f.vehicle_id == ego_id)
-                    .copied()
-            });
             let Some(fix) = fix else {
                 if all {
                     bail!("tick {tick}: no GNSS fix for the ego {ego_id}");
@@ -223,15 +246,25 @@ pub fn run(
                 rt.stats.incomplete_ticks += 1;
                 continue;
             };
-            let onboard_refs: Vec<&TrackList> = onboard.iter().map(|l| &**l).collect();
-            let cpm_refs: Vec<&Cpm> = cpms.iter().map(|c| &**c).collect();
+            let mut onboard: Vec<&TrackList> = recycle(std::mem::take(&mut onboard_store));
+            for l in &lists_in {
+                onboard.extend(l.current().iter().map(|i| &**i));
+            }
+            onboard.extend(used_lists.iter().map(|i| &**i));
+            // Sensor indices and transmitter ids are unique within a tick:
+            // an unstable sort (no allocation) gives the campaign's order.
+            onboard.sort_unstable_by_key(|l| l.header.sensor_index);
+            let mut cpms: Vec<&Cpm> = recycle(std::mem::take(&mut cpm_store));
+            cpms.extend(cpms_in.current().iter().map(|i| &**i));
+            cpms.extend(used_cpms.iter().map(|i| &**i));
+            cpms.sort_unstable_by_key(|c| c.transmitter_id);
             let inputs = FusionInputs {
                 tick,
                 sim_time_s: reference.sim_time_s,
                 ego_id,
                 ego_fix: &fix,
-                onboard: &onboard_refs,
-                cpms: &cpm_refs,
+                onboard: &onboard,
+                cpms: &cpms,
             };
             let mut times = (0, 0);
             fused_pub.publish_with(|m| {
@@ -248,6 +281,12 @@ pub fn run(
                 );
                 times = (start, end);
             })?;
+            onboard_store = recycle(onboard);
+            cpm_store = recycle(cpms);
+            cpms_in.release();
+            for l in lists_in.iter_mut() {
+                l.release();
+            }
             rt.finish_tick(
                 tick,
                 &reference,
@@ -263,14 +302,10 @@ pub fn run(
     }
     rt.stats.late_inputs =
         cpms_in.late + gnss_in.late + lists_in.iter().map(|i| i.late).sum::<u64>();
-    let mut inputs = vec![
-        InputStats::of(cpms_in.subscriber()),
-        InputStats::of(gnss_in.subscriber()),
-        InputStats::of(cdone.subscriber()),
-    ];
-    inputs.extend(lists_in.iter().map(|i| InputStats::of(i.subscriber())));
-    inputs.extend(sdone.iter().map(|i| InputStats::of(i.subscriber())));
-    rt.write_reports(inputs)?;
+    let mut inputs: Vec<&dyn Input> = vec![&cpms_in, &gnss_in, &cdone];
+    inputs.extend(lists_in.iter().map(|i| i as &dyn Input));
+    inputs.extend(sdone.iter().map(|i| i as &dyn Input));
+    rt.write_reports(&inputs)?;
     Ok(())
 }
 
@@ -304,7 +339,8 @@ mod tests {
         h.add(5, list(5, 2)); // too old for tick 8 with max age 5
         assert_eq!(h.len(), 3);
         // Sensor 4 has a fresh list at tick 8: its held one is discarded.
-        let used = h.take_for(8, &[4], 5);
+        let mut used = Vec::new();
+        h.take_for(8, &[4], 5, &mut used);
         let got: Vec<(u32, u64)> = used
             .iter()
             .map(|l| (l.header.sensor_index, l.header.tick))
@@ -313,6 +349,7 @@ mod tests {
         assert!(h.is_empty(), "every held message is used at most once");
         // Nothing newer than the tick itself is taken as late.
         h.add(6, list(6, 9));
-        assert!(h.take_for(9, &[], 5).is_empty());
+        let mut none = Vec::new();
+        assert_eq!(h.take_for(9, &[], 5, &mut none), 0);
     }
 }

@@ -1,52 +1,76 @@
-//! Receiving side of the tick protocol: messages of one topic kept by tick
-//! until the stage has all inputs of a tick (docs/pipeline.md, "tick
-//! protocol").
+//! Receiving side of the tick protocol: the messages of one topic, kept in
+//! place in shared memory until the stage has all inputs of a tick and has
+//! worked on them (docs/pipeline.md, "tick protocol"). Nothing is copied
+//! out of shared memory and, after the first ticks, nothing is allocated:
+//! the samples wait in vectors sized once from the topic's
+//! borrowed-sample limit (`transport::topic_limits`).
 
-use std::collections::BTreeMap;
+use hdrhistogram::Histogram;
+use ipc_types::{DONE_READY, DONE_STOP, FrameHeader, TickDone};
+use transport::{Endpoint, Message, Received, Subscriber, TransportError, service_limits};
 
-use ipc_types::{DONE_READY, DONE_STOP, TickDone};
-use transport::{Endpoint, Message, Subscriber, TransportError, Waitable};
+use crate::latency::new_histogram;
+use crate::stage::InputStats;
 
-/// One received message, copied out of shared memory (so that the
-/// subscriber's borrowed-sample limit never holds back the publisher).
-#[derive(Debug)]
-pub struct Item<T> {
-    /// The message.
-    pub msg: Box<T>,
-    /// When it was taken from the transport (`CLOCK_MONOTONIC` ns).
-    pub received_ns: u64,
+/// A valid received message, in place in shared memory (see
+/// [`transport::Received`]): dereferences to the message; `received_ns()`
+/// is when it was taken from the transport.
+pub type Item<T> = Received<T>;
+
+/// What the runtime reads of every input at the end: counters and the
+/// per-hop latency (docs/pipeline.md, "latency").
+pub trait Input {
+    /// The counters.
+    fn stats(&self) -> InputStats;
+    /// Receive time minus the producer's publish stamp of every sample.
+    fn hop(&self) -> &Histogram<u64>;
 }
 
-/// The messages of one topic, by tick.
+/// The latest `publish_ns` stamp of a header: the producer's (it stamps
+/// last).
+fn last_publish_ns(h: &FrameHeader) -> u64 {
+    h.stamps.iter().map(|s| s.publish_ns).max().unwrap_or(0)
+}
+
+/// The messages of one topic, by tick, in place.
 pub struct Inbox<T: Message> {
     sub: Subscriber<T>,
-    pending: BTreeMap<u64, Vec<Item<T>>>,
+    /// Received, not yet taken, in arrival order.
+    pending: Vec<Received<T>>,
+    /// The messages of the tick taken last (held until the next
+    /// [`Inbox::take`] or [`Inbox::release`]).
+    current: Vec<Received<T>>,
     /// Messages of a tick the stage had already finished (dropped, counted;
     /// kept in `held` when `keep_late` is set).
     pub late: u64,
     keep_late: bool,
-    held: Vec<Item<T>>,
+    held: Vec<Received<T>>,
+    hop: Histogram<u64>,
 }
 
 impl<T: Message> core::fmt::Debug for Inbox<T> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.debug_struct("Inbox")
             .field("sub", &self.sub)
-            .field("pending_ticks", &self.pending.len())
+            .field("pending", &self.pending.len())
             .field("late", &self.late)
             .finish()
     }
 }
 
 impl<T: Message> Inbox<T> {
-    /// Subscribes to `name` (limits from the table).
+    /// Subscribes to `name` (limits from the table) without a listener:
+    /// the stage is woken by its producers' markers, not by every sample.
     pub fn open(ep: &Endpoint, name: &str) -> Result<Inbox<T>, TransportError> {
+        let cap = service_limits(ep.run(), name).subscriber_max_borrowed_samples;
         Ok(Inbox {
-            sub: crate::topics::open::<T>(ep, name)?.subscriber()?,
-            pending: BTreeMap::new(),
+            sub: crate::topics::open::<T>(ep, name)?.quiet_subscriber()?,
+            pending: Vec::with_capacity(cap),
+            current: Vec::with_capacity(cap),
             late: 0,
             keep_late: false,
-            held: Vec::new(),
+            held: Vec::with_capacity(cap),
+            hop: new_histogram(),
         })
     }
 
@@ -57,13 +81,8 @@ impl<T: Message> Inbox<T> {
     }
 
     /// The late messages kept since the last call (arrival order).
-    pub fn take_late(&mut self) -> Vec<Item<T>> {
-        std::mem::take(&mut self.held)
-    }
-
-    /// For a [`transport::Waiter`].
-    pub fn waitable(&self) -> &dyn Waitable {
-        &self.sub
+    pub fn take_late(&mut self) -> std::vec::Drain<'_, Received<T>> {
+        self.held.drain(..)
     }
 
     /// The subscriber (its counters: rejections, gaps).
@@ -71,71 +90,97 @@ impl<T: Message> Inbox<T> {
         &self.sub
     }
 
-    /// Moves every queued valid message into the inbox; a message of a tick
-    /// below `next_tick` (already finished) is counted in `late` and
-    /// dropped. Returns the number of messages moved.
+    /// Takes every queued valid message from the transport; a message of a
+    /// tick below `next_tick` (already finished) is counted in `late` and
+    /// released (or kept, see [`Inbox::keep_late`]). Returns the number
+    /// kept for later ticks.
     pub fn drain(&mut self, next_tick: u64) -> Result<usize, TransportError> {
         let mut n = 0;
-        loop {
-            let mut msg: Box<T> = bytemuck::zeroed_box();
-            let Some(received_ns) = self.sub.receive_into(&mut msg)? else {
-                return Ok(n);
-            };
-            let tick = msg.header().tick;
-            if tick < next_tick {
+        while let Some(r) = self.sub.receive()? {
+            let published = last_publish_ns(r.header());
+            if published > 0 {
+                self.hop
+                    .saturating_record(r.received_ns().saturating_sub(published).max(1));
+            }
+            if r.header().tick < next_tick {
                 self.late += 1;
                 if self.keep_late {
-                    self.held.push(Item { msg, received_ns });
+                    self.held.push(r);
                 }
                 continue;
             }
-            self.pending
-                .entry(tick)
-                .or_default()
-                .push(Item { msg, received_ns });
+            self.pending.push(r);
             n += 1;
         }
+        Ok(n)
     }
 
-    /// Takes the messages of `tick` (arrival order), dropping older ones
-    /// (counted as late).
-    pub fn take(&mut self, tick: u64) -> Vec<Item<T>> {
-        let older: Vec<u64> = self.pending.range(..tick).map(|(k, _)| *k).collect();
-        for k in older {
-            if let Some(v) = self.pending.remove(&k) {
-                self.late += v.len() as u64;
+    /// The messages of `tick` (arrival order), held in place until the next
+    /// call or [`Inbox::release`]; older ones are counted as late and
+    /// released (or kept).
+    pub fn take(&mut self, tick: u64) -> &[Received<T>] {
+        self.current.clear();
+        for r in self.pending.extract_if(.., |r| r.header().tick <= tick) {
+            if r.header().tick == tick {
+                self.current.push(r);
+            } else {
+                self.late += 1;
                 if self.keep_late {
-                    self.held.extend(v);
+                    self.held.push(r);
                 }
             }
         }
-        self.pending.remove(&tick).unwrap_or_default()
+        &self.current
+    }
+
+    /// The messages taken last (see [`Inbox::take`]).
+    pub fn current(&self) -> &[Received<T>] {
+        &self.current
+    }
+
+    /// Returns the samples of the tick taken last to their publisher.
+    pub fn release(&mut self) {
+        self.current.clear();
     }
 
     /// The first message held for `tick`.
     pub fn peek(&self, tick: u64) -> Option<&T> {
         self.pending
-            .get(&tick)
-            .and_then(|v| v.first())
-            .map(|i| &*i.msg)
+            .iter()
+            .find(|r| r.header().tick == tick)
+            .map(|r| &**r)
     }
 
     /// Number of messages held for `tick`.
     pub fn count(&self, tick: u64) -> usize {
-        self.pending.get(&tick).map_or(0, Vec::len)
+        self.pending
+            .iter()
+            .filter(|r| r.header().tick == tick)
+            .count()
     }
 
     /// The lowest tick held.
     pub fn first_tick(&self) -> Option<u64> {
-        self.pending.keys().next().copied()
+        self.pending.iter().map(|r| r.header().tick).min()
     }
 
     /// The latest receive time among the messages of `tick`.
     pub fn last_received(&self, tick: u64) -> u64 {
         self.pending
-            .get(&tick)
-            .and_then(|v| v.iter().map(|i| i.received_ns).max())
+            .iter()
+            .filter(|r| r.header().tick == tick)
+            .map(|r| r.received_ns())
+            .max()
             .unwrap_or(0)
+    }
+}
+
+impl<T: Message> Input for Inbox<T> {
+    fn stats(&self) -> InputStats {
+        InputStats::of(&self.sub)
+    }
+    fn hop(&self) -> &Histogram<u64> {
+        &self.hop
     }
 }
 
@@ -165,46 +210,35 @@ impl DoneInbox {
         })
     }
 
-    /// For a [`transport::Waiter`].
-    pub fn waitable(&self) -> &dyn Waitable {
-        self.inner.waitable()
-    }
-
     /// The subscriber.
     pub fn subscriber(&self) -> &Subscriber<TickDone> {
         self.inner.subscriber()
     }
 
-    /// Drains the topic (see [`Inbox::drain`]); readiness markers dropped.
+    /// Drains the topic (see [`Inbox::drain`]); readiness and stop markers
+    /// are dropped (a stop sets [`DoneInbox::stop`]), markers of ticks
+    /// below `next_tick` counted as late and dropped.
     pub fn drain(&mut self, next_tick: u64) -> Result<(), TransportError> {
         self.inner.drain(0)?;
-        let ticks: Vec<u64> = self.inner.pending.keys().copied().collect();
-        for t in ticks {
-            if let Some(v) = self.inner.pending.get_mut(&t) {
-                v.retain(|i| {
-                    if i.msg.flags & DONE_STOP != 0 {
-                        self.stop = true;
-                    }
-                    i.msg.flags & (DONE_READY | DONE_STOP) == 0
-                });
-                if v.is_empty() {
-                    self.inner.pending.remove(&t);
-                } else if t < next_tick {
-                    self.inner.late += v.len() as u64;
-                    self.inner.pending.remove(&t);
-                }
+        let mut stop = false;
+        let mut late = 0;
+        for m in self.inner.pending.extract_if(.., |m| {
+            m.flags & (DONE_READY | DONE_STOP) != 0 || m.header.tick < next_tick
+        }) {
+            if m.flags & DONE_STOP != 0 {
+                stop = true;
+            } else if m.flags & DONE_READY == 0 {
+                late += 1;
             }
         }
+        self.stop |= stop;
+        self.inner.late += late;
         Ok(())
     }
 
     /// The marker of `tick`, if received.
     pub fn get(&self, tick: u64) -> Option<&TickDone> {
-        self.inner
-            .pending
-            .get(&tick)
-            .and_then(|v| v.first())
-            .map(|i| &*i.msg)
+        self.inner.peek(tick)
     }
 
     /// When the marker of `tick` was received.
@@ -214,12 +248,21 @@ impl DoneInbox {
 
     /// Forgets markers up to and including `tick`.
     pub fn consume(&mut self, tick: u64) {
-        let _ = self.inner.take(tick);
+        self.inner.pending.retain(|m| m.header.tick > tick);
         self.inner.late = 0;
     }
 
     /// The lowest tick with a marker.
     pub fn first_tick(&self) -> Option<u64> {
         self.inner.first_tick()
+    }
+}
+
+impl Input for DoneInbox {
+    fn stats(&self) -> InputStats {
+        self.inner.stats()
+    }
+    fn hop(&self) -> &Histogram<u64> {
+        self.inner.hop()
     }
 }

@@ -25,15 +25,19 @@ pub enum Metric {
     /// Eval only: world publish (lockstep) or scheduled time (real-time) to
     /// the fused list's receipt.
     EndToEnd,
+    /// Per hop: a consumer's receive of a sample minus its producer's
+    /// publish stamp, over every input sample (markers included).
+    Hop,
 }
 
 impl Metric {
     /// All metrics.
-    pub const ALL: [Metric; 4] = [
+    pub const ALL: [Metric; 5] = [
         Metric::Processing,
         Metric::InputToOutput,
         Metric::SinceTick,
         Metric::EndToEnd,
+        Metric::Hop,
     ];
 
     /// File and JSON name.
@@ -43,6 +47,7 @@ impl Metric {
             Metric::InputToOutput => "input_to_output",
             Metric::SinceTick => "since_tick",
             Metric::EndToEnd => "end_to_end",
+            Metric::Hop => "hop",
         }
     }
 }
@@ -81,6 +86,13 @@ impl LatencyRecorder {
         }
         let v = to_ns.saturating_sub(from_ns).max(1);
         self.hist[metric as usize].saturating_record(v);
+    }
+
+    /// Adds a histogram recorded elsewhere (e.g. an input's hop latency).
+    pub fn add(&mut self, metric: Metric, h: &Histogram<u64>) -> Result<()> {
+        self.hist[metric as usize]
+            .add(h)
+            .map_err(|e| anyhow::anyhow!("merging {} histogram: {e:?}", metric.name()))
     }
 
     /// The histogram of `metric`.

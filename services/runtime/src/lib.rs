@@ -9,17 +9,20 @@
 //!   ([`FullConfig`]), and the scenario switches ([`ScenarioFlags`]).
 //! - [`topics`]: the service name of every topic of a run and
 //!   [`topics::Topology`], which the launcher uses to pre-create them all.
-//! - [`inbox`]: [`Inbox`], the messages of one topic sorted by tick, with
-//!   late inputs counted; [`DoneInbox`] for the per-tick completion markers.
+//! - [`inbox`]: [`Inbox`], the messages of one topic by tick, held in place
+//!   in shared memory, with late inputs counted; [`DoneInbox`] for the
+//!   per-tick completion markers.
 //! - [`latency`]: HdrHistogram recording of processing time, input-to-output
 //!   and since-tick latency, written as HdrHistogram V2 files.
-//! - [`stage`]: [`StageRuntime`], the per-process harness: endpoint, waiter,
+//! - [`alloc`]: the counting allocator of the stage binaries.
+//! - [`stage`]: [`StageRuntime`], the per-process harness: endpoint, wake-ups,
 //!   stop requests, readiness and completion markers, deadlines, counters,
 //!   the files written at the end.
 //!
 //! This crate depends on no stage crate (the stage binaries depend on it),
 //! so stage-specific configuration is read by each `main.rs`.
 
+pub mod alloc;
 pub mod args;
 pub mod config;
 pub mod fusion_process;
@@ -30,6 +33,6 @@ pub mod topics;
 
 pub use args::{Clock, Fault, FaultKind, StageArgs};
 pub use config::{FullConfig, ScenarioFlags};
-pub use inbox::{DoneInbox, Inbox, Item};
+pub use inbox::{DoneInbox, Inbox, Input, Item};
 pub use latency::{LatencyRecorder, Metric};
-pub use stage::{InputStats, StageRuntime, StageStats, publish_stamped, stamp};
+pub use stage::{ALLOC_WARMUP_TICKS, InputStats, StageRuntime, StageStats, stamp};

@@ -8,11 +8,13 @@ use ipc_types::{
     Stage, TICK_NS, TickDone,
 };
 use serde::{Deserialize, Serialize};
-use transport::{Endpoint, Message, Publisher, Subscriber, WaitOutcome, Waitable, Waiter, now_ns};
+use transport::{
+    Endpoint, Message, Publisher, Subscriber, WakeListener, WakeNotifier, now_ns, wake_limits,
+};
 
 use crate::args::{Clock, FaultKind, StageArgs};
 use crate::config::FullConfig;
-use crate::inbox::DoneInbox;
+use crate::inbox::{DoneInbox, Input};
 use crate::latency::{LatencyRecorder, Metric};
 use crate::topics::Topics;
 
@@ -73,7 +75,30 @@ pub struct StageStats {
     pub gaps: u64,
     /// Per input topic.
     pub inputs: Vec<InputStats>,
+    /// Heap allocations (and reallocations) of the whole process from the
+    /// end of tick [`ALLOC_WARMUP_TICKS`] to the end of its last tick: the
+    /// steady state, which allocates nothing (tested).
+    #[serde(default)]
+    pub steady_allocations: u64,
+    /// Ticks finished in that window.
+    #[serde(default)]
+    pub steady_ticks: u64,
+    /// True if the process counts its allocations (the stage binaries
+    /// install [`crate::alloc::CountingAllocator`]); false: the two fields
+    /// above say nothing.
+    #[serde(default)]
+    pub allocations_counted: bool,
+    /// Wake-ups of a consumer that could not be sent (its listener gone or
+    /// full); the consumer still finds the data at its next wake-up or
+    /// deadline.
+    #[serde(default)]
+    pub wake_failures: u64,
 }
+
+/// Ticks after which a stage is in its steady state for the allocation
+/// count (the sensing warm-up is 10 ticks; every buffer has reached its
+/// size by then).
+pub const ALLOC_WARMUP_TICKS: u64 = 20;
 
 /// The harness of one stage process.
 pub struct StageRuntime {
@@ -95,10 +120,12 @@ pub struct StageRuntime {
     pub latency: LatencyRecorder,
     /// Deadline budget after a tick's scheduled time (real-time), ns.
     pub deadline_ns: u64,
-    waiter: Waiter,
+    wake: WakeListener,
+    consumers: Vec<WakeNotifier>,
     control: DoneInbox,
     done: Option<Publisher<TickDone>>,
     stop: bool,
+    alloc_base: Option<u64>,
 }
 
 impl core::fmt::Debug for StageRuntime {
@@ -112,8 +139,10 @@ impl core::fmt::Debug for StageRuntime {
 }
 
 impl StageRuntime {
-    /// Reads the configuration, opens the node `<stage>[-<shard>]`, the stop
-    /// topic and (except for the world) the stage's completion topic.
+    /// Reads the configuration, opens the node `<stage>[-<shard>]` (with
+    /// SIGTERM/SIGINT as stop requests), its wake-up listener, a wake-up
+    /// notifier per consuming process, the stop topic and (except for the
+    /// world) the stage's completion topic.
     pub fn start(stage: Stage, args: StageArgs) -> Result<StageRuntime> {
         if args.fault.is_some_and(|f| f.kind == FaultKind::Lag) && stage != Stage::Channel {
             bail!(
@@ -133,7 +162,8 @@ impl StageRuntime {
         } else {
             stage.name().to_string()
         };
-        let ep = Endpoint::new(&run, &name).context("opening the transport")?;
+        let ep =
+            Endpoint::new_handling_termination(&run, &name).context("opening the transport")?;
         let topics = Topics::new(&run.prefix);
         let control = DoneInbox::open(&ep, &topics.control())?;
         let done = if stage == Stage::World {
@@ -142,11 +172,16 @@ impl StageRuntime {
             let n = topics.done(stage, shard);
             Some(crate::topics::open::<TickDone>(&ep, &n)?.publisher(Some(stage))?)
         };
-        let waiter = Waiter::new(true)?;
+        let wake = ep.wake(&topics.wake(&name), &wake_limits())?.listener()?;
+        let mut consumers = Vec::new();
+        for c in crate::topics::consumers(stage, args.shards) {
+            consumers.push(ep.wake(&topics.wake(&c), &wake_limits())?.notifier()?);
+        }
         let stats = StageStats {
             stage: stage.name().into(),
             name,
             clock: args.clock.name().into(),
+            allocations_counted: crate::alloc::counting(),
             ..Default::default()
         };
         Ok(StageRuntime {
@@ -159,10 +194,12 @@ impl StageRuntime {
             stats,
             latency: LatencyRecorder::default(),
             deadline_ns: TICK_NS,
-            waiter,
+            wake,
+            consumers,
             control,
             done,
             stop: false,
+            alloc_base: None,
         })
     }
 
@@ -216,14 +253,13 @@ impl StageRuntime {
             && now_ns() >= scheduled_ns + self.deadline_ns
     }
 
-    /// Sleeps until one of `subs` (or the stop topic) has data or the
-    /// deadline passes. Returns false if the stage must stop.
-    pub fn wait(&mut self, subs: &[&dyn Waitable], deadline_ns: u64) -> Result<bool> {
-        let mut all: Vec<&dyn Waitable> = Vec::with_capacity(subs.len() + 1);
-        all.push(self.control.waitable());
-        all.extend_from_slice(subs);
-        let outcome = self.waiter.wait_until(&all, deadline_ns)?;
-        if outcome == WaitOutcome::TerminationRequest {
+    /// Sleeps until a producer wakes this process (or the launcher's stop
+    /// request does) or the deadline passes, then reads the stop topic and
+    /// the termination flag. Returns false if the stage must stop. The
+    /// caller then drains its inputs, markers first. Allocates nothing.
+    pub fn wait(&mut self, deadline_ns: u64) -> Result<bool> {
+        self.wake.wait_until(deadline_ns)?;
+        if Endpoint::termination_requested() {
             self.stop = true;
         }
         self.control.drain(0)?;
@@ -231,6 +267,31 @@ impl StageRuntime {
             self.stop = true;
         }
         Ok(!self.stop)
+    }
+
+    /// Wakes every process that consumes this stage's outputs (after the
+    /// data and the marker of a tick; [`StageRuntime::finish_tick`] does it,
+    /// the world calls it after each frame).
+    pub fn wake_consumers(&mut self) {
+        for c in &self.consumers {
+            if c.notify().is_err() {
+                self.stats.wake_failures += 1;
+            }
+        }
+    }
+
+    /// Counts the process's allocations for the steady-state figure (see
+    /// [`StageStats::steady_allocations`]); called at the end of every tick.
+    pub fn count_allocations(&mut self, tick: u64) {
+        let now = crate::alloc::allocations();
+        match self.alloc_base {
+            None if tick >= ALLOC_WARMUP_TICKS => self.alloc_base = Some(now),
+            Some(base) => {
+                self.stats.steady_allocations = now - base;
+                self.stats.steady_ticks += 1;
+            }
+            None => {}
+        }
     }
 
     /// The injected fault of `--fault`, if it is due at `tick` (supervision
@@ -340,6 +401,7 @@ impl StageRuntime {
             })?;
             publish_ns = now_ns();
         }
+        self.wake_consumers();
         if realtime && publish_ns > deadline_at {
             self.stats.deadline_misses += 1;
         }
@@ -351,6 +413,7 @@ impl StageRuntime {
         let reference_ns = if realtime { scheduled } else { world_pub };
         self.latency
             .record(Metric::SinceTick, tick, reference_ns, publish_ns);
+        self.count_allocations(tick);
         Ok(())
     }
 
@@ -365,8 +428,13 @@ impl StageRuntime {
     }
 
     /// Writes the counters (`<out>/stats/<name>.json`, with `inputs`) and
-    /// the histograms (`<out>/latency/<name>.<metric>.hdr`).
-    pub fn write_reports(&mut self, inputs: Vec<InputStats>) -> Result<PathBuf> {
+    /// the histograms (`<out>/latency/<name>.<metric>.hdr`, with the hop
+    /// latency of every input merged into `hop`).
+    pub fn write_reports(&mut self, sources: &[&dyn Input]) -> Result<PathBuf> {
+        let inputs: Vec<InputStats> = sources.iter().map(|s| s.stats()).collect();
+        for s in sources {
+            self.latency.add(Metric::Hop, s.hop())?;
+        }
         self.stats.rejected = inputs.iter().map(|i| i.rejected).sum();
         self.stats.gaps = inputs.iter().map(|i| i.gaps).sum();
         self.stats.inputs = inputs;
@@ -400,28 +468,6 @@ pub fn stamp(
     s.receive_ns = receive_ns;
     s.start_ns = start_ns;
     s.end_ns = end_ns;
-}
-
-/// Publishes a copy of `msg` with [`stamp`] applied.
-pub fn publish_stamped<T: Message>(
-    publisher: &mut Publisher<T>,
-    msg: &T,
-    reference: &FrameHeader,
-    stage: Stage,
-    times: [u64; 3],
-) -> Result<()> {
-    publisher.publish_with(|m| {
-        bytemuck::bytes_of_mut(m).copy_from_slice(bytemuck::bytes_of(msg));
-        stamp(
-            m.header_mut(),
-            reference,
-            stage,
-            times[0],
-            times[1],
-            times[2],
-        );
-    })?;
-    Ok(())
 }
 
 /// The exit code of a stage process: success, or the error chain on stderr

@@ -19,7 +19,9 @@ use ipc_types::{
     Cpm, FusedList, GnssFixes, GroundTruthFrame, LinkReport, Stage, TickDone, TrackList,
     TruthLabels, services,
 };
-use transport::{Endpoint, Message, Service, TransportError, service_limits};
+use transport::{
+    Endpoint, Message, Service, TransportError, WakeService, service_limits, wake_limits,
+};
 
 /// Names of one run's topics.
 #[derive(Debug, Clone)]
@@ -88,6 +90,36 @@ impl Topics {
     pub fn control(&self) -> String {
         self.n(&format!("{}/control", services::DONE))
     }
+    /// The wake-up service of the process `name` (`world`, `sensing-<i>`,
+    /// `channel`, `fusion`, `eval`; docs/transport.md, "wake-ups").
+    pub fn wake(&self, process: &str) -> String {
+        self.n(&format!("wake/{process}"))
+    }
+}
+
+/// The processes of a run with `shards` sensing shards.
+pub fn processes(shards: u32) -> Vec<String> {
+    let mut v = vec!["world".to_string()];
+    v.extend((0..shards).map(|i| format!("sensing-{i}")));
+    v.extend(["channel", "fusion", "eval"].map(String::from));
+    v
+}
+
+/// The processes `stage` wakes after each tick: those that read its
+/// outputs and wait for its marker (the world: the frame itself).
+pub fn consumers(stage: Stage, shards: u32) -> Vec<String> {
+    let mut v: Vec<String> = Vec::new();
+    match stage {
+        Stage::World => {
+            v.extend((0..shards).map(|i| format!("sensing-{i}")));
+            v.extend(["channel", "eval"].map(String::from));
+        }
+        Stage::Sensing => v.extend(["channel", "fusion", "eval"].map(String::from)),
+        Stage::Channel => v.extend(["fusion", "eval"].map(String::from)),
+        Stage::Fusion => v.push("eval".into()),
+        Stage::Eval => v.push("world".into()),
+    }
+    v
 }
 
 /// Opens `name` for `T` with the one table of limits.
@@ -108,6 +140,7 @@ pub struct Topology {
     _links: Service<LinkReport>,
     _fused: Service<FusedList>,
     _done: Vec<Service<TickDone>>,
+    wakes: Vec<WakeService>,
     names: Vec<String>,
 }
 
@@ -155,7 +188,14 @@ impl Topology {
             t.fused(),
             t.control(),
         ]);
+        let mut wakes = Vec::new();
+        for p in processes(shards) {
+            let n = t.wake(&p);
+            wakes.push(ep.wake(&n, &wake_limits())?);
+            names.push(n);
+        }
         Ok(Topology {
+            wakes,
             _gt: open(ep, &t.ground_truth())?,
             _lists: lists,
             _labels: labels,
@@ -166,6 +206,15 @@ impl Topology {
             _done: done,
             names,
         })
+    }
+
+    /// Wakes every process of the run (after a stop request on the control
+    /// topic). Returns the number of processes that could not be woken.
+    pub fn wake_all(&self) -> usize {
+        self.wakes
+            .iter()
+            .filter(|w| w.notifier().and_then(|n| n.notify()).is_err())
+            .count()
     }
 
     /// The service names, for logs and docs.

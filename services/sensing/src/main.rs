@@ -10,11 +10,11 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use ipc_types::{GroundTruthFrame, SourceKind, Stage, TrackList, TruthLabels};
-use sensing::pipeline::{SensingStage, perceivers_near_ego};
+use ipc_types::{GroundTruthFrame, MAX_VEHICLES, SourceKind, Stage, TrackList, TruthLabels};
+use sensing::pipeline::{SensingStage, perceivers_near_ego_into};
 use sensing::{ShardSpec, Visibility};
-use stage_runtime::{Inbox, InputStats, StageArgs, StageRuntime, publish_stamped, topics};
-use transport::now_ns;
+use stage_runtime::{Inbox, StageArgs, StageRuntime, stamp, topics};
+use transport::{Message, Publisher, now_ns};
 
 /// The sensing stage process.
 #[derive(Parser, Debug)]
@@ -27,6 +27,9 @@ struct Args {
     #[command(flatten)]
     common: StageArgs,
 }
+
+#[global_allocator]
+static ALLOC: stage_runtime::alloc::CountingAllocator = &stage_runtime::alloc::INSTRUMENTED_SYSTEM;
 
 fn main() -> ExitCode {
     stage_runtime::stage::exit(run(Args::parse()))
@@ -46,61 +49,99 @@ fn run(args: Args) -> Result<()> {
 
     let t = rt.topics.clone();
     let mut gt_in = Inbox::<GroundTruthFrame>::open(&rt.ep, &t.ground_truth())?;
+    // Quiet: consumers are woken once per tick by the marker.
     let s = Some(Stage::Sensing);
-    let mut ego_pub = topics::open::<TrackList>(&rt.ep, &t.ego_tracks(index))?.publisher(s)?;
-    let mut ego_lab = topics::open::<TruthLabels>(&rt.ep, &t.ego_labels(index))?.publisher(s)?;
-    let mut view_pub = topics::open::<TrackList>(&rt.ep, &t.cav_views(index))?.publisher(s)?;
-    let mut view_lab = topics::open::<TruthLabels>(&rt.ep, &t.view_labels(index))?.publisher(s)?;
+    let mut ego_pub =
+        topics::open::<TrackList>(&rt.ep, &t.ego_tracks(index))?.quiet_publisher(s)?;
+    let mut ego_lab =
+        topics::open::<TruthLabels>(&rt.ep, &t.ego_labels(index))?.quiet_publisher(s)?;
+    let mut view_pub =
+        topics::open::<TrackList>(&rt.ep, &t.cav_views(index))?.quiet_publisher(s)?;
+    let mut view_lab =
+        topics::open::<TruthLabels>(&rt.ep, &t.view_labels(index))?.quiet_publisher(s)?;
     rt.ready()?;
 
+    let mut near: Vec<u32> = Vec::with_capacity(MAX_VEHICLES);
     let mut next = 0u64;
     loop {
         let deadline = rt.wait_deadline(0);
-        if !rt.wait(&[gt_in.waitable()], deadline)? {
+        if !rt.wait(deadline)? {
             break;
         }
         gt_in.drain(next)?;
         while let Some(tick) = gt_in.first_tick() {
-            let Some(item) = gt_in.take(tick).into_iter().next() else {
+            let Some(gt) = gt_in.take(tick).first() else {
                 continue;
             };
             next = tick + 1;
-            let gt = &*item.msg;
+            let received = gt.received_ns();
             let start = now_ns();
-            let mine: Vec<u32> = perceivers_near_ego(gt, radius)
-                .into_iter()
-                .filter(|&id| shard.contains(id))
-                .collect();
-            let vis = Visibility::compute(&scfg, gt, &mine).context("visibility")?;
-            let out = stage.step(gt, &vis);
+            perceivers_near_ego_into(gt, radius, &mut near);
+            near.retain(|&id| shard.contains(id));
+            let vis = Visibility::compute(&scfg, gt, &near).context("visibility")?;
+            let out = stage.step_ref(gt, &vis);
             let end = now_ns();
-            let times = [item.received_ns, start, end];
+            let times = [received, start, end];
+            // The lists live in the stage's reused buffers (the step the
+            // campaign runs); each goes to its loan with one copy of its
+            // used part (header and counted entries).
+            let publish = |p: &mut Publisher<TrackList>,
+                           pl: &mut Publisher<TruthLabels>,
+                           list: &TrackList,
+                           lab: &TruthLabels|
+             -> Result<()> {
+                p.publish_with(|m| {
+                    m.copy_used_from(list);
+                    stamp(
+                        &mut m.header,
+                        &gt.header,
+                        Stage::Sensing,
+                        times[0],
+                        times[1],
+                        times[2],
+                    );
+                })?;
+                pl.publish_with(|m| {
+                    m.copy_used_from(lab);
+                    stamp(
+                        &mut m.header,
+                        &gt.header,
+                        Stage::Sensing,
+                        times[0],
+                        times[1],
+                        times[2],
+                    );
+                })?;
+                Ok(())
+            };
             for o in &out.ego {
-                publish_stamped(&mut ego_pub, &o.list, &gt.header, Stage::Sensing, times)?;
-                publish_stamped(&mut ego_lab, &o.labels, &gt.header, Stage::Sensing, times)?;
+                publish(&mut ego_pub, &mut ego_lab, &o.list, &o.labels)?;
             }
             let mut views = 0u32;
             for v in &out.cavs {
                 for (list, lab) in v.lists.iter().zip(&v.labels) {
-                    publish_stamped(&mut view_pub, list, &gt.header, Stage::Sensing, times)?;
-                    publish_stamped(&mut view_lab, lab, &gt.header, Stage::Sensing, times)?;
+                    publish(&mut view_pub, &mut view_lab, list, lab)?;
                     views += 1;
                 }
             }
+            let header = gt.header;
+            let ego_id = gt.ego_id;
+            let ego_lists = out.ego.len() as u32;
+            gt_in.release();
             rt.finish_tick(
                 tick,
-                &gt.header,
+                &header,
                 SourceKind::OnboardSensor,
-                gt.ego_id,
+                ego_id,
                 false,
-                item.received_ns,
+                received,
                 start,
                 end,
-                &[out.ego.len() as u32, views],
+                &[ego_lists, views],
             )?;
         }
     }
     rt.stats.late_inputs = gt_in.late;
-    rt.write_reports(vec![InputStats::of(gt_in.subscriber())])?;
+    rt.write_reports(&[&gt_in])?;
     Ok(())
 }

@@ -14,19 +14,27 @@ use crate::{SensingConfig, SensingError, SensingShard, SensorOutput, ShardSpec, 
 /// The perceivers a tick simulates: the ego and every CAV within `radius_m`
 /// of it (all CAVs when `radius_m` is 0), ascending ids.
 pub fn perceivers_near_ego(gt: &GroundTruthFrame, radius_m: f64) -> Vec<u32> {
-    let ego = gt.vehicles().iter().find(|v| v.is_ego());
-    let mut ids: Vec<u32> = gt
-        .vehicles()
-        .iter()
-        .filter(|v| v.is_cav() || v.is_ego())
-        .filter(|v| match ego {
-            Some(e) if radius_m > 0.0 => (v.x - e.x).hypot(v.y - e.y) <= radius_m,
-            _ => true,
-        })
-        .map(|v| v.id)
-        .collect();
-    ids.sort_unstable();
+    let mut ids = Vec::new();
+    perceivers_near_ego_into(gt, radius_m, &mut ids);
     ids
+}
+
+/// [`perceivers_near_ego`] into `ids` (cleared first; its allocation is
+/// kept across ticks).
+pub fn perceivers_near_ego_into(gt: &GroundTruthFrame, radius_m: f64, ids: &mut Vec<u32>) {
+    let ego = gt.vehicles().iter().find(|v| v.is_ego());
+    ids.clear();
+    ids.extend(
+        gt.vehicles()
+            .iter()
+            .filter(|v| v.is_cav() || v.is_ego())
+            .filter(|v| match ego {
+                Some(e) if radius_m > 0.0 => (v.x - e.x).hypot(v.y - e.y) <= radius_m,
+                _ => true,
+            })
+            .map(|v| v.id),
+    );
+    ids.sort_unstable();
 }
 
 /// What one CAV shares: its own fused view (content `fused`, one list) or

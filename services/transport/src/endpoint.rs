@@ -17,6 +17,7 @@ use crate::limits::ServiceLimits;
 use crate::message::Message;
 use crate::port::{Publisher, Subscriber};
 use crate::run::RunConfig;
+use crate::wake::WakeService;
 
 /// One iceoryx2 node (usually one per process) inside a run. Not `Send`:
 /// create it on the thread that uses it and its ports.
@@ -41,6 +42,28 @@ impl Endpoint {
     /// The node registers no signal handler; see [`crate::Waiter`] for
     /// termination requests.
     pub fn new(run: &RunConfig, name: &str) -> Result<Self, TransportError> {
+        Self::with_signals(run, name, SignalHandlingMode::Disabled)
+    }
+
+    /// [`Endpoint::new`] for a stage process: the node installs SIGTERM and
+    /// SIGINT handlers, so that a termination request is a flag the process
+    /// polls ([`Endpoint::termination_requested`]) instead of the default
+    /// kill (the stage then stops cleanly and writes its reports).
+    pub fn new_handling_termination(run: &RunConfig, name: &str) -> Result<Self, TransportError> {
+        Self::with_signals(run, name, SignalHandlingMode::HandleTerminationRequests)
+    }
+
+    /// True once SIGTERM or SIGINT arrived in a process whose endpoint was
+    /// made with [`Endpoint::new_handling_termination`].
+    pub fn termination_requested() -> bool {
+        iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+    }
+
+    fn with_signals(
+        run: &RunConfig,
+        name: &str,
+        signals: SignalHandlingMode,
+    ) -> Result<Self, TransportError> {
         let config = run.iceoryx_config()?;
         let err = |detail: String| TransportError::Node {
             node: name.to_string(),
@@ -54,7 +77,7 @@ impl Endpoint {
         let node = NodeBuilder::new()
             .name(&node_name)
             .config(&config)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .signal_handling_mode(signals)
             .create::<ipc::Service>()
             .map_err(|e| err(e.to_string()))?;
         Ok(Endpoint {
@@ -126,6 +149,32 @@ impl Endpoint {
         })
     }
 
+    /// Opens the wake-up service `name` (an event service only, no data),
+    /// creating it with `limits` (`max_listeners`, `max_notifiers`,
+    /// `max_nodes` are used) if it does not exist yet.
+    pub fn wake(&self, name: &str, limits: &ServiceLimits) -> Result<WakeService, TransportError> {
+        let err = |detail: String| TransportError::Service {
+            service: name.to_string(),
+            pattern: "event",
+            detail,
+        };
+        let service_name =
+            ServiceName::new(name).map_err(|e| err(format!("invalid service name: {e:?}")))?;
+        let event = self
+            .node
+            .service_builder(&service_name)
+            .event()
+            .max_listeners(limits.max_listeners)
+            .max_notifiers(limits.max_notifiers)
+            .max_nodes(limits.max_nodes)
+            .open_or_create()
+            .map_err(|e| err(e.to_string()))?;
+        Ok(WakeService {
+            name: name.to_string(),
+            event,
+        })
+    }
+
     /// [`Endpoint::service`] then [`Service::publisher`].
     pub fn publisher<T: Message>(
         &self,
@@ -177,9 +226,25 @@ impl<T: Message> Service<T> {
         &self.limits
     }
 
-    /// A publisher and its paired notifier. `stage`, if given, is the stage
-    /// whose `publish_ns` stamp the publisher writes into every header.
+    /// A publisher and its paired notifier: every sample wakes the
+    /// subscribers' listeners. `stage`, if given, is the stage whose
+    /// `publish_ns` stamp the publisher writes into every header.
     pub fn publisher(&self, stage: Option<Stage>) -> Result<Publisher<T>, TransportError> {
+        self.make_publisher(stage, true)
+    }
+
+    /// A publisher that never notifies: the data topics of the stage
+    /// processes, whose consumers are woken once per tick by the producer's
+    /// completion marker ([`crate::WakeNotifier`], docs/transport.md).
+    pub fn quiet_publisher(&self, stage: Option<Stage>) -> Result<Publisher<T>, TransportError> {
+        self.make_publisher(stage, false)
+    }
+
+    fn make_publisher(
+        &self,
+        stage: Option<Stage>,
+        wakes: bool,
+    ) -> Result<Publisher<T>, TransportError> {
         let port_err = |port: &'static str, detail: String| TransportError::Port {
             port,
             service: self.name.clone(),
@@ -191,11 +256,16 @@ impl<T: Message> Service<T> {
             .max_loaned_samples(self.limits.publisher_max_loaned_samples)
             .create()
             .map_err(|e| port_err("publisher", e.to_string()))?;
-        let notifier = self
-            .event
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("notifier", e.to_string()))?;
+        let notifier = if wakes {
+            Some(
+                self.event
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| port_err("notifier", e.to_string()))?,
+            )
+        } else {
+            None
+        };
         Ok(Publisher::new(
             self.name.clone(),
             publisher,
@@ -205,8 +275,18 @@ impl<T: Message> Service<T> {
     }
 
     /// A subscriber (buffer [`ServiceLimits::subscriber_max_buffer_size`])
-    /// and its paired listener.
+    /// and its paired listener (for a [`crate::Waiter`]).
     pub fn subscriber(&self) -> Result<Subscriber<T>, TransportError> {
+        self.make_subscriber(true)
+    }
+
+    /// A subscriber without a listener: its process is woken by other means
+    /// (a [`crate::WakeListener`]), so nothing queues notifications for it.
+    pub fn quiet_subscriber(&self) -> Result<Subscriber<T>, TransportError> {
+        self.make_subscriber(false)
+    }
+
+    fn make_subscriber(&self, listens: bool) -> Result<Subscriber<T>, TransportError> {
         let port_err = |port: &'static str, detail: String| TransportError::Port {
             port,
             service: self.name.clone(),
@@ -218,11 +298,16 @@ impl<T: Message> Service<T> {
             .buffer_size(self.limits.subscriber_max_buffer_size)
             .create()
             .map_err(|e| port_err("subscriber", e.to_string()))?;
-        let listener = self
-            .event
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err("listener", e.to_string()))?;
+        let listener = if listens {
+            Some(
+                self.event
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| port_err("listener", e.to_string()))?,
+            )
+        } else {
+            None
+        };
         Ok(Subscriber::new(self.name.clone(), subscriber, listener))
     }
 }

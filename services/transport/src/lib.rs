@@ -18,10 +18,14 @@
 //!   a publish-subscribe service paired with an event service of the same
 //!   name for wake-ups.
 //! - [`port`]: [`Publisher`] (loan, write in place, sequence, stamp, send,
-//!   notify) and [`Subscriber`] (receive, validate, count rejections and
-//!   sequence gaps).
+//!   notify for a waking publisher) and [`Subscriber`] (receive in place,
+//!   validate, count rejections and sequence gaps).
 //! - [`wait`]: [`Waiter`], a WaitSet that sleeps until one of several
-//!   subscribers has data or a timeout/deadline passes (no busy polling).
+//!   subscribers has data or a timeout/deadline passes (no busy polling;
+//!   tools and the launcher).
+//! - [`wake`]: one wake-up service per stage process ([`WakeListener`],
+//!   [`WakeNotifier`]): data go out without notification, a producer wakes
+//!   each consumer once per tick after its completion marker.
 //! - [`cleanup`]: dead-node cleanup (processes killed with -9), removal of a
 //!   run's resources, and the list of a run's remaining files.
 //! - [`clock`]: [`now_ns`], `CLOCK_MONOTONIC` in nanoseconds, for header
@@ -39,13 +43,15 @@ pub mod message;
 pub mod port;
 pub mod run;
 pub mod wait;
+pub mod wake;
 
 pub use cleanup::{CleanupReport, cleanup_dead_nodes, remaining_files, remove_run};
 pub use clock::now_ns;
 pub use endpoint::{Endpoint, Service};
 pub use error::TransportError;
-pub use limits::{ServiceLimits, service_limits, topic_limits};
+pub use limits::{ServiceLimits, service_limits, topic_limits, wake_limits};
 pub use message::Message;
-pub use port::{Publisher, Received, Subscriber, SubscriberStats};
+pub use port::{Loan, Publisher, Received, Subscriber, SubscriberStats};
 pub use run::{RunConfig, unique_prefix};
 pub use wait::{ReadySet, WaitOutcome, Waitable, Waiter};
+pub use wake::{WakeListener, WakeNotifier, WakeService};

@@ -123,27 +123,75 @@ impl ServiceLimits {
 /// The limits of a pipeline topic (an [`ipc_types::services`] topic name,
 /// optionally with a `/<shard>` suffix). Unknown topics get the default.
 ///
+/// Consumers read their inputs in place and hold the samples of a tick
+/// until they have finished it (zero-copy), so every topic lets a
+/// subscriber borrow as many samples as its buffer holds
+/// (`subscriber_max_borrowed_samples = subscriber_max_buffer_size`).
+/// iceoryx2 sizes a publisher's data segment for the worst case,
+/// `max_subscribers x (buffer + borrowed) + loaned` chunks, so the
+/// subscriber counts are the real consumers plus one (a restarted
+/// stage may overlap its predecessor) rather than a round default; the
+/// segment is virtual memory, and only the chunks in use are touched.
+///
 /// - `ground_truth`: one frame per tick, read by every sensing shard, the
-///   channel, fusion and eval: 16 subscribers, 32 nodes.
-/// - `ego_tracks`: one list per onboard sensor per tick (5 sensors): buffer 32.
-/// - `cav_views/<shard>`, `delivered_cpms`, `truth_labels`: one sample per CAV
-///   or per CPM or per list each tick (tens): buffer 256.
-/// - `gnss`, `fused`: one sample per tick: the default buffer of 8.
+///   channel and eval: 16 subscribers, 32 nodes, buffer 8.
+/// - `ego_tracks/<i>`: one list per onboard sensor per tick (5 sensors),
+///   read by fusion and eval: buffer 32.
+/// - `cav_views/<i>`: one list per CAV each tick (tens), read by the
+///   channel: buffer 256.
+/// - `delivered_cpms`, `truth_labels`: one sample per CPM or per list each
+///   tick (tens), read by fusion and eval or the channel and eval: buffer
+///   256.
+/// - `gnss`, `links`, `fused`: one sample per tick: buffer 8.
+/// - `done/*` markers: buffer 8, with a listener each for the launcher.
 pub fn topic_limits(topic: &str) -> ServiceLimits {
     let base = topic.split('/').next().unwrap_or(topic);
     let d = ServiceLimits::default();
-    match base {
+    let limits = match base {
         services::GROUND_TRUTH => ServiceLimits {
             max_subscribers: 16,
             max_listeners: 16,
             max_nodes: 32,
             ..d
         },
-        services::EGO_TRACKS => ServiceLimits::per_tick(8),
-        services::CAV_VIEWS | services::DELIVERED_CPMS | services::TRUTH_LABELS => {
-            ServiceLimits::per_tick(64)
-        }
+        services::EGO_TRACKS => ServiceLimits {
+            max_subscribers: 4,
+            max_listeners: 4,
+            ..ServiceLimits::per_tick(8)
+        },
+        services::CAV_VIEWS => ServiceLimits {
+            max_subscribers: 3,
+            max_listeners: 3,
+            ..ServiceLimits::per_tick(64)
+        },
+        services::DELIVERED_CPMS | services::TRUTH_LABELS => ServiceLimits {
+            max_subscribers: 4,
+            max_listeners: 4,
+            ..ServiceLimits::per_tick(64)
+        },
+        services::GNSS | services::LINKS | services::FUSED => ServiceLimits {
+            max_subscribers: 4,
+            max_listeners: 4,
+            ..d
+        },
         _ => d,
+    };
+    ServiceLimits {
+        subscriber_max_borrowed_samples: limits.subscriber_max_buffer_size,
+        ..limits
+    }
+}
+
+/// The limits of a process's wake-up service ([`crate::Endpoint::wake`]):
+/// two listeners (a restarted process may overlap its predecessor), a
+/// notifier per producer (up to 8 sensing shards, world, channel, fusion,
+/// the launcher, with room for restarts), 32 nodes.
+pub fn wake_limits() -> ServiceLimits {
+    ServiceLimits {
+        max_listeners: 2,
+        max_notifiers: 24,
+        max_nodes: 32,
+        ..ServiceLimits::default()
     }
 }
 
@@ -177,7 +225,19 @@ mod tests {
             topic_limits(t).validate().unwrap();
         }
         assert_eq!(topic_limits("cav_views/7").subscriber_max_buffer_size, 256);
-        assert_eq!(topic_limits(services::FUSED), ServiceLimits::default());
+        for t in [
+            services::GROUND_TRUTH,
+            "cav_views/1",
+            services::FUSED,
+            "done/x",
+        ] {
+            let l = topic_limits(t);
+            assert_eq!(
+                l.subscriber_max_borrowed_samples, l.subscriber_max_buffer_size,
+                "{t}: a consumer may hold every queued sample while it works"
+            );
+        }
+        wake_limits().validate().unwrap();
         assert_eq!(ServiceLimits::per_tick(1).subscriber_max_buffer_size, 8);
         let run = crate::RunConfig::unique("lim");
         let name = services::shard_service_name(&run.prefix, services::CAV_VIEWS, 2);

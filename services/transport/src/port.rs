@@ -1,8 +1,13 @@
-//! Typed ports. [`Publisher`]: loan a sample in shared memory, zero it, let
-//! the caller write the message in place, set `header.sequence` and the
-//! stage's `publish_ns`, send, notify. [`Subscriber`]: receive, validate at
-//! the boundary, count rejections and sequence gaps, hand out the valid
-//! payload by reference ([`Received`]) or copied into a caller-owned buffer.
+//! Typed ports. [`Publisher`]: loan a sample in shared memory, zero its
+//! fixed part ([`Message::FIXED_BYTES`]), let the caller write the message
+//! in place, set `header.sequence` and the stage's `publish_ns`, send, and
+//! (for a waking publisher) notify. [`Subscriber`]: receive, validate at the
+//! boundary, count rejections and sequence gaps, hand out the valid payload
+//! in place in shared memory ([`Received`]); nothing is copied out.
+//!
+//! This is the one module of the workspace with `unsafe` code: the
+//! `assume_init` of a loan (see [`Publisher::publish_with`]).
+#![allow(unsafe_code)]
 
 use core::ops::Deref;
 
@@ -13,6 +18,7 @@ use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::ipc;
 use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut::SampleMut;
 use ipc_types::{Stage, ValidationError};
 
 use crate::clock::now_ns;
@@ -23,7 +29,7 @@ use crate::message::Message;
 pub struct Publisher<T: Message> {
     service: String,
     publisher: IoxPublisher<ipc::Service, T, ()>,
-    notifier: Notifier<ipc::Service>,
+    notifier: Option<Notifier<ipc::Service>>,
     stage: Option<Stage>,
     next_sequence: u64,
 }
@@ -34,6 +40,7 @@ impl<T: Message> core::fmt::Debug for Publisher<T> {
             .field("service", &self.service)
             .field("type", &T::NAME)
             .field("next_sequence", &self.next_sequence)
+            .field("wakes", &self.notifier.is_some())
             .finish()
     }
 }
@@ -42,7 +49,7 @@ impl<T: Message> Publisher<T> {
     pub(crate) fn new(
         service: String,
         publisher: IoxPublisher<ipc::Service, T, ()>,
-        notifier: Notifier<ipc::Service>,
+        notifier: Option<Notifier<ipc::Service>>,
         stage: Option<Stage>,
     ) -> Self {
         Publisher {
@@ -64,51 +71,120 @@ impl<T: Message> Publisher<T> {
         self.next_sequence
     }
 
-    /// Loans a sample, zeroes it, calls `fill` to write the message in place
-    /// (no serialisation, no copy of the message through the caller's stack),
-    /// then sets `header.sequence` to this publisher's counter and, if the
-    /// publisher has a stage, that stage's `publish_ns` stamp, sends it and
-    /// wakes the subscribers. Returns the sequence number used.
+    /// Loans a sample, zeroes its fixed part (header, counts and scalar
+    /// fields: the bytes before its first capacity array,
+    /// [`Message::FIXED_BYTES`]), calls `fill` to write the message in place
+    /// (no serialisation, no copy), then sets `header.sequence` to this
+    /// publisher's counter and, if the publisher has a stage, that stage's
+    /// `publish_ns` stamp, sends it and, for a waking publisher
+    /// ([`crate::Service::publisher`]), notifies the paired event service.
+    /// Returns the sequence number used.
     ///
-    /// `fill` sees a zeroed message: it must set the header (e.g.
-    /// `FrameHeader::new`), or the receivers reject it (version 0).
+    /// `fill` must set the header (e.g. `FrameHeader::new`), or the
+    /// receivers reject it (version 0), and every array entry below the
+    /// counts it sets. Entries above the counts hold whatever an earlier
+    /// sample of this service left there: every reader (validation, the
+    /// accessors `tracks()`, `objects()`, ...) stops at the count, so they
+    /// never influence a result.
     pub fn publish_with(&mut self, fill: impl FnOnce(&mut T)) -> Result<u64, TransportError> {
-        let err = |step: &'static str, detail: String| TransportError::Publish {
-            service: self.service.clone(),
-            step,
-            detail,
-        };
+        let mut loan = self.loan()?;
+        fill(&mut loan);
+        loan.send()
+    }
+
+    /// A loaned sample with its fixed part zeroed, to write in place and
+    /// [`Loan::send`] later (e.g. a frame computed ahead of its scheduled
+    /// time); dropping it unsent returns it. See [`Publisher::publish_with`].
+    pub fn loan(&mut self) -> Result<Loan<'_, T>, TransportError> {
         let uninit = self
             .publisher
             .loan_uninit()
-            .map_err(|e| err("loaning", e.to_string()))?;
-        // `T::zeroed()` is a constant all-zero value: with optimisation this
-        // becomes a memset of the shared-memory chunk (no stack copy); the
-        // safe API offers no other way to initialise the loan (unsafe_code
-        // is denied in this workspace).
-        let mut sample = uninit.write_payload(<T as bytemuck::Zeroable>::zeroed());
-        let payload = sample.payload_mut();
-        fill(payload);
-        let sequence = self.next_sequence;
-        let header = payload.header_mut();
-        header.sequence = sequence;
-        if let Some(stage) = self.stage {
-            header.stamp_mut(stage).publish_ns = now_ns();
-        }
-        sample.send().map_err(|e| err("sending", e.to_string()))?;
-        self.next_sequence += 1;
-        self.notifier
-            .notify()
-            .map_err(|e| err("notifying", e.to_string()))?;
-        Ok(sequence)
+            .map_err(|e| TransportError::Publish {
+                service: self.service.clone(),
+                step: "loaning",
+                detail: e.to_string(),
+            })?;
+        // SAFETY: `T` is `bytemuck::Pod` (the `Message` bound): every bit
+        // pattern is a valid `T`, it has no padding, no pointers and no
+        // drop glue. The chunk lies in the publisher's data segment, a POSIX
+        // shared-memory object mapped by iceoryx2, so its bytes are always
+        // initialised: zero-filled by the kernel when the segment was
+        // created, later the bytes of an earlier sample of this service.
+        // iceoryx2 returns `MaybeUninit` because it cannot know that for an
+        // arbitrary payload type. Zeroing all of a 45-130 KiB message to get
+        // there safely cost more than the stage steps themselves
+        // (docs/transport.md, "zero-copy").
+        let mut sample = unsafe { uninit.assume_init() };
+        bytemuck::bytes_of_mut(sample.payload_mut())[..T::FIXED_BYTES].fill(0);
+        Ok(Loan {
+            sample,
+            publisher: self,
+        })
     }
 
-    /// Publishes a copy of `message` (e.g. from a caller's `Box`): one copy
-    /// straight into shared memory, then as [`Publisher::publish_with`].
+    /// Publishes a copy of `message` (a tool or benchmark that holds the
+    /// message elsewhere; the stage processes write in place with
+    /// [`Publisher::publish_with`]): one copy of the whole message straight
+    /// into shared memory.
     pub fn publish_copy(&mut self, message: &T) -> Result<u64, TransportError> {
-        self.publish_with(|m| {
-            bytemuck::bytes_of_mut(m).copy_from_slice(bytemuck::bytes_of(message));
-        })
+        self.publish_with(|m| *m = *message)
+    }
+}
+
+/// A sample loaned from a [`Publisher`], dereferencing to the message in
+/// shared memory; [`Loan::send`] publishes it.
+pub struct Loan<'a, T: Message> {
+    sample: SampleMut<ipc::Service, T, ()>,
+    publisher: &'a mut Publisher<T>,
+}
+
+impl<T: Message> Loan<'_, T> {
+    /// Sets `header.sequence` and the publisher's stage `publish_ns`
+    /// stamp, sends, and notifies for a waking publisher. Returns the
+    /// sequence number used.
+    pub fn send(mut self) -> Result<u64, TransportError> {
+        let p = self.publisher;
+        let sequence = p.next_sequence;
+        let header = self.sample.payload_mut().header_mut();
+        header.sequence = sequence;
+        if let Some(stage) = p.stage {
+            header.stamp_mut(stage).publish_ns = now_ns();
+        }
+        let err = |step: &'static str, detail: String| TransportError::Publish {
+            service: p.service.clone(),
+            step,
+            detail,
+        };
+        self.sample
+            .send()
+            .map_err(|e| err("sending", e.to_string()))?;
+        p.next_sequence += 1;
+        if let Some(n) = &p.notifier {
+            n.notify().map_err(|e| err("notifying", e.to_string()))?;
+        }
+        Ok(sequence)
+    }
+}
+
+impl<T: Message> Deref for Loan<'_, T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.sample.payload()
+    }
+}
+
+impl<T: Message> core::ops::DerefMut for Loan<'_, T> {
+    fn deref_mut(&mut self) -> &mut T {
+        self.sample.payload_mut()
+    }
+}
+
+impl<T: Message> core::fmt::Debug for Loan<'_, T> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Loan")
+            .field("service", &self.publisher.service)
+            .field("tick", &self.header().tick)
+            .finish()
     }
 }
 
@@ -171,7 +247,7 @@ impl<T: Message> core::fmt::Debug for Received<T> {
 pub struct Subscriber<T: Message> {
     service: String,
     subscriber: IoxSubscriber<ipc::Service, T, ()>,
-    pub(crate) listener: Listener<ipc::Service>,
+    pub(crate) listener: Option<Listener<ipc::Service>>,
     stats: SubscriberStats,
     last_sequence: Vec<(UniquePublisherId, u64)>,
 }
@@ -190,7 +266,7 @@ impl<T: Message> Subscriber<T> {
     pub(crate) fn new(
         service: String,
         subscriber: IoxSubscriber<ipc::Service, T, ()>,
-        listener: Listener<ipc::Service>,
+        listener: Option<Listener<ipc::Service>>,
     ) -> Self {
         Subscriber {
             service,
@@ -255,25 +331,12 @@ impl<T: Message> Subscriber<T> {
         }
     }
 
-    /// Like [`Subscriber::receive`] but copies the valid message into `out`
-    /// (e.g. a `bytemuck::zeroed_box::<T>()` the caller keeps) and returns
-    /// the sample at once. Returns the receive time, or `None` if nothing
-    /// valid is waiting (then `out` is unchanged).
-    pub fn receive_into(&mut self, out: &mut T) -> Result<Option<u64>, TransportError> {
-        match self.receive()? {
-            Some(r) => {
-                bytemuck::bytes_of_mut(out).copy_from_slice(bytemuck::bytes_of(&*r));
-                Ok(Some(r.received_ns))
-            }
-            None => Ok(None),
-        }
-    }
-
     /// Sleeps until this subscriber has a sample queued or `timeout` passes,
     /// on its own listener (no WaitSet; for a stage with one input). Returns
     /// `true` if a sample is queued. Same race-free order as
     /// [`crate::Waiter::wait`].
     pub fn wait(&self, timeout: core::time::Duration) -> Result<bool, TransportError> {
+        let listener = self.wake_listener()?;
         let deadline =
             now_ns().saturating_add(u64::try_from(timeout.as_nanos()).unwrap_or(u64::MAX));
         loop {
@@ -285,7 +348,7 @@ impl<T: Message> Subscriber<T> {
             if now >= deadline {
                 return Ok(false);
             }
-            self.listener
+            listener
                 .timed_wait(|_| {}, core::time::Duration::from_nanos(deadline - now))
                 .map_err(|e| TransportError::Wait {
                     detail: e.to_string(),
@@ -296,11 +359,22 @@ impl<T: Message> Subscriber<T> {
     /// Discards pending wake-up notifications (the [`crate::Waiter`] does
     /// this; needed only when waiting on the listener by other means).
     pub fn drain_notifications(&self) -> Result<u64, TransportError> {
-        self.listener
+        self.wake_listener()?
             .try_wait(|_| {})
             .map_err(|e| TransportError::Wait {
                 detail: e.to_string(),
             })
+    }
+
+    /// The paired listener, or an error for a subscriber made without one
+    /// ([`crate::Service::quiet_subscriber`]).
+    pub(crate) fn wake_listener(&self) -> Result<&Listener<ipc::Service>, TransportError> {
+        self.listener.as_ref().ok_or_else(|| TransportError::Wait {
+            detail: format!(
+                "subscriber of {} has no listener (quiet subscriber)",
+                self.service
+            ),
+        })
     }
 
     fn track_sequence(&mut self, origin: UniquePublisherId, sequence: u64) {

@@ -1,7 +1,9 @@
 //! [`Waiter`]: sleeps (epoll, through an iceoryx2 WaitSet) until one of
 //! several subscribers has a sample or a timeout/deadline passes. No busy
 //! polling: the thread is blocked in the kernel until a publisher's notifier
-//! fires the paired event.
+//! fires the paired event. For tools and the launcher (a WaitSet allocates
+//! on every wake-up); the stage processes sleep on one [`crate::WakeListener`]
+//! each instead (docs/transport.md, "wake-ups").
 //!
 //! Race-free order: a wait first checks for samples already queued (their
 //! notification may have been consumed earlier) and returns at once if any;
@@ -23,16 +25,17 @@ use crate::port::Subscriber;
 
 /// Something a [`Waiter`] can sleep on (a [`Subscriber`] of any type).
 pub trait Waitable {
-    /// The listener of the paired event service.
+    /// The listener of the paired event service (an error for a quiet
+    /// subscriber, which has none).
     #[doc(hidden)]
-    fn wake_listener(&self) -> &Listener<ipc::Service>;
+    fn wake_listener(&self) -> Result<&Listener<ipc::Service>, TransportError>;
     /// True if a sample is queued.
     fn pending(&self) -> Result<bool, TransportError>;
 }
 
 impl<T: Message> Waitable for Subscriber<T> {
-    fn wake_listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+    fn wake_listener(&self) -> Result<&Listener<ipc::Service>, TransportError> {
+        Subscriber::wake_listener(self)
     }
     fn pending(&self) -> Result<bool, TransportError> {
         self.has_pending()
@@ -144,7 +147,7 @@ impl Waiter {
                 for s in subs {
                     guards.push(
                         self.waitset
-                            .attach_notification(s.wake_listener())
+                            .attach_notification(s.wake_listener()?)
                             .map_err(|e| werr(&e))?,
                     );
                 }
@@ -179,7 +182,7 @@ fn ready_set(subs: &[&dyn Waitable]) -> Result<ReadySet, TransportError> {
 
 fn drain(subs: &[&dyn Waitable]) -> Result<(), TransportError> {
     for s in subs {
-        s.wake_listener()
+        s.wake_listener()?
             .try_wait(|_| {})
             .map_err(|e| TransportError::Wait {
                 detail: e.to_string(),

@@ -329,9 +329,18 @@ impl World {
 
     /// The frame of the next tick (0, 1, ..., total_ticks - 1), then `None`.
     pub fn next_frame(&mut self) -> Option<Box<GroundTruthFrame>> {
+        let mut frame = bytemuck::zeroed_box::<GroundTruthFrame>();
+        self.next_frame_into(&mut frame).then_some(frame)
+    }
+
+    /// Writes the frame of the next tick into `frame` (e.g. a loaned
+    /// sample in shared memory): header, ego id, count and the `count`
+    /// vehicles; entries above the count are left as they are. Returns
+    /// false, leaving `frame` unchanged, after the last tick.
+    pub fn next_frame_into(&mut self, frame: &mut GroundTruthFrame) -> bool {
         let tick = self.next_tick;
         if tick >= self.total_ticks {
-            return None;
+            return false;
         }
         let mut states = match &mut self.source {
             Source::Builtin { traffic, early } => match early.get_mut(tick as usize) {
@@ -344,7 +353,6 @@ impl World {
             Source::Recorded(frames) => std::mem::take(&mut frames[tick as usize]),
         };
         self.next_tick += 1;
-        let mut frame = bytemuck::zeroed_box::<GroundTruthFrame>();
         frame.header =
             FrameHeader::new(SourceKind::World, 0, tick, tick as f64 * ipc_types::TICK_S);
         frame.ego_id = self.ego_id;
@@ -359,7 +367,7 @@ impl World {
             }
             *slot = v;
         }
-        Some(frame)
+        true
     }
 }
 

@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use ipc_types::{GroundTruthFrame, Stage, TICK_NS};
 use stage_runtime::latency::Metric;
-use stage_runtime::{Clock, DoneInbox, InputStats, StageArgs, StageRuntime, topics};
+use stage_runtime::{Clock, DoneInbox, StageArgs, StageRuntime, topics};
 use transport::now_ns;
 
 /// The world stage process.
@@ -21,6 +21,9 @@ struct Args {
     common: StageArgs,
 }
 
+#[global_allocator]
+static ALLOC: stage_runtime::alloc::CountingAllocator = &stage_runtime::alloc::INSTRUMENTED_SYSTEM;
+
 fn main() -> ExitCode {
     stage_runtime::stage::exit(run(Args::parse()))
 }
@@ -30,8 +33,9 @@ fn run(args: Args) -> Result<()> {
     let wcfg: world::WorldConfig = rt.cfg.section("world")?;
     let seed = rt.cfg.seed()?;
     let mut world = world::World::new(&wcfg, seed).context("building the world")?;
+    // Quiet: the frame's consumers are woken by `wake_consumers` below.
     let mut gt_pub = topics::open::<GroundTruthFrame>(&rt.ep, &rt.topics.ground_truth())?
-        .publisher(Some(Stage::World))?;
+        .quiet_publisher(Some(Stage::World))?;
     let mut eval_done = DoneInbox::open(&rt.ep, &rt.topics.done(Stage::Eval, 0))?;
     let realtime = rt.clock() == Clock::Realtime;
     // Real time: the first tick is scheduled one period after start-up.
@@ -39,16 +43,19 @@ fn run(args: Args) -> Result<()> {
     let mut index = 0u64;
     'ticks: loop {
         let start = now_ns();
-        let Some(mut gt) = world.next_frame() else {
+        // The frame is written in place into its loan, ahead of its
+        // scheduled time in real time.
+        let mut gt = gt_pub.loan()?;
+        if !world.next_frame_into(&mut gt) {
             break;
-        };
+        }
         let end = now_ns();
         let tick = gt.header.tick;
         gt.header.run = rt.args.run;
         if realtime {
             let scheduled = t0 + index * TICK_NS;
             while now_ns() < scheduled {
-                if !rt.wait(&[], scheduled)? {
+                if !rt.wait(scheduled)? {
                     break 'ticks;
                 }
             }
@@ -57,13 +64,15 @@ fn run(args: Args) -> Result<()> {
         let s = gt.header.stamp_mut(Stage::World);
         s.start_ns = start;
         s.end_ns = end;
-        gt_pub.publish_copy(&gt)?;
+        let scheduled_ns = gt.header.scheduled_ns;
+        gt.send()?;
+        rt.wake_consumers();
         let published = now_ns();
         rt.latency.record(Metric::Processing, tick, start, end);
         if realtime {
             rt.latency
-                .record(Metric::SinceTick, tick, gt.header.scheduled_ns, published);
-            if published > gt.header.scheduled_ns + rt.deadline_ns {
+                .record(Metric::SinceTick, tick, scheduled_ns, published);
+            if published > scheduled_ns + rt.deadline_ns {
                 rt.stats.deadline_misses += 1;
             }
         }
@@ -79,7 +88,7 @@ fn run(args: Args) -> Result<()> {
                     break;
                 }
                 let deadline = rt.wait_deadline(0);
-                if !rt.wait(&[eval_done.waitable()], deadline)? {
+                if !rt.wait(deadline)? {
                     break 'ticks;
                 }
             }
@@ -89,9 +98,9 @@ fn run(args: Args) -> Result<()> {
     }
     while !rt.stopping() {
         let deadline = rt.wait_deadline(0);
-        rt.wait(&[eval_done.waitable()], deadline)?;
+        rt.wait(deadline)?;
         eval_done.drain(u64::MAX)?;
     }
-    rt.write_reports(vec![InputStats::of(eval_done.subscriber())])?;
+    rt.write_reports(&[&eval_done])?;
     Ok(())
 }
