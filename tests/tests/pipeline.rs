@@ -185,3 +185,28 @@ fn failed_runs_report_the_stage_and_leave_no_files() {
         assert_clean(&prefix);
     }
 }
+
+/// Issue 16: after warm-up the tick loops of the sensing, channel, fusion
+/// and eval processes allocate nothing. Each stage binary counts its heap
+/// allocations (a counting global allocator, `stage_runtime::alloc`) from
+/// the end of tick `ALLOC_WARMUP_TICKS` to its last tick and reports them in
+/// `stats/<process>.json`. The count is of the whole process, so it covers
+/// the runtime, the transport and the stage step alike. Shown once: adding
+/// `let _probe = vec![0u8; 8];` inside the channel's tick loop
+/// (`services/channel/src/main.rs`, after `finish_tick`) made this fail
+/// with "channel: 29 allocations in 29 steady-state ticks".
+#[test]
+fn steady_state_tick_loops_allocate_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    // 10 warm-up + 40 recorded ticks: 29 ticks after tick 20.
+    let (_, stdout) = run(&d.path().join("a"), &["--ticks", "40", "--seed", "3"]);
+    assert_clean(&prefix_of(&stdout));
+    for p in ["sensing-0", "channel", "fusion", "eval"] {
+        let s = read_json(&d.path().join(format!("a/stats/{p}.json")));
+        assert_eq!(s["allocations_counted"], true, "{p} counts allocations");
+        let ticks = s["steady_ticks"].as_u64().unwrap();
+        assert!(ticks >= 25, "{p}: {ticks} steady-state ticks");
+        let n = s["steady_allocations"].as_u64().unwrap();
+        assert_eq!(n, 0, "{p}: {n} allocations in {ticks} steady-state ticks");
+    }
+}

@@ -332,7 +332,7 @@ mod tests {
 
     #[test]
     fn late_hold_keeps_the_newest_and_uses_each_once() {
-        let mut h = LateHold::<TrackList>::default();
+        let mut h = LateHold::<Box<TrackList>>::default();
         h.add(3, list(3, 7));
         h.add(3, list(3, 5)); // older: ignored
         h.add(4, list(4, 6));

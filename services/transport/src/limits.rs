@@ -188,6 +188,7 @@ pub fn topic_limits(topic: &str) -> ServiceLimits {
 /// the launcher, with room for restarts), 32 nodes.
 pub fn wake_limits() -> ServiceLimits {
     ServiceLimits {
+        max_subscribers: 2,
         max_listeners: 2,
         max_notifiers: 24,
         max_nodes: 32,

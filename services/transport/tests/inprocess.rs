@@ -297,3 +297,32 @@ fn single_subscriber_wait_wakes_on_publish_and_times_out() {
     tx.send(()).unwrap();
     t.join().unwrap();
 }
+
+/// A wake-up service: a notification sent before the wait ends it at once
+/// (nothing is lost while the listener is busy), several notifications are
+/// consumed by one wait, and without one the wait ends at its deadline.
+#[test]
+fn wake_services_wake_once_and_lose_nothing() {
+    let run = transport::RunConfig::unique("wake");
+    let ep = transport::Endpoint::new(&run, "w").unwrap();
+    let svc = ep
+        .wake(&format!("{}/wake/x", run.prefix), &transport::wake_limits())
+        .unwrap();
+    let listener = svc.listener().unwrap();
+    let a = svc.notifier().unwrap();
+    let b = svc.notifier().unwrap();
+    let soon = || transport::now_ns() + 20_000_000;
+    assert!(
+        !listener.wait_until(soon()).unwrap(),
+        "nothing sent: timeout"
+    );
+    a.notify().unwrap();
+    b.notify().unwrap();
+    assert!(listener.wait_until(soon()).unwrap());
+    assert!(
+        !listener.wait_until(soon()).unwrap(),
+        "both notifications were consumed by the first wait"
+    );
+    drop((a, b, listener, svc, ep));
+    transport::remove_run(&run).unwrap();
+}

@@ -93,7 +93,9 @@ fn run(args: Args) -> Result<()> {
                 }
             }
         } else {
+            // Real time: the markers only count (late inputs); release them.
             eval_done.drain(0)?;
+            eval_done.consume(u64::MAX);
         }
     }
     while !rt.stopping() {
