@@ -210,3 +210,19 @@ fn steady_state_tick_loops_allocate_nothing() {
         assert_eq!(n, 0, "{p}: {n} allocations in {ticks} steady-state ticks");
     }
 }
+
+/// Eight sensing shards (the documented maximum) run and give the
+/// in-process numbers: every marker topic admits all twelve processes.
+#[test]
+fn eight_shards_equal_in_process() {
+    let d = tempfile::tempdir().unwrap();
+    let common = ["--ticks", "20", "--seed", "4"];
+    let mut eight = common.to_vec();
+    eight.extend(["--shards", "8"]);
+    let (multi, stdout) = run(&d.path().join("eight"), &eight);
+    assert_clean(&prefix_of(&stdout));
+    let mut inproc = common.to_vec();
+    inproc.push("--in-process");
+    let (single, _) = run(&d.path().join("single"), &inproc);
+    assert_eq!(numbers(&multi), numbers(&single));
+}

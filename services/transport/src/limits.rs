@@ -143,7 +143,8 @@ impl ServiceLimits {
 ///   tick (tens), read by fusion and eval or the channel and eval: buffer
 ///   256.
 /// - `gnss`, `links`, `fused`: one sample per tick: buffer 8.
-/// - `done/*` markers: buffer 8, with a listener each for the launcher.
+/// - `done/*` markers: buffer 8, 16 subscribers (`done/control` is read by
+///   every process of a run with up to 8 shards), a listener each.
 pub fn topic_limits(topic: &str) -> ServiceLimits {
     let base = topic.split('/').next().unwrap_or(topic);
     let d = ServiceLimits::default();
@@ -172,6 +173,15 @@ pub fn topic_limits(topic: &str) -> ServiceLimits {
         services::GNSS | services::LINKS | services::FUSED => ServiceLimits {
             max_subscribers: 4,
             max_listeners: 4,
+            ..d
+        },
+        // `done/control` is read by every process (up to 8 shards, world,
+        // channel, fusion, eval), the other markers by their consumers and
+        // the launcher.
+        services::DONE => ServiceLimits {
+            max_subscribers: 16,
+            max_listeners: 16,
+            max_nodes: 32,
             ..d
         },
         _ => d,
