@@ -38,6 +38,7 @@ use v2x_common::rng::{Stream, stream_rng};
 
 use fusion::config::{CandidateSearch, GateKind};
 use fusion::gate::{AssocItem, Gate, PairScratch, TrackClass, candidate_pairs};
+use bench::fusion_frame::study_frame;
 use fusion::{EgoInput, Fusion, FusionConfig};
 
 const LANES: [f64; 4] = [-5.25, -1.75, 1.75, 5.25];
@@ -448,94 +449,6 @@ fn time_target(what: &str, input: &EgoInput, out: &mut FusedList) {
             );
         }
     }
-}
-
-/// The ego's fusion input of one tick of a simulated run (built-in world,
-/// default configuration, scenario V4: sensing noise `noise`, C-V2X
-/// losses, GNSS error), the recorded tick whose input is nearest 700
-/// tracks among the first 20: what `v2xfuse study` hands the fusion stage.
-struct StudyFrame {
-    onboard: Vec<Box<TrackList>>,
-    cpms: Vec<Box<Cpm>>,
-    tick: u64,
-    sim_time_s: f64,
-    ego_id: u32,
-    ego_fix: [f64; 2],
-    gnss_sigma_m: f64,
-}
-
-fn study_frame(seed: u64, noise: &str) -> Result<StudyFrame, String> {
-    use std::sync::Arc;
-    let wcfg = world::WorldConfig::default();
-    let scfg = sensing::SensingConfig {
-        noise: noise.into(),
-        ..Default::default()
-    };
-    let ccfg = channel::ChannelConfig::default();
-    let fcfg = FusionConfig::default();
-    let mut world = world::World::new(&wcfg, seed).map_err(|e| e.to_string())?;
-    let ego_id = world.ego_id();
-    let first = world.first_recorded_tick();
-    let mut sens = sensing::pipeline::SensingStage::new(
-        &scfg,
-        &fcfg,
-        false,
-        seed,
-        sensing::ShardSpec { index: 0, count: 1 },
-    )
-    .map_err(|e| e.to_string())?;
-    let beta = wcfg.density_veh_per_km / 1000.0;
-    let link: Arc<dyn channel::link::ChannelModel> =
-        Arc::from(channel::link::channel_from_config(&ccfg.link, beta).map_err(|e| e.to_string())?);
-    let mut chan = channel::pipeline::ChannelStage::new(seed, Some(&ccfg.gnss), link, &ccfg.cpm)
-        .map_err(|e| e.to_string())?;
-    let mut best: Option<(usize, StudyFrame)> = None;
-    while let Some(gt) = world.next_frame() {
-        let tick = gt.header.tick;
-        if tick >= first + 20 {
-            break;
-        }
-        let perceivers = sensing::pipeline::perceivers_near_ego(&gt, 1200.0);
-        let vis =
-            sensing::Visibility::compute(&scfg, &gt, &perceivers).map_err(|e| e.to_string())?;
-        let out = sens.step_ref(&gt, &vis);
-        let views: Vec<channel::pipeline::ViewRef> = out
-            .cavs
-            .iter()
-            .map(|c| channel::pipeline::ViewRef {
-                host_id: c.host_id,
-                lists: c.lists.iter().map(|l| &**l).collect(),
-                labels: Vec::new(),
-            })
-            .collect();
-        let ch = chan.step_ref(&gt, ego_id, &views);
-        if tick < first {
-            continue;
-        }
-        let fix = channel::pipeline::fix_of(&ch.fixes, ego_id).ok_or("no ego fix")?;
-        let onboard: Vec<Box<TrackList>> = out.ego.iter().map(|o| o.list.clone()).collect();
-        let cpms: Vec<Box<Cpm>> = ch.delivered.iter().map(|d| d.cpm.clone()).collect();
-        let n = onboard.iter().map(|l| l.count as usize).sum::<usize>()
-            + cpms.iter().map(|c| c.count as usize).sum::<usize>();
-        if best
-            .as_ref()
-            .is_none_or(|(b, _)| n.abs_diff(700) < b.abs_diff(700))
-        {
-            best = Some((
-                n,
-                StudyFrame {
-                    onboard,
-                    cpms,
-                    tick,
-                    sim_time_s: gt.header.sim_time_s,
-                    ego_id,
-                    ego_fix: [fix.x, fix.y],
-                    gnss_sigma_m: fix.sigma,
-                },
-            ));
-        }
-    }
-    best.map(|b| b.1).ok_or_else(|| "no recorded tick".into())
 }
 
 fn study_target(out: &mut FusedList) {
