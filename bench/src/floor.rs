@@ -43,16 +43,18 @@ pub enum Variant {
 }
 
 impl Variant {
-    /// Back-to-back variants, in table order.
+    /// Back-to-back variants, in table order. In `Iox(Wake::Busy)` the
+    /// ping side (whose receive ends the recorded hop) polls; the echo
+    /// sleeps on the event in both iceoryx2 variants.
     pub const BACK_TO_BACK: [Variant; 4] = [
         Variant::Iox(Wake::Event),
         Variant::Iox(Wake::Busy),
         Variant::Uds,
         Variant::Crossbeam,
     ];
-    /// 10 Hz variants (busy-wait left out: a spinning receiver would burn
-    /// a core for the whole run, 100 ms per message).
-    pub const CADENCE: [Variant; 3] = [Variant::Iox(Wake::Event), Variant::Uds, Variant::Crossbeam];
+    /// 10 Hz variants: the same (the busy-wait receiver spins only from its
+    /// send until the echo is in).
+    pub const CADENCE: [Variant; 4] = Variant::BACK_TO_BACK;
 
     /// Short name (JSON, log tags).
     pub fn name(self) -> &'static str {
@@ -68,7 +70,7 @@ impl Variant {
     pub fn label(self) -> &'static str {
         match self {
             Variant::Iox(Wake::Event) => "iceoryx2 procs, event wake-up",
-            Variant::Iox(Wake::Busy) => "iceoryx2 procs, busy-wait",
+            Variant::Iox(Wake::Busy) => "iceoryx2 procs, busy-wait recv",
             Variant::Uds => "Unix socket procs, blocking",
             Variant::Crossbeam => "crossbeam threads, Box moved",
         }
@@ -337,9 +339,13 @@ fn open(peer_exe: &Path, pairs: &[(Kind, Variant)], total: u64) -> Result<Sessio
                     entries,
                 }));
                 pending.push(Some(link));
+                // The echo always sleeps on the event: in the busy-wait
+                // variant only the measuring receiver (the ping side, whose
+                // receive ends the recorded hop) spins, so that two
+                // spinners do not share the two cores.
                 specs.push(format!(
                     "iox:{}:{}:{tag}:{total}",
-                    wake.name(),
+                    Wake::Event.name(),
                     kind.name()
                 ));
             }
@@ -586,7 +592,10 @@ pub fn peer_main(specs: &[String]) -> ExitCode {
     }
 }
 
-fn echo_spec(spec: &str, ready: &std::sync::mpsc::Sender<Result<(), String>>) -> Result<(), String> {
+fn echo_spec(
+    spec: &str,
+    ready: &std::sync::mpsc::Sender<Result<(), String>>,
+) -> Result<(), String> {
     let parts: Vec<&str> = spec.split(':').collect();
     let bad = || format!("bad peer spec {spec:?}");
     let ready_ok = || ready.send(Ok(())).map_err(|e| e.to_string());

@@ -102,7 +102,6 @@ pub fn study_frame(seed: u64, noise: &str) -> Result<StudyFrame, String> {
     best.map(|b| b.1).ok_or_else(|| "no recorded tick".into())
 }
 
-
 impl StudyFrame {
     /// Tracks in the frame (onboard + CPM objects).
     pub fn tracks(&self) -> usize {

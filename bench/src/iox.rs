@@ -77,7 +77,7 @@ fn receive_with<T: Payload, R>(
             }
             Wake::Busy => {
                 spins = spins.wrapping_add(1);
-                if spins % 4096 == 0 && now_ns() > deadline {
+                if spins.is_multiple_of(4096) && now_ns() > deadline {
                     return Err(format!("{}: nothing within {TIMEOUT:?}", sub.service()));
                 }
                 std::hint::spin_loop();

@@ -173,7 +173,7 @@ fn run(args: &Args) -> Result<bool, String> {
         res.cadence = floor::cadence(&cfg)?;
         print_floor(
             &format!(
-                "transport floor at 10 Hz: {:.0} s, one round per payload and variant every 100 ms (staggered {:.1} ms apart; busy-wait not run at 10 Hz)",
+                "transport floor at 10 Hz: {:.0} s, one round per payload and variant every 100 ms (staggered {:.1} ms apart)",
                 cfg.cadence_s,
                 100.0 / (cfg.kinds.len() * cfg.cadence.len()) as f64
             ),
@@ -379,7 +379,10 @@ fn print_stages(r: &RunOutcome, fusion: Option<&(String, hdrhistogram::Histogram
             }
         }
         if let Some(o) = overhead_p50(r, stage) {
-            println!("  {:<W$} {o:>9.1}   (p50 input_to_output - p50 processing)", format!("{stage} overhead p50"));
+            println!(
+                "  {:<W$} {o:>9.1}   (p50 input_to_output - p50 processing)",
+                format!("{stage} overhead p50")
+            );
         }
     }
     if let Some((label, h)) = fusion {
@@ -418,7 +421,9 @@ fn print_pipeline(res: &Results) {
         p.realtime.ticks,
         pipeline::WARMUP_TICKS
     );
-    println!("   run time = summary.json provenance elapsed_s (world start to last tick; process start-up excluded), per tick incl. warm-up ticks");
+    println!(
+        "   run time = summary.json provenance elapsed_s (world start to last tick; process start-up excluded), per tick incl. warm-up ticks"
+    );
     for r in [&p.in_process, &p.lockstep, &p.realtime] {
         println!(
             "  {:<11} {:>8.2} ms/tick  (run {:.2} s, command {:.2} s)",

@@ -226,7 +226,10 @@ mod tests {
             });
             assert_eq!(Kind::parse(k.name()), Some(k));
         }
-        assert_eq!(Kind::TrackListFull.used_bytes(), Kind::TrackListFull.struct_bytes());
+        assert_eq!(
+            Kind::TrackListFull.used_bytes(),
+            Kind::TrackListFull.struct_bytes()
+        );
         assert!(Kind::TrackListTypical.used_bytes() < 6000);
     }
 }

@@ -138,7 +138,7 @@ impl Target {
 /// Prints the targets table.
 pub fn print_targets(targets: &[Target]) {
     println!(
-        "  {:<58} {:>10} {:>10} {:>8}  {:<7}  from",
+        "  {:<66} {:>10} {:>10} {:>8}  {:<7}  from",
         "target", "measured", "limit", "ratio", "met"
     );
     for t in targets {
@@ -147,14 +147,16 @@ pub fn print_targets(targets: &[Target]) {
             Bound::AtLeast => ">=",
         };
         let fmt = |v: f64| {
-            if t.unit == "x" {
+            if t.unit == "x" && v.abs() < 0.1 {
+                format!("{v:.4}x")
+            } else if t.unit == "x" {
                 format!("{v:.2}x")
             } else {
                 format!("{v:.1} {}", t.unit)
             }
         };
         println!(
-            "  {:<58} {:>10} {:>10} {:>8}  {:<7}  {}",
+            "  {:<66} {:>10} {:>10} {:>8}  {:<7}  {}",
             t.name,
             t.value.map_or("n/a".into(), fmt),
             format!("{op} {}", fmt(t.limit)),

@@ -55,7 +55,10 @@ impl<T: Payload> Link<T> {
         }
         let n = u32::from_ne_bytes(len) as usize;
         if n > std::mem::size_of::<T>() {
-            return Err(format!("socket message of {n} bytes > {}", std::mem::size_of::<T>()));
+            return Err(format!(
+                "socket message of {n} bytes > {}",
+                std::mem::size_of::<T>()
+            ));
         }
         self.stream
             .read_exact(&mut bytemuck::bytes_of_mut(&mut *self.buf)[..n])

@@ -36,9 +36,9 @@ use ipc_types::{
 use rand::Rng;
 use v2x_common::rng::{Stream, stream_rng};
 
+use bench::fusion_frame::study_frame;
 use fusion::config::{CandidateSearch, GateKind};
 use fusion::gate::{AssocItem, Gate, PairScratch, TrackClass, candidate_pairs};
-use bench::fusion_frame::study_frame;
 use fusion::{EgoInput, Fusion, FusionConfig};
 
 const LANES: [f64; 4] = [-5.25, -1.75, 1.75, 5.25];
