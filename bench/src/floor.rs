@@ -36,6 +36,9 @@ use crate::with_payload;
 pub enum Variant {
     /// iceoryx2 through the `transport` crate, between two processes.
     Iox(Wake),
+    /// iceoryx2 between two processes, both sides busy-waiting (back to
+    /// back only: at 10 Hz the echo would spin for the whole run).
+    IoxSpinBoth,
     /// Length-prefixed `UnixStream`, between two processes.
     Uds,
     /// crossbeam channels between two threads, `Box` moved.
@@ -46,21 +49,29 @@ impl Variant {
     /// Back-to-back variants, in table order. In `Iox(Wake::Busy)` the
     /// ping side (whose receive ends the recorded hop) polls; the echo
     /// sleeps on the event in both iceoryx2 variants.
-    pub const BACK_TO_BACK: [Variant; 4] = [
+    pub const BACK_TO_BACK: [Variant; 5] = [
+        Variant::Iox(Wake::Event),
+        Variant::Iox(Wake::Busy),
+        Variant::IoxSpinBoth,
+        Variant::Uds,
+        Variant::Crossbeam,
+    ];
+    /// 10 Hz variants: all but [`Variant::IoxSpinBoth`] (the busy-wait
+    /// receiver of `Iox(Wake::Busy)` spins only from its send until the
+    /// echo is in).
+    pub const CADENCE: [Variant; 4] = [
         Variant::Iox(Wake::Event),
         Variant::Iox(Wake::Busy),
         Variant::Uds,
         Variant::Crossbeam,
     ];
-    /// 10 Hz variants: the same (the busy-wait receiver spins only from its
-    /// send until the echo is in).
-    pub const CADENCE: [Variant; 4] = Variant::BACK_TO_BACK;
 
     /// Short name (JSON, log tags).
     pub fn name(self) -> &'static str {
         match self {
             Variant::Iox(Wake::Event) => "iceoryx2-event",
             Variant::Iox(Wake::Busy) => "iceoryx2-busy",
+            Variant::IoxSpinBoth => "iceoryx2-busy-both",
             Variant::Uds => "unix-socket",
             Variant::Crossbeam => "crossbeam",
         }
@@ -71,6 +82,7 @@ impl Variant {
         match self {
             Variant::Iox(Wake::Event) => "iceoryx2 procs, event wake-up",
             Variant::Iox(Wake::Busy) => "iceoryx2 procs, busy-wait recv",
+            Variant::IoxSpinBoth => "iceoryx2 procs, busy-wait both",
             Variant::Uds => "Unix socket procs, blocking",
             Variant::Crossbeam => "crossbeam threads, Box moved",
         }
@@ -319,7 +331,9 @@ fn socket_path(i: usize) -> PathBuf {
 /// Opens the ping ends of `pairs` for `total` rounds each, starting one
 /// peer process for the iceoryx2 and socket variants.
 fn open(peer_exe: &Path, pairs: &[(Kind, Variant)], total: u64) -> Result<Session, String> {
-    let needs_iox = pairs.iter().any(|(_, v)| matches!(v, Variant::Iox(_)));
+    let needs_iox = pairs
+        .iter()
+        .any(|(_, v)| matches!(v, Variant::Iox(_) | Variant::IoxSpinBoth));
     let mut session = Session {
         links: Vec::new(),
         peer: None,
@@ -331,7 +345,11 @@ fn open(peer_exe: &Path, pairs: &[(Kind, Variant)], total: u64) -> Result<Sessio
     for (i, &(kind, variant)) in pairs.iter().enumerate() {
         let entries = kind.entries();
         match variant {
-            Variant::Iox(wake) => {
+            Variant::Iox(_) | Variant::IoxSpinBoth => {
+                let (wake, echo) = match variant {
+                    Variant::Iox(w) => (w, Wake::Event),
+                    _ => (Wake::Busy, Wake::Busy),
+                };
                 let run = session.run.as_ref().ok_or("no run")?;
                 let tag = format!("p{i}");
                 let link: Box<dyn Link> = with_payload!(kind, T => Box::new(IoxLink::<T> {
@@ -339,15 +357,11 @@ fn open(peer_exe: &Path, pairs: &[(Kind, Variant)], total: u64) -> Result<Sessio
                     entries,
                 }));
                 pending.push(Some(link));
-                // The echo always sleeps on the event: in the busy-wait
-                // variant only the measuring receiver (the ping side, whose
-                // receive ends the recorded hop) spins, so that two
-                // spinners do not share the two cores.
-                specs.push(format!(
-                    "iox:{}:{}:{tag}:{total}",
-                    Wake::Event.name(),
-                    kind.name()
-                ));
+                // `Iox(_)`: the echo sleeps on the event, only the
+                // measuring receiver (the ping side, whose receive ends the
+                // recorded hop) may spin, so that two spinners do not
+                // share two cores; `IoxSpinBoth`: both spin.
+                specs.push(format!("iox:{}:{}:{tag}:{total}", echo.name(), kind.name()));
             }
             Variant::Uds => {
                 let path = socket_path(i);

@@ -325,6 +325,12 @@ fn print_floor(title: &str, ms: &[Measured], validation: &serde_json::Map<String
                     p99(&u.hop) / p99(&b.hop).max(1e-3)
                 );
             }
+            if let Some(b) = find(ms, k, Variant::IoxSpinBoth) {
+                line += &format!(
+                    ", socket/iceoryx2-busy-both {:.2}x",
+                    p99(&u.hop) / p99(&b.hop).max(1e-3)
+                );
+            }
             if let Some(c) = find(ms, k, Variant::Crossbeam) {
                 line += &format!(
                     "; hop p50 iceoryx2-event/crossbeam {:.2}x",
@@ -552,10 +558,9 @@ fn targets(res: &Results) -> Vec<Target> {
         bound: Bound::AtMost,
         detail: "pipeline realtime run".into(),
     });
-    let (i, u, b) = (
+    let (i, u) = (
         find(&res.b2b, Kind::TrackListFull, Variant::Iox(Wake::Event)),
         find(&res.b2b, Kind::TrackListFull, Variant::Uds),
-        find(&res.b2b, Kind::TrackListFull, Variant::Iox(Wake::Busy)),
     );
     t.push(Target {
         name: "back to back TrackList 256 hop p99, socket / iceoryx2 event".into(),
@@ -567,24 +572,30 @@ fn targets(res: &Results) -> Vec<Target> {
             format!("{:.1} vs {:.1} us", p99(&u.hop), p99(&i.hop))
         }),
     });
-    t.push(Target {
-        name: "back to back TrackList 256 hop p99, socket / iceoryx2 busy".into(),
-        value: b.zip(u).map(|(b, u)| p99(&u.hop) / p99(&b.hop).max(1e-3)),
-        unit: "x",
-        limit: 5.0,
-        bound: Bound::AtLeast,
-        detail: b.zip(u).map_or("n/a".into(), |(b, u)| {
-            format!("{:.1} vs {:.1} us", p99(&u.hop), p99(&b.hop))
-        }),
-    });
-    t.push(Target {
-        name: "back to back TrackList 256 hop p99, iceoryx2 busy-wait".into(),
-        value: b.map(|b| p99(&b.hop)),
-        unit: "us",
-        limit: 5.0,
-        bound: Bound::AtMost,
-        detail: "opt-in busy-wait".into(),
-    });
+    for (variant, what) in [
+        (Variant::Iox(Wake::Busy), "busy-wait receiver"),
+        (Variant::IoxSpinBoth, "busy-wait both sides"),
+    ] {
+        let b = find(&res.b2b, Kind::TrackListFull, variant);
+        t.push(Target {
+            name: format!("back to back TrackList 256 hop p99, socket / iceoryx2 {what}"),
+            value: b.zip(u).map(|(b, u)| p99(&u.hop) / p99(&b.hop).max(1e-3)),
+            unit: "x",
+            limit: 5.0,
+            bound: Bound::AtLeast,
+            detail: b.zip(u).map_or("n/a".into(), |(b, u)| {
+                format!("{:.1} vs {:.1} us", p99(&u.hop), p99(&b.hop))
+            }),
+        });
+        t.push(Target {
+            name: format!("back to back TrackList 256 hop p99, iceoryx2 {what}"),
+            value: b.map(|b| p99(&b.hop)),
+            unit: "us",
+            limit: 5.0,
+            bound: Bound::AtMost,
+            detail: "opt-in busy-wait".into(),
+        });
+    }
     t.push(Target {
         name: "fusion ego frame p99".into(),
         value: res.fusion.as_ref().map(|(_, h)| p99(h)),

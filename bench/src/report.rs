@@ -138,7 +138,7 @@ impl Target {
 /// Prints the targets table.
 pub fn print_targets(targets: &[Target]) {
     println!(
-        "  {:<66} {:>10} {:>10} {:>8}  {:<7}  from",
+        "  {:<74} {:>10} {:>10} {:>8}  {:<7}  from",
         "target", "measured", "limit", "ratio", "met"
     );
     for t in targets {
@@ -156,7 +156,7 @@ pub fn print_targets(targets: &[Target]) {
             }
         };
         println!(
-            "  {:<66} {:>10} {:>10} {:>8}  {:<7}  {}",
+            "  {:<74} {:>10} {:>10} {:>8}  {:<7}  {}",
             t.name,
             t.value.map_or("n/a".into(), fmt),
             format!("{op} {}", fmt(t.limit)),
