@@ -409,6 +409,10 @@ pub struct FloorConfig {
     pub rounds: u64,
     /// Back-to-back warm-up rounds (not recorded).
     pub warmup: u64,
+    /// Time limit of one back-to-back (payload, variant), s: after it the
+    /// run stops with fewer rounds (a busy-wait on a loaded machine can
+    /// take milliseconds per round); the counts are reported.
+    pub max_run_s: f64,
     /// Duration of the 10 Hz run, s (all variants at once, staggered).
     pub cadence_s: f64,
     /// The binary to run as the peer (`bench`, which has the `__peer` role).
@@ -431,7 +435,11 @@ pub fn back_to_back(cfg: &FloorConfig) -> Result<Vec<Measured>, String> {
             let mut rtt = new_histogram();
             let mut hop = new_histogram();
             let link = &mut s.links[0];
+            let started = Instant::now();
             for i in 0..total {
+                if i > cfg.warmup && started.elapsed().as_secs_f64() > cfg.max_run_s {
+                    break;
+                }
                 let t0 = now_ns();
                 link.send(i)
                     .map_err(|e| format!("{} {}: {e}", kind.name(), variant.name()))?;

@@ -151,6 +151,7 @@ fn run(args: &Args) -> Result<bool, String> {
         let cfg = FloorConfig {
             rounds: args.rounds,
             warmup: (args.rounds / 10).max(10),
+            max_run_s: if args.quick { 2.0 } else { 15.0 },
             cadence_s: args.duration_s,
             peer_exe: std::env::current_exe().map_err(|e| e.to_string())?,
             kinds: Kind::ALL.to_vec(),
@@ -163,8 +164,8 @@ fn run(args: &Args) -> Result<bool, String> {
         res.b2b = floor::back_to_back(&cfg)?;
         print_floor(
             &format!(
-                "transport floor, back to back: {} rounds after {} warm-up per payload and variant",
-                cfg.rounds, cfg.warmup
+                "transport floor, back to back: {} rounds after {} warm-up per payload and variant (or {:.0} s, then fewer: see count)",
+                cfg.rounds, cfg.warmup, cfg.max_run_s
             ),
             &res.b2b,
             &validation,
@@ -223,6 +224,7 @@ fn run(args: &Args) -> Result<bool, String> {
         "conditions": conditions,
         "settings": {
             "rounds": args.rounds,
+            "max_run_s": if args.quick { 2.0 } else { 15.0 },
             "warmup": (args.rounds / 10).max(10),
             "duration_s": args.duration_s,
             "lockstep_ticks": args.ticks,

@@ -25,6 +25,7 @@ fn tiny_floor_counts_and_ordering() {
     let cfg = FloorConfig {
         rounds: 300,
         warmup: 20,
+        max_run_s: 600.0,
         cadence_s: 0.3,
         peer_exe: env!("CARGO_BIN_EXE_bench").into(),
         kinds: vec![Kind::TrackListTypical],
