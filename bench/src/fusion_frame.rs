@@ -110,9 +110,19 @@ impl StudyFrame {
     }
 }
 
+/// CPU time this thread has run, ns (`/proc/thread-self/schedstat`; 0
+/// elsewhere): a mean per call from it is not inflated by preemption.
+pub fn thread_cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
+}
+
 /// `fuse_ego` (default configuration: greedy + ci) on `frame`, `calls`
-/// timed calls after 40 warm-up ones; wall time per call, ns.
-pub fn time_fuse_ego(frame: &StudyFrame, calls: usize) -> Histogram<u64> {
+/// timed calls after 40 warm-up ones: wall time per call (ns) and the
+/// thread's CPU time per call (us, mean).
+pub fn time_fuse_ego(frame: &StudyFrame, calls: usize) -> (Histogram<u64>, f64) {
     let onboard: Vec<&TrackList> = frame.onboard.iter().map(|l| &**l).collect();
     let cpms: Vec<&Cpm> = frame.cpms.iter().map(|c| &**c).collect();
     let input = EgoInput {
@@ -128,7 +138,11 @@ pub fn time_fuse_ego(frame: &StudyFrame, calls: usize) -> Histogram<u64> {
     let mut stage = Fusion::new(&FusionConfig::default()).expect("default fusion config is valid");
     let mut out = bytemuck::zeroed_box::<FusedList>();
     let mut h = crate::floor::new_histogram();
+    let mut cpu0 = 0;
     for it in 0..(40 + calls) {
+        if it == 40 {
+            cpu0 = thread_cpu_ns();
+        }
         let t0 = transport::now_ns();
         stage.fuse_ego(&input, &mut out);
         let ns = transport::now_ns() - t0;
@@ -136,5 +150,6 @@ pub fn time_fuse_ego(frame: &StudyFrame, calls: usize) -> Histogram<u64> {
             h.record(ns.max(1)).expect("in range");
         }
     }
-    h
+    let cpu_us = (thread_cpu_ns() - cpu0) as f64 / calls.max(1) as f64 / 1000.0;
+    (h, cpu_us)
 }

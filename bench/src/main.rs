@@ -194,16 +194,14 @@ fn run(args: &Args) -> Result<bool, String> {
         }
         match bench::fusion_frame::study_frame(1, "high") {
             Ok(f) => {
+                let (h, cpu_us) = bench::fusion_frame::time_fuse_ego(&f, args.fusion_calls);
                 let label = format!(
-                    "fusion ego frame step (in-process, seed 1 V4 high, tick {}, {} tracks: 5 onboard lists + {} CPMs)",
+                    "fusion ego frame step (fuse_ego in this process, greedy + ci, seed 1 V4 high, tick {}, {} tracks: 5 onboard lists + {} CPMs; CPU mean {cpu_us:.1} us/call)",
                     f.tick,
                     f.tracks(),
                     f.cpms.len()
                 );
-                res.fusion = Some((
-                    label,
-                    bench::fusion_frame::time_fuse_ego(&f, args.fusion_calls),
-                ));
+                res.fusion = Some((label, h));
             }
             Err(e) => {
                 println!("\nfusion ego frame not built: {e}");
