@@ -127,6 +127,7 @@ struct Results {
     cadence: Vec<Measured>,
     pipeline: Option<PipelineRuns>,
     fusion: Option<(String, hdrhistogram::Histogram<u64>)>,
+    fusion_cpu_us: Option<f64>,
 }
 
 fn run(args: &Args) -> Result<bool, String> {
@@ -202,6 +203,7 @@ fn run(args: &Args) -> Result<bool, String> {
                     f.cpms.len()
                 );
                 res.fusion = Some((label, h));
+                res.fusion_cpu_us = Some(cpu_us);
             }
             Err(e) => {
                 println!("\nfusion ego frame not built: {e}");
@@ -239,7 +241,11 @@ fn run(args: &Args) -> Result<bool, String> {
             "cadence_10hz": res.cadence.iter().map(measured_json).collect::<Vec<_>>(),
         },
         "pipeline": res.pipeline.as_ref().map(pipeline_json),
-        "fusion_ego_frame": res.fusion.as_ref().map(|(l, h)| json!({"what": l, "step": quantiles(h)})),
+        "fusion_ego_frame": res.fusion.as_ref().map(|(l, h)| json!({
+            "what": l,
+            "step": quantiles(h),
+            "cpu_mean_us": res.fusion_cpu_us,
+        })),
         "targets": targets.iter().map(Target::json).collect::<Vec<_>>(),
     });
     let path = args.out.join("bench.json");
