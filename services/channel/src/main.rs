@@ -22,9 +22,9 @@ use ipc_types::{
 };
 use stage_runtime::fusion_process::recycle;
 use stage_runtime::{
-    DoneInbox, Inbox, Input, ScenarioFlags, StageArgs, StageRuntime, stamp, topics,
+    DoneInbox, Inbox, Input, ScenarioFlags, StageArgs, StageRuntime, publish_used, topics,
 };
-use transport::{Message, now_ns};
+use transport::now_ns;
 
 /// A CPM held back by `--fault lag@T`: the message, its labels, its
 /// tick's header and stamps.
@@ -190,25 +190,14 @@ fn run(args: Args) -> Result<()> {
             let end = now_ns();
             let h = gt.header;
             let times = [completed, start, end];
-            let st = |m: &mut FrameHeader, h: &FrameHeader, ts: &[u64; 3]| {
-                stamp(m, h, Stage::Channel, ts[0], ts[1], ts[2]);
-            };
+            let ch = Stage::Channel;
             let fixes = out.map_or(&*exact, |o| &*o.fixes);
-            gnss_pub.publish_with(|m| {
-                m.copy_used_from(fixes);
-                st(&mut m.header, &h, &times);
-            })?;
+            publish_used(&mut gnss_pub, fixes, &h, ch, times)?;
             let mut cpms = 0u32;
             let mut links = 0u32;
             for (c, l, lh, ts) in lagged.drain(..) {
-                cpm_pub.publish_with(|m| {
-                    m.copy_used_from(&c);
-                    st(&mut m.header, &lh, &ts);
-                })?;
-                cpm_lab.publish_with(|m| {
-                    m.copy_used_from(&l);
-                    st(&mut m.header, &lh, &ts);
-                })?;
+                publish_used(&mut cpm_pub, &c, &lh, ch, ts)?;
+                publish_used(&mut cpm_lab, &l, &lh, ch, ts)?;
             }
             if let Some(o) = out {
                 for d in &o.delivered {
@@ -216,20 +205,11 @@ fn run(args: Args) -> Result<()> {
                         lagged.push((d.cpm.clone(), d.labels.clone(), h, times));
                         continue;
                     }
-                    cpm_pub.publish_with(|m| {
-                        m.copy_used_from(&d.cpm);
-                        st(&mut m.header, &h, &times);
-                    })?;
-                    cpm_lab.publish_with(|m| {
-                        m.copy_used_from(&d.labels);
-                        st(&mut m.header, &h, &times);
-                    })?;
+                    publish_used(&mut cpm_pub, &d.cpm, &h, ch, times)?;
+                    publish_used(&mut cpm_lab, &d.labels, &h, ch, times)?;
                     cpms += 1;
                 }
-                links_pub.publish_with(|m| {
-                    m.copy_used_from(&o.links);
-                    st(&mut m.header, &h, &times);
-                })?;
+                publish_used(&mut links_pub, &o.links, &h, ch, times)?;
                 links = 1;
             }
             let ego_id = gt.ego_id;

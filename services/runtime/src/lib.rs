@@ -35,4 +35,4 @@ pub use args::{Clock, Fault, FaultKind, StageArgs};
 pub use config::{FullConfig, ScenarioFlags};
 pub use inbox::{DoneInbox, Inbox, Input, Item};
 pub use latency::{LatencyRecorder, Metric};
-pub use stage::{ALLOC_WARMUP_TICKS, InputStats, StageRuntime, StageStats, stamp};
+pub use stage::{ALLOC_WARMUP_TICKS, InputStats, StageRuntime, StageStats, publish_used, stamp};

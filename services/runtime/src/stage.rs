@@ -470,6 +470,30 @@ pub fn stamp(
     s.end_ns = end_ns;
 }
 
+/// Publishes `msg` (computed in the stage's own buffer) with one copy of
+/// its used part into the loan ([`Message::copy_used_from`]: header and
+/// counted entries), then [`stamp`]s it with `times` = receive, start, end.
+pub fn publish_used<T: Message>(
+    publisher: &mut Publisher<T>,
+    msg: &T,
+    reference: &FrameHeader,
+    stage: Stage,
+    times: [u64; 3],
+) -> Result<()> {
+    publisher.publish_with(|m| {
+        m.copy_used_from(msg);
+        stamp(
+            m.header_mut(),
+            reference,
+            stage,
+            times[0],
+            times[1],
+            times[2],
+        );
+    })?;
+    Ok(())
+}
+
 /// The exit code of a stage process: success, or the error chain on stderr
 /// (the launcher redirects it to the stage's log file) and failure.
 pub fn exit(result: Result<()>) -> std::process::ExitCode {

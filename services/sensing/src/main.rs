@@ -13,8 +13,8 @@ use clap::Parser;
 use ipc_types::{GroundTruthFrame, MAX_VEHICLES, SourceKind, Stage, TrackList, TruthLabels};
 use sensing::pipeline::{SensingStage, perceivers_near_ego_into};
 use sensing::{ShardSpec, Visibility};
-use stage_runtime::{Inbox, StageArgs, StageRuntime, stamp, topics};
-use transport::{Message, Publisher, now_ns};
+use stage_runtime::{Inbox, StageArgs, StageRuntime, publish_used, topics};
+use transport::now_ns;
 
 /// The sensing stage process.
 #[derive(Parser, Debug)]
@@ -85,42 +85,17 @@ fn run(args: Args) -> Result<()> {
             // The lists live in the stage's reused buffers (the step the
             // campaign runs); each goes to its loan with one copy of its
             // used part (header and counted entries).
-            let publish = |p: &mut Publisher<TrackList>,
-                           pl: &mut Publisher<TruthLabels>,
-                           list: &TrackList,
-                           lab: &TruthLabels|
-             -> Result<()> {
-                p.publish_with(|m| {
-                    m.copy_used_from(list);
-                    stamp(
-                        &mut m.header,
-                        &gt.header,
-                        Stage::Sensing,
-                        times[0],
-                        times[1],
-                        times[2],
-                    );
-                })?;
-                pl.publish_with(|m| {
-                    m.copy_used_from(lab);
-                    stamp(
-                        &mut m.header,
-                        &gt.header,
-                        Stage::Sensing,
-                        times[0],
-                        times[1],
-                        times[2],
-                    );
-                })?;
-                Ok(())
-            };
+            let h = &gt.header;
+            let sens = Stage::Sensing;
             for o in &out.ego {
-                publish(&mut ego_pub, &mut ego_lab, &o.list, &o.labels)?;
+                publish_used(&mut ego_pub, &o.list, h, sens, times)?;
+                publish_used(&mut ego_lab, &o.labels, h, sens, times)?;
             }
             let mut views = 0u32;
             for v in &out.cavs {
                 for (list, lab) in v.lists.iter().zip(&v.labels) {
-                    publish(&mut view_pub, &mut view_lab, list, lab)?;
+                    publish_used(&mut view_pub, list, h, sens, times)?;
+                    publish_used(&mut view_lab, lab, h, sens, times)?;
                     views += 1;
                 }
             }
