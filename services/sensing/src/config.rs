@@ -1,6 +1,7 @@
 //! The stage configuration ([`SensingConfig`], TOML section `[sensing]`) and
 //! its named variants ([`VisibilityRuleKind`], [`NoiseModel`],
-//! [`OccluderIndexKind`]), each parsed by one `from_name` registry function.
+//! [`OccluderIndexKind`], [`FilterMotion`]), each parsed by one `from_name`
+//! registry function.
 
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +29,12 @@ pub struct SensingConfig {
     /// White-noise acceleration spectral density per axis, m^2/s^3
     /// (MODEL.md §3: 1.0).
     pub q: f64,
+    /// Motion model of the per-sensor filters (MODEL.md §3):
+    /// `"relative"` (default, the model as written: the prediction moves
+    /// the relative position by (v - v_host) dt) or `"ground-velocity"`
+    /// (the §3 reading: it moves it by v dt, the host's own motion not
+    /// compensated; see docs/sensing.md, "Filter motion").
+    pub filter_motion: String,
     /// A filter dies once its object has gone undetected for longer than
     /// this, s (MODEL.md §3: 1.0).
     pub coast_limit_s: f64,
@@ -63,6 +70,7 @@ impl Default for SensingConfig {
             fraction_rays: 64,
             noise: "low".into(),
             q: 1.0,
+            filter_motion: "relative".into(),
             coast_limit_s: 1.0,
             cov_floor: 1e-4,
             measure_velocity: true,
@@ -136,6 +144,7 @@ impl SensingConfig {
         VisibilityRuleKind::from_name(&self.visibility)?;
         NoiseModel::from_name(&self.noise)?;
         OccluderIndexKind::from_name(&self.occluder_index)?;
+        FilterMotion::from_name(&self.filter_motion)?;
         Ok(())
     }
 
@@ -229,6 +238,61 @@ impl NoiseModel {
     }
 }
 
+/// The motion model of the per-sensor filters (MODEL.md §3). Both keep the
+/// state [x, y, vx, vy] with the position relative to the host's centre and
+/// the velocity over the ground, and both measure the ground velocity; they
+/// differ only in the prediction of the relative position.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FilterMotion {
+    /// MODEL.md §3 as written: x_rel += (v - v_host) dt, v_host the host's
+    /// velocity at the tick the prediction starts from.
+    #[default]
+    Relative,
+    /// The §3 reading: x_rel += v dt, the object's ground velocity only;
+    /// the host's own motion is not compensated in the prediction (the
+    /// filter is then consistent only for a host at rest, see
+    /// docs/sensing.md).
+    GroundVelocity,
+}
+
+impl FilterMotion {
+    /// Valid names, for error messages.
+    pub const NAMES: &'static str = "relative, ground-velocity";
+
+    /// Parses a filter motion name (the registry of filter motions).
+    pub fn from_name(name: &str) -> Result<Self, ConfigError> {
+        match name {
+            "relative" => Ok(FilterMotion::Relative),
+            "ground-velocity" => Ok(FilterMotion::GroundVelocity),
+            _ => Err(ConfigError::UnknownName {
+                key: "filter_motion",
+                value: name.to_string(),
+                valid: Self::NAMES,
+            }),
+        }
+    }
+
+    /// The name `from_name` reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            FilterMotion::Relative => "relative",
+            FilterMotion::GroundVelocity => "ground-velocity",
+        }
+    }
+
+    /// The host velocity that the prediction subtracts from the object's
+    /// (MODEL.md §3): `v_host` itself for [`FilterMotion::Relative`] (so
+    /// the default passes its operand through unchanged, bit for bit),
+    /// zero for [`FilterMotion::GroundVelocity`].
+    #[inline]
+    pub fn host_term(self, v_host: [f64; 2]) -> [f64; 2] {
+        match self {
+            FilterMotion::Relative => v_host,
+            FilterMotion::GroundVelocity => [0.0, 0.0],
+        }
+    }
+}
+
 /// How occluders are looked up for a line of sight.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum OccluderIndexKind {
@@ -272,6 +336,7 @@ mod tests {
         assert_eq!(c.coast_limit_s, 1.0);
         assert_eq!(c.cov_floor, 1e-4);
         assert!(c.measure_velocity);
+        assert_eq!(c.filter_motion, "relative");
         c.validate().unwrap();
     }
 
@@ -310,6 +375,13 @@ mod tests {
         c.noise = "medium".into();
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("none, low, high"), "{e}");
+        c.noise = "low".into();
+        c.filter_motion = "absolute".into();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("filter_motion") && e.contains("absolute") && e.contains("ground-velocity"),
+            "{e}"
+        );
     }
 
     #[test]

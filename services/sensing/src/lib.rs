@@ -33,7 +33,7 @@ pub mod visibility;
 #[cfg(test)]
 mod tests;
 
-pub use config::{NoiseModel, OccluderIndexKind, SensingConfig, VisibilityRuleKind};
+pub use config::{FilterMotion, NoiseModel, OccluderIndexKind, SensingConfig, VisibilityRuleKind};
 pub use error::{ConfigError, SensingError};
 pub use shard::{SensingShard, SensorOutput, ShardSpec, all_perceivers};
 pub use visibility::Visibility;

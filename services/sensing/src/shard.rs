@@ -19,7 +19,7 @@ use ipc_types::{
     TruthLabels, VehicleState,
 };
 
-use crate::config::{NoiseModel, SensingConfig};
+use crate::config::{FilterMotion, NoiseModel, SensingConfig};
 use crate::error::SensingError;
 use crate::noise::{NoiseStream, TickDraws};
 use crate::tracking::{CvFilter, FilterParams, GroupFilter};
@@ -213,6 +213,7 @@ impl SensingShard {
         Ok(SensingShard {
             noise: NoiseModel::from_name(&cfg.noise)?,
             prm: FilterParams {
+                motion: FilterMotion::from_name(&cfg.filter_motion)?,
                 q: cfg.q,
                 cov_floor: cfg.cov_floor,
                 measure_velocity: cfg.measure_velocity,
@@ -430,7 +431,9 @@ impl SensingShard {
         };
         let dst = &mut arena.new;
         let dt = t - st.prev_time_s;
-        let prev_v = st.prev_v;
+        // MODEL.md §3: the host velocity the prediction subtracts (the
+        // host's own for `relative`, zero for `ground-velocity`).
+        let prev_v = self.prm.motion.host_term(st.prev_v);
         let mut rng: Option<NoiseStream> = None;
         sc.dists_ids.clear();
         sc.dists.clear();
@@ -716,7 +719,7 @@ impl Lockstep<'_> {
         // path computed them for other ids, so that cache is void.
         sc.dists_ids.clear();
         let dt = t - st.prev_time_s;
-        let prev_v = st.prev_v;
+        let prev_v = self.prm.motion.host_term(st.prev_v);
         let q = self.prm.q;
         let alive = |f: &GroupFilter| t - f.last_detection_s <= self.limit + 1e-9;
         let old_g = std::mem::take(&mut st.groups);
@@ -839,7 +842,7 @@ pub mod reference {
     use ipc_types::{GroundTruthFrame, MAX_TRACKS, Track, VehicleState};
 
     use super::{SensorOutput, ShardSpec, output_buffers};
-    use crate::config::{NoiseModel, SensingConfig};
+    use crate::config::{FilterMotion, NoiseModel, SensingConfig};
     use crate::error::SensingError;
     use crate::noise::NoiseStream;
     use crate::tracking::FilterParams;
@@ -890,6 +893,7 @@ pub mod reference {
             Ok(ReferenceShard {
                 noise: NoiseModel::from_name(&cfg.noise)?,
                 prm: FilterParams {
+                    motion: FilterMotion::from_name(&cfg.filter_motion)?,
                     q: cfg.q,
                     cov_floor: cfg.cov_floor,
                     measure_velocity: cfg.measure_velocity,
@@ -976,7 +980,7 @@ pub mod reference {
                     let visible = sensor_view.map(|v| v.visible.as_slice()).unwrap_or(&[]);
                     let spos = sensor_view.map(|v| v.position).unwrap_or([hv.x, hv.y]);
                     for f in sstate.filters.values_mut() {
-                        f.predict(dt, st.prev_v, self.prm.q);
+                        f.predict(dt, self.prm.motion.host_term(st.prev_v), self.prm.q);
                     }
                     let (mut list, mut labels) = output_buffers(&mut spare, gt, host, s as u32);
                     let mut emitted: Vec<(u32, Track, u32)> = Vec::with_capacity(visible.len());

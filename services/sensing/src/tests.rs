@@ -597,6 +597,76 @@ fn sharding_does_not_change_outputs() {
     assert!(SensingShard::new(&c, 9, ShardSpec { index: 3, count: 3 }).is_err());
 }
 
+/// Runs both filter motions (MODEL.md §3) over the same 15 ticks of a
+/// 30-vehicle scene (every other vehicle a CAV, high noise) and returns
+/// whether every list of every tick is equal. `hosts_move`: the perceivers
+/// drive at 30 m/s, else they stand still while the others drive.
+/// `mounts`: distinct sensor mounts (per-sensor filters instead of the
+/// lockstep groups).
+fn filter_motions_agree(hosts_move: bool, mounts: bool) -> bool {
+    let vs: Vec<VehicleState> = (0..30)
+        .map(|i| {
+            let mut v = car(i, 900.0 + i as f64 * 13.0, -5.25 + 3.5 * (i % 4) as f64);
+            v.vx = 20.0 + i as f64 * 0.5;
+            if i % 2 == 0 {
+                let mut v = cav(v);
+                if !hosts_move {
+                    v.vx = 0.0;
+                }
+                if i == 0 {
+                    v = ego(v);
+                }
+                v
+            } else {
+                v
+            }
+        })
+        .collect();
+    let mut c = SensingConfig {
+        noise: "high".into(),
+        ..Default::default()
+    };
+    if mounts {
+        c.mount_offsets = (0..5).map(|s| [s as f64 * 0.5, 0.0]).collect();
+    }
+    let g = SensingConfig {
+        filter_motion: "ground-velocity".into(),
+        ..c.clone()
+    };
+    let mut rel = SensingShard::new(&c, 4, ShardSpec::ALL).unwrap();
+    let mut gv = SensingShard::new(&g, 4, ShardSpec::ALL).unwrap();
+    let mut same = true;
+    let mut tracks = 0;
+    for tick in 0..15 {
+        let mut moved = vs.clone();
+        for v in &mut moved {
+            v.x += v.vx * tick as f64 * TICK_S;
+        }
+        let gt = frame(&moved, tick);
+        let vis = Visibility::compute(&c, &gt, &all_perceivers(&gt)).unwrap();
+        let (a, b) = (rel.step(&gt, &vis), gv.step(&gt, &vis));
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.labels, y.labels, "same detections, same track ids");
+            tracks += x.list.count;
+            same &= x.list == y.list;
+        }
+    }
+    assert!(tracks > 1000, "{tracks} tracks");
+    same
+}
+
+/// With every perceiver at rest the two filter motions of MODEL.md §3
+/// coincide (v_host = 0): the same tracks, bit for bit, in the lockstep and
+/// the per-sensor filter paths; with the hosts driving they differ.
+#[test]
+fn filter_motions_coincide_for_hosts_at_rest() {
+    assert!(filter_motions_agree(false, false));
+    assert!(filter_motions_agree(false, true));
+    assert!(!filter_motions_agree(true, false));
+    assert!(!filter_motions_agree(true, true));
+}
+
 /// The filter arena's less common call patterns keep each host's filters
 /// exactly as if it were alone: a kept host skipped for a tick (its filters
 /// carried to the next arena) and then stepped twice in one tick equals a

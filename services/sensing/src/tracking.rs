@@ -4,8 +4,11 @@
 //! State [x, y, vx, vy]: position relative to the perceiving vehicle's
 //! centre, velocity absolute. The prediction over dt moves the relative
 //! position by (v - v_host) dt, v_host the host's velocity at the tick the
-//! prediction starts from, and adds white-noise acceleration of spectral
-//! density q per axis. Measurements are the full state (H = I4) or the
+//! prediction starts from (`sensing.filter_motion = "relative"`, the
+//! default), or by v dt without the host's motion (`"ground-velocity"`, the
+//! §3 reading: the caller passes [`FilterMotion::host_term`] of the host's
+//! velocity, zero for that reading), and adds white-noise acceleration of
+//! spectral density q per axis. Measurements are the full state (H = I4) or the
 //! position only (H = [I2 0]), with R = diag(sigma_pos^2, sigma_pos^2,
 //! sigma_vel^2, sigma_vel^2) at the object's current distance. The update
 //! uses the Joseph form, which stays valid with R = 0 (noise `none`), and
@@ -23,9 +26,15 @@
 //! `[f64; 4]` / `[f64; 16]` (row-major, exact zeros in the cross-axis
 //! entries) as in `ipc_types::Track`.
 
+use crate::config::FilterMotion;
+
 /// Filter constants taken from [`crate::SensingConfig`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FilterParams {
+    /// Motion model (MODEL.md §3): which host velocity the prediction
+    /// subtracts ([`FilterMotion::host_term`], applied by the caller to the
+    /// `v_host` it passes to `predict`).
+    pub motion: FilterMotion,
     /// White-noise acceleration spectral density per axis, m^2/s^3.
     pub q: f64,
     /// Lower bound on the covariance diagonal.
@@ -594,6 +603,7 @@ mod tests {
 
     fn params(q: f64) -> FilterParams {
         FilterParams {
+            motion: FilterMotion::Relative,
             q,
             cov_floor: 1e-4,
             measure_velocity: true,
@@ -753,6 +763,7 @@ mod tests {
         for seq in 0..400u64 {
             let mut rng = stream_rng(3, Stream::Test, seq, 1);
             let prm = FilterParams {
+                motion: FilterMotion::Relative,
                 q: [1.0, 0.01, 5.0][(seq % 3) as usize],
                 // (config validation requires a floor > 0)
                 cov_floor: [1e-4, 1e-9, 1e-6][(seq % 3) as usize],
@@ -840,6 +851,68 @@ mod tests {
         f.predict(0.1, [20.0, 0.0], 1.0);
         let s = f.state();
         assert!((s[0] - 11.0).abs() < 1e-12 && (s[1] - 0.1).abs() < 1e-12);
+    }
+
+    /// MODEL.md §3, the `ground-velocity` reading, against a two-step case
+    /// computed by hand (exact rational arithmetic of the per-axis Kalman
+    /// recursion): the host moves at 20 m/s along x and 1 m/s across, and
+    /// the prediction ignores it (x_rel += v dt). q = 1, dt = 0.1 s,
+    /// sigma_pos = 1 m, sigma_vel = 0.5 m/s.
+    #[test]
+    fn ground_velocity_filter_two_steps_by_hand() {
+        let mut prm = params(1.0);
+        prm.motion = FilterMotion::GroundVelocity;
+        let vh = prm.motion.host_term([20.0, 1.0]);
+        assert_eq!(vh, [0.0, 0.0]);
+        let mut f = CvFilter::init([10.0, 3.5, 30.0, 0.0], 1.0, 0.5, &prm, 0.0, 0);
+        f.predict(0.1, vh, prm.q);
+        // p = 10 + 30 x 0.1 = 13 (the relative reading: 10 + (30 - 20) 0.1 = 11);
+        // a = 1 + 0.1^2 x 0.25 + 0.1^3 / 3, b = 0.1 x 0.25 + 0.1^2 / 2, c = 0.25 + 0.1
+        let (s, c) = (f.state(), f.cov());
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(
+            close(s[0], 13.0) && close(s[1], 3.5) && close(s[2], 30.0),
+            "{s:?}"
+        );
+        assert!(close(c[0], 1.0025 + 0.001 / 3.0) && close(c[2], 0.03) && close(c[10], 0.35));
+        f.update([12.0, 3.0, 31.0, 0.5], 1.0, 0.5, &prm);
+        let want1 = [
+            12.524650233177882,
+            3.262325116588941,
+            30.57677520541861,
+            0.2883876027093049,
+        ];
+        let (s, c) = (f.state(), f.cov());
+        for k in 0..4 {
+            assert!(close(s[k], want1[k]), "step 1: {s:?}");
+        }
+        assert!(close(c[0], 0.5003331112591606) && close(c[5], 0.5003331112591606));
+        assert!(close(c[2], 0.006245836109260493) && close(c[10], 0.14575526038196757));
+        f.predict(0.1, prm.motion.host_term([20.0, 1.0]), prm.q);
+        f.update([15.5, 3.25, 30.5, -0.5], 1.0, 0.5, &prm);
+        let want2 = [
+            15.55214876909624,
+            3.250067101949188,
+            30.538037242967487,
+            -0.10243191900871527,
+        ];
+        let (s, c) = (f.state(), f.cov());
+        for k in 0..4 {
+            assert!(close(s[k], want2[k]), "step 2: {s:?}");
+        }
+        assert!(close(c[0], 0.3342335655760867) && close(c[15], 0.12381684683081934));
+        assert!(close(c[2], 0.008669094199643975) && close(c[7], 0.008669094199643975));
+        // The relative reading of the same measurements (same covariances,
+        // positions by hand: 11.5253..., 13.5557...).
+        let rel = params(1.0);
+        let mut g = CvFilter::init([10.0, 3.5, 30.0, 0.0], 1.0, 0.5, &rel, 0.0, 0);
+        g.predict(0.1, rel.motion.host_term([20.0, 0.0]), rel.q);
+        g.update([12.0, 3.0, 31.0, 0.5], 1.0, 0.5, &rel);
+        assert!(close(g.state()[0], 11.525316455696203), "{:?}", g.state());
+        g.predict(0.1, rel.motion.host_term([20.0, 0.0]), rel.q);
+        g.update([15.5, 3.25, 30.5, -0.5], 1.0, 0.5, &rel);
+        assert!(close(g.state()[0], 13.555691502089653), "{:?}", g.state());
+        assert_eq!(g.cov(), f.cov(), "the covariance recursion is the same");
     }
 
     /// A group of filters sharing their covariance is, member by member,
