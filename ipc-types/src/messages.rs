@@ -479,4 +479,10 @@ const _: () = {
     assert!(size_of::<TickDone>() == size_of::<FrameHeader>() + 24 + 4 * MAX_DONE_COUNTS);
     assert!(align_of::<TickDone>() == 8);
     assert!(size_of::<LinkReport>() == size_of::<FrameHeader>() + 8 + 16 * MAX_VEHICLES);
+    // The messages sized by MAX_VEHICLES = 1024, MAX_CLUSTERS = 1024 and
+    // MAX_MEMBERS = 8192 (PROTOCOL_VERSION 2), in bytes.
+    assert!(size_of::<FusedList>() == 312 + 72 + 180_224 + 131_072);
+    assert!(size_of::<GroundTruthFrame>() == 312 + 8 + 73_728);
+    assert!(size_of::<GnssFixes>() == 312 + 8 + 32_768);
+    assert!(size_of::<LinkReport>() == 312 + 8 + 16_384);
 };

@@ -404,6 +404,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
                 continue;
             }
             fusion.step(tick, t, ego_id, &ego_fix, &onboard, &cpms, &mut fused);
+            check_capacity(cfg, c, run, tick, &onboard, &cpms, &fused)?;
             let onboard_l: Vec<(&TrackList, &TruthLabels)> =
                 s.ego.iter().map(|o| (&*o.list, &*o.labels)).collect();
             let cpms_l: Vec<(&ipc_types::Cpm, &TruthLabels)> = ch
@@ -447,6 +448,62 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         result.stages[i] = std::mem::take(&mut e.scenario);
     }
     Ok(result)
+}
+
+/// Fails the run when a message of the tick dropped content for lack of
+/// room (the fixed capacities of `ipc_types`), instead of evaluating a
+/// silently truncated list: the ego's fused list (`MAX_CLUSTERS` objects,
+/// `MAX_MEMBERS` member tracks), its onboard track lists (`MAX_TRACKS`)
+/// and, unless `channel.cpm.max_objects` caps them on purpose, the CPMs it
+/// receives. The error names the keys that set the load.
+fn check_capacity(
+    cfg: &Config,
+    c: &Combo,
+    run: u64,
+    tick: u64,
+    onboard: &[&TrackList],
+    cpms: &[&ipc_types::Cpm],
+    fused: &FusedList,
+) -> Result<()> {
+    let at = || {
+        format!(
+            "run {run} tick {tick}, {} at noise {}",
+            c.scenario.id(),
+            c.level.name()
+        )
+    };
+    let load = "world.density_veh_per_km, study.perceiver_radius_m, sensing.range_m";
+    if fused.overflow > 0 {
+        bail!(
+            "{}: the ego's fused list needs more than ipc_types::MAX_CLUSTERS = {} objects \
+             or MAX_MEMBERS = {} member tracks ({} objects dropped); lower the load ({load})",
+            at(),
+            ipc_types::MAX_CLUSTERS,
+            ipc_types::MAX_MEMBERS,
+            fused.overflow
+        );
+    }
+    if let Some(l) = onboard.iter().find(|l| l.overflow > 0) {
+        bail!(
+            "{}: an onboard track list of the ego needs more than ipc_types::MAX_TRACKS = {} \
+             tracks ({} dropped); lower the load ({load})",
+            at(),
+            ipc_types::MAX_TRACKS,
+            l.overflow
+        );
+    }
+    if cfg.channel.cpm.max_objects >= ipc_types::MAX_TRACKS
+        && let Some(m) = cpms.iter().find(|m| m.overflow > 0)
+    {
+        bail!(
+            "{}: a CPM needs more than ipc_types::MAX_TRACKS = {} objects ({} dropped); \
+             lower the load ({load}) or cap channel.cpm.max_objects",
+            at(),
+            ipc_types::MAX_TRACKS,
+            m.overflow
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -516,15 +516,16 @@ fn optimised_path_equals_reference() {
 #[test]
 fn over_capacity_keeps_the_nearest_clusters() {
     use ipc_types::{MAX_CLUSTERS, MAX_MEMBERS};
-    // Members bound: 9 CPMs each report the same 256 objects (one every
-    // 10 m ahead of the ego, exact positions): 256 clusters of 9 tracks =
-    // 2304 members > MAX_MEMBERS; the nearest clusters that fit are kept.
+    // Members bound: n CPMs each report the same 256 objects (one every
+    // 10 m ahead of the ego, exact positions): 256 clusters of n tracks >
+    // MAX_MEMBERS; the nearest clusters that fit are kept.
     // (Track ids run from far to near, so the canonical order alone would
     // keep the farthest.)
     let objs: Vec<Track> = (0..256)
         .map(|k| track(k, 10.0 * (256 - k) as f64, 0.0, 0.5))
         .collect();
-    let cpms: Vec<Box<Cpm>> = (0..9)
+    let n = (MAX_MEMBERS / 256 + 1) as u32;
+    let cpms: Vec<Box<Cpm>> = (0..n)
         .map(|tx| cpm(100 + tx, [1000.0, -1.75], &objs))
         .collect();
     let refs: Vec<&Cpm> = cpms.iter().map(|c| &**c).collect();
@@ -532,7 +533,7 @@ fn over_capacity_keeps_the_nearest_clusters() {
     let mut out = bytemuck::zeroed_box::<FusedList>();
     f.fuse_ego(&input(&[], &refs), &mut out);
     out.validate().unwrap();
-    let fit = MAX_MEMBERS / 9;
+    let fit = MAX_MEMBERS / n as usize;
     assert_eq!(out.count as usize, fit);
     assert_eq!(out.overflow as usize, 256 - fit);
     let far = out
@@ -544,12 +545,13 @@ fn over_capacity_keeps_the_nearest_clusters() {
         (far - 10.0 * fit as f64).abs() < 1e-9,
         "farthest kept {far}"
     );
-    // Clusters bound: 3 CPMs of 256 distinct objects each, 768 singletons
+    // Clusters bound: m CPMs of 256 distinct objects each, 256 m singletons
     // > MAX_CLUSTERS: the nearest MAX_CLUSTERS are kept, in canonical order.
-    let cpms: Vec<Box<Cpm>> = (0..3u32)
+    let m = (MAX_CLUSTERS / 256 + 2) as u32;
+    let cpms: Vec<Box<Cpm>> = (0..m)
         .map(|tx| {
             let o: Vec<Track> = (0..256)
-                .map(|k| track(k, 10.0 * (3 * k + tx + 1) as f64, 0.0, 0.5))
+                .map(|k| track(k, 10.0 * (m * k + tx + 1) as f64, 0.0, 0.5))
                 .collect();
             cpm(200 + tx, [1000.0, -1.75], &o)
         })
@@ -558,7 +560,7 @@ fn over_capacity_keeps_the_nearest_clusters() {
     f.fuse_ego(&input(&[], &refs), &mut out);
     out.validate().unwrap();
     assert_eq!(out.count as usize, MAX_CLUSTERS);
-    assert_eq!(out.overflow as usize, 768 - MAX_CLUSTERS);
+    assert_eq!(out.overflow as usize, 256 * m as usize - MAX_CLUSTERS);
     let mut xs: Vec<f64> = out.objects().iter().map(|o| o.state[0] - 1000.0).collect();
     xs.sort_by(f64::total_cmp);
     let want: Vec<f64> = (1..=MAX_CLUSTERS).map(|k| 10.0 * k as f64).collect();

@@ -449,6 +449,22 @@ impl WorldConfig {
             ));
         }
         Mobility::from_name(&self.mobility)?;
+        // Capacity (ipc_types::MAX_VEHICLES): the built-in ring road must
+        // fit into one ground-truth frame, checked before any run starts.
+        if Mobility::from_name(&self.mobility)? == Mobility::Builtin
+            && self.vehicle_count() > ipc_types::MAX_VEHICLES
+        {
+            return Err(err(
+                "density_veh_per_km",
+                self.density_veh_per_km,
+                &format!(
+                    "at most {} vehicles on the road (ipc_types::MAX_VEHICLES): \
+                     density_veh_per_km x road_length_m / 1000 = {} here",
+                    ipc_types::MAX_VEHICLES,
+                    self.vehicle_count()
+                ),
+            ));
+        }
         LeaderSearch::from_name(&self.leader_search)?;
         let s = &self.sumo;
         if s.sumo_binary.is_empty() {
@@ -498,6 +514,25 @@ impl WorldConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// 120 veh/km on the 5 km road (600 vehicles, issue 19) fits; a road
+    /// that would not fit into one frame is refused before a run, naming
+    /// the key.
+    #[test]
+    fn vehicle_capacity_is_checked_up_front() {
+        let mut c = WorldConfig {
+            density_veh_per_km: 120.0,
+            ..Default::default()
+        };
+        assert_eq!(c.vehicle_count(), 600);
+        c.validate().unwrap();
+        c.density_veh_per_km = 205.0;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("density_veh_per_km") && e.contains("MAX_VEHICLES") && e.contains("1025"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn defaults_are_model_values_and_valid() {
