@@ -624,3 +624,99 @@ mod tests {
         assert_eq!(render_all(&s).unwrap().len(), 5);
     }
 }
+
+/// Colours of the variants of a sweep, in variant order (Okabe-Ito; the
+/// first variant, the reference, black).
+const VARIANT_COLOURS: [RGBColor; 8] = [
+    RGBColor(0, 0, 0),
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(230, 159, 0),
+    RGBColor(204, 121, 167),
+    RGBColor(86, 180, 233),
+    RGBColor(240, 228, 66),
+];
+
+/// One line of [`render_variant_oar`]: a variant's name and its OAR per
+/// bin (`(bin, oar)`).
+pub type VariantLine = (String, Vec<([f64; 2], f64)>);
+
+/// The sweep's figure (`v2xfuse sweep`): OAR against distance for one
+/// scenario and noise level, one line per variant (the first, the
+/// reference, black and thicker). `name` is the file stem.
+pub fn render_variant_oar(
+    name: &str,
+    title: &str,
+    lines: &[VariantLine],
+) -> anyhow::Result<Figure> {
+    register_font()?;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
+        draw_variant_oar(title, lines, &root)?;
+        root.present()?;
+    }
+    let mut rgb = vec![0u8; WIDTH as usize * HEIGHT as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (WIDTH, HEIGHT)).into_drawing_area();
+        draw_variant_oar(title, lines, &root)?;
+        root.present()?;
+    }
+    Ok(Figure {
+        name: name.to_string(),
+        svg,
+        png: png::encode_rgb(WIDTH, HEIGHT, &rgb)?,
+    })
+}
+
+fn draw_variant_oar<DB: DrawingBackend>(
+    title: &str,
+    lines: &[VariantLine],
+    root: &DrawingArea<DB, Shift>,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let (x0, x1) = x_extent(lines.iter().flat_map(|l| l.1.iter().map(|p| &p.0)));
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, font(22.0))
+        .margin(20)
+        .x_label_area_size(55)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, 0.0..1.0)?;
+    chart
+        .configure_mesh()
+        .x_desc("distance from the ego (m, centre of 50 m bin)")
+        .y_desc("OAR")
+        .x_labels(11)
+        .x_label_formatter(&metres)
+        .y_labels(11)
+        .label_style(font(16.0))
+        .axis_desc_style(font(18.0))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    for (i, (label, bins)) in lines.iter().enumerate() {
+        let colour = VARIANT_COLOURS[i % VARIANT_COLOURS.len()];
+        let style = colour.stroke_width(if i == 0 { 3 } else { 2 });
+        let pts: Vec<(f64, f64)> = bins
+            .iter()
+            .filter(|(_, v)| v.is_finite())
+            .map(|(b, v)| (0.5 * (b[0] + b[1]), v.clamp(0.0, 1.0)))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), style))?
+            .label(label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+        if i == 0 {
+            chart.draw_series(
+                pts.iter()
+                    .map(|&p| Circle::new(p, 7, colour.stroke_width(2))),
+            )?;
+        } else {
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
+        }
+    }
+    draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)
+}

@@ -14,6 +14,7 @@ mod figures;
 mod fleet;
 mod orchestrate;
 mod outputs;
+mod paired;
 mod pipeline;
 mod scenario;
 mod study;
@@ -39,6 +40,8 @@ enum Command {
     Fuse(cmd::fuse::Args),
     /// Run the study campaign: scenarios O1..V4 at both noise levels over many runs (MODEL.md §6).
     Study(cmd::study::Args),
+    /// Compare readings of the model: variants run as studies on the same seeds, paired differences.
+    Sweep(cmd::sweep::Args),
     /// Print the effective configuration (all keys) as TOML.
     Config(cmd::config::Args),
     /// One run through the stage processes over iceoryx2 (or --in-process), with latency.
@@ -57,6 +60,7 @@ fn main() -> ExitCode {
         Command::Plot(a) => cmd::plot::run(a),
         Command::Config(a) => cmd::config::run(a),
         Command::Study(a) => cmd::study::run(a),
+        Command::Sweep(a) => cmd::sweep::run(a),
         Command::Run(a) => cmd::run::run(a),
     };
     match result {

@@ -51,7 +51,7 @@ pub fn write_derived(summary: &Summary, out_dir: &Path) -> anyhow::Result<Vec<Pa
         .collect()
 }
 
-fn write(dir: &Path, name: &str, bytes: &[u8]) -> anyhow::Result<PathBuf> {
+pub(crate) fn write(dir: &Path, name: &str, bytes: &[u8]) -> anyhow::Result<PathBuf> {
     let path = dir.join(name);
     v2x_common::atomic::write_atomic(&path, bytes)
         .with_context(|| format!("writing {}", path.display()))?;
@@ -242,7 +242,7 @@ fn row(out: &mut String, key: &str, floats: &[f64], counts: &[u64]) {
 
 /// A float as CSV: the shortest text that reads back to the same value;
 /// an empty cell for NaN or infinity (e.g. OAR of a bin without truth).
-fn number(f: f64) -> String {
+pub(crate) fn number(f: f64) -> String {
     if f.is_finite() {
         format!("{f}")
     } else {
@@ -251,7 +251,7 @@ fn number(f: f64) -> String {
 }
 
 /// A text cell, quoted (RFC 4180) if it needs to be.
-fn text(s: &str) -> String {
+pub(crate) fn text(s: &str) -> String {
     if s.contains([',', '"', '\n', '\r']) {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {

@@ -48,15 +48,39 @@ pub struct Checkpoint {
     pub stages: Vec<eval::ScenarioAccumulator>,
     /// Accumulators per V2X entry of the plan.
     pub v2x: Vec<eval::V2xAccumulator>,
+    /// Per-run rows of runs `0..merged` ([`StudyOptions::run_rows`]; the
+    /// sweep's paired statistics), as `f64::to_bits` so that they read back
+    /// exactly (NaN included). Empty for a plain study, and then not written.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rows: Vec<Vec<u64>>,
 }
 
+/// A function of one run's accumulators, kept per run in run order (see
+/// [`StudyOptions::run_rows`]).
+pub type RunRows<'a> = &'a (dyn Fn(&RunResult) -> Vec<f64> + Sync);
+
 /// How [`run_study_with`] checkpoints and where it starts.
-#[derive(Debug, Default)]
-pub struct StudyOptions {
+#[derive(Default)]
+pub struct StudyOptions<'a> {
     /// Write checkpoints to this file.
     pub checkpoint: Option<PathBuf>,
     /// Continue from this checkpoint (see [`load_checkpoint`]).
     pub resume: Option<Checkpoint>,
+    /// Also keep, for every run, this function of its own accumulators
+    /// (before it is merged; checkpointed with the merged prefix):
+    /// [`run_study_rows`] returns them in run order. The study's results do
+    /// not depend on it.
+    pub run_rows: Option<RunRows<'a>>,
+}
+
+impl std::fmt::Debug for StudyOptions<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StudyOptions")
+            .field("checkpoint", &self.checkpoint)
+            .field("resume", &self.resume.as_ref().map(|c| c.merged))
+            .field("run_rows", &self.run_rows.is_some())
+            .finish()
+    }
 }
 
 /// The checkpoint file of a study writing to `out`.
@@ -65,7 +89,7 @@ pub fn checkpoint_path(out: &Path) -> PathBuf {
 }
 
 /// The part of `cfg` a checkpoint must agree with.
-fn fingerprint(cfg: &Config) -> Result<serde_json::Value> {
+pub(crate) fn fingerprint(cfg: &Config) -> Result<serde_json::Value> {
     let mut v = serde_json::to_value(cfg).context("serialising the config")?;
     if let Some(study) = v.get_mut("study").and_then(|s| s.as_object_mut()) {
         for k in ["runs", "jobs", "out", "checkpoint_s"] {
@@ -151,29 +175,56 @@ pub fn load_checkpoint(cfg: &Config, path: &Path) -> Result<Option<Checkpoint>> 
 /// Runs the campaign described by `cfg` and returns its summary, writing
 /// checkpoints and/or starting from one as `opts` says.
 pub fn run_study_with(cfg: &Config, progress: Progress, opts: StudyOptions) -> Result<Summary> {
+    run_study_rows(cfg, progress, opts).map(|(s, _)| s)
+}
+
+/// [`run_study_with`], also returning the rows of [`StudyOptions::run_rows`]
+/// of every run in run order (empty without it).
+pub fn run_study_rows(
+    cfg: &Config,
+    progress: Progress,
+    opts: StudyOptions,
+) -> Result<(Summary, Vec<Vec<f64>>)> {
     let plan = Plan::new(cfg)?;
     let runs = cfg.study.runs;
     let jobs = effective_jobs(cfg.study.jobs)
         .min(runs.max(1) as u32)
         .max(1);
     let started = Instant::now();
-    let (start, total0) = match opts.resume {
-        Some(cp) => (
-            cp.merged,
-            RunResult {
-                runs: cp.merged,
-                stages: cp.stages,
-                v2x: cp.v2x,
-            },
-        ),
-        None => (0, RunResult::empty(&plan)),
+    let row_of = opts.run_rows;
+    let (start, total0, rows0) = match opts.resume {
+        Some(cp) => {
+            if row_of.is_some() && cp.rows.len() as u64 != cp.merged {
+                bail!(
+                    "the checkpoint holds {} per-run rows for {} merged runs \
+                     (not written by this command?); start afresh without --resume",
+                    cp.rows.len(),
+                    cp.merged
+                );
+            }
+            let rows: Vec<Vec<f64>> = cp
+                .rows
+                .iter()
+                .map(|r| r.iter().map(|&b| f64::from_bits(b)).collect())
+                .collect();
+            (
+                cp.merged,
+                RunResult {
+                    runs: cp.merged,
+                    stages: cp.stages,
+                    v2x: cp.v2x,
+                },
+                rows,
+            )
+        }
+        None => (0, RunResult::empty(&plan), Vec::new()),
     };
     let fp = fingerprint(cfg)?;
     let every = std::time::Duration::from_secs_f64(cfg.study.checkpoint_s);
     let last_write = Mutex::new(Instant::now());
     // Writes the merged prefix (called with the merge lock held, so the
     // file always holds a consistent prefix 0..merged).
-    let write_checkpoint = |merged: u64, total: &RunResult| -> Result<()> {
+    let write_checkpoint = |merged: u64, total: &RunResult, rows: &[Vec<f64>]| -> Result<()> {
         let Some(path) = &opts.checkpoint else {
             return Ok(());
         };
@@ -183,6 +234,10 @@ pub fn run_study_with(cfg: &Config, progress: Progress, opts: StudyOptions) -> R
             merged,
             stages: total.stages.clone(),
             v2x: total.v2x.clone(),
+            rows: rows
+                .iter()
+                .map(|r| r.iter().map(|v| v.to_bits()).collect())
+                .collect(),
         };
         let text = serde_json::to_vec(&cp).context("serialising the checkpoint")?;
         v2x_common::atomic::write_atomic(path, &text)
@@ -194,8 +249,13 @@ pub fn run_study_with(cfg: &Config, progress: Progress, opts: StudyOptions) -> R
     let done = AtomicU64::new(start);
     // Completed runs wait here until every earlier run is merged: the merge
     // order is the run order whatever the scheduling.
-    let pending: Mutex<(u64, BTreeMap<u64, RunResult>, RunResult)> =
-        Mutex::new((start, BTreeMap::new(), total0));
+    type Pending = (
+        u64,
+        BTreeMap<u64, (RunResult, Vec<f64>)>,
+        RunResult,
+        Vec<Vec<f64>>,
+    );
+    let pending: Mutex<Pending> = Mutex::new((start, BTreeMap::new(), total0, rows0));
     let first_error: Mutex<Option<anyhow::Error>> = Mutex::new(None);
 
     std::thread::scope(|scope| {
@@ -212,12 +272,21 @@ pub fn run_study_with(cfg: &Config, progress: Progress, opts: StudyOptions) -> R
                     let seed = v2x_common::rng::run_seed(cfg.study.seed, run);
                     match run_one(&plan, run, seed) {
                         Ok(result) => {
+                            let row = row_of.map(|f| f(&result)).unwrap_or_default();
                             if let Ok(mut guard) = pending.lock() {
-                                let (ref mut next_merge, ref mut waiting, ref mut total) = *guard;
-                                waiting.insert(run, result);
+                                let (
+                                    ref mut next_merge,
+                                    ref mut waiting,
+                                    ref mut total,
+                                    ref mut rows,
+                                ) = *guard;
+                                waiting.insert(run, (result, row));
                                 let before = *next_merge;
-                                while let Some(r) = waiting.remove(next_merge) {
+                                while let Some((r, row)) = waiting.remove(next_merge) {
                                     total.merge(&r);
+                                    if row_of.is_some() {
+                                        rows.push(row);
+                                    }
                                     *next_merge += 1;
                                 }
                                 let due = last_write
@@ -225,7 +294,7 @@ pub fn run_study_with(cfg: &Config, progress: Progress, opts: StudyOptions) -> R
                                     .map(|t| t.elapsed() >= every)
                                     .unwrap_or(false);
                                 if *next_merge > before && due {
-                                    if let Err(e) = write_checkpoint(*next_merge, total)
+                                    if let Err(e) = write_checkpoint(*next_merge, total, rows)
                                         && let Ok(mut slot) = first_error.lock()
                                     {
                                         slot.get_or_insert(e);
@@ -256,7 +325,7 @@ pub fn run_study_with(cfg: &Config, progress: Progress, opts: StudyOptions) -> R
     {
         return Err(e);
     }
-    let (merged_runs, waiting, total) = pending
+    let (merged_runs, waiting, total, rows) = pending
         .into_inner()
         .map_err(|_| anyhow!("a worker thread panicked"))?;
     if merged_runs != runs || !waiting.is_empty() {
@@ -271,7 +340,7 @@ pub fn run_study_with(cfg: &Config, progress: Progress, opts: StudyOptions) -> R
         elapsed_s: started.elapsed().as_secs_f64(),
         mode: "campaign".into(),
     };
-    Ok(summary)
+    Ok((summary, rows))
 }
 
 /// `jobs = 0` means one worker per core.

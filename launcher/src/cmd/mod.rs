@@ -7,4 +7,5 @@ pub mod plot;
 pub mod run;
 pub mod sense;
 pub mod study;
+pub mod sweep;
 pub mod world;

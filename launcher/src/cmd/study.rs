@@ -47,48 +47,62 @@ pub struct Args {
     pub resume: bool,
 }
 
+impl Args {
+    /// The dedicated flags as `KEY=VALUE` overrides (applied after
+    /// `--set`, so that explicit flags win; docs/config.md).
+    pub fn flag_sets(&self) -> Vec<String> {
+        let args = self;
+        let mut sets = Vec::new();
+        if let Some(r) = args.runs {
+            sets.push(format!("study.runs={r}"));
+        }
+        if let Some(s) = args.seed {
+            sets.push(format!("study.seed={s}"));
+        }
+        if let Some(s) = &args.scenarios {
+            sets.push(format!("study.scenarios={}", toml_list(s)));
+        }
+        if let Some(n) = &args.noise {
+            sets.push(format!("study.noise={}", toml_list(n)));
+        }
+        if let Some(m) = &args.mobility {
+            sets.push(format!("world.mobility={}", toml_str(m)));
+        }
+        if let Some(o) = &args.out {
+            sets.push(format!("study.out={}", toml_str(&o.to_string_lossy())));
+        }
+        if let Some(j) = args.jobs {
+            sets.push(format!("study.jobs={j}"));
+        }
+        sets
+    }
+}
+
+/// The progress bar of a study or sweep over `total` runs (hidden with
+/// `quiet`); `{msg}` shows what runs (the sweep's variant).
+pub fn progress_bar(total: u64, quiet: bool) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let b = ProgressBar::new(total);
+    b.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} runs  {per_sec}  ETA {eta}  {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    b
+}
+
 /// Runs `v2xfuse study`.
 pub fn run(args: Args) -> Result<()> {
-    let mut sets = Vec::new();
-    if let Some(r) = args.runs {
-        sets.push(format!("study.runs={r}"));
-    }
-    if let Some(s) = args.seed {
-        sets.push(format!("study.seed={s}"));
-    }
-    if let Some(s) = &args.scenarios {
-        sets.push(format!("study.scenarios={}", toml_list(s)));
-    }
-    if let Some(n) = &args.noise {
-        sets.push(format!("study.noise={}", toml_list(n)));
-    }
-    if let Some(m) = &args.mobility {
-        sets.push(format!("world.mobility={}", toml_str(m)));
-    }
-    if let Some(o) = &args.out {
-        sets.push(format!("study.out={}", toml_str(&o.to_string_lossy())));
-    }
-    if let Some(j) = args.jobs {
-        sets.push(format!("study.jobs={j}"));
-    }
     // Command-line flags after --set so that explicit flags win.
     let mut all = args.sets.clone();
-    all.extend(sets);
+    all.extend(args.flag_sets());
     let cfg = Config::load(args.config.as_deref(), &all)?;
     let runs = cfg.study.runs;
-    let bar = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        let b = ProgressBar::new(runs);
-        b.set_style(
-            ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:40}] {pos}/{len} runs  {per_sec}  ETA {eta}",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-        );
-        b
-    };
+    let bar = progress_bar(runs, args.quiet);
     let progress = |done: u64, _total: u64| bar.set_position(done);
     std::fs::create_dir_all(&cfg.study.out)
         .with_context(|| format!("creating {}", cfg.study.out.display()))?;
@@ -120,6 +134,7 @@ pub fn run(args: Args) -> Result<()> {
     let opts = crate::study::StudyOptions {
         checkpoint: Some(checkpoint.clone()),
         resume,
+        ..Default::default()
     };
     let summary = crate::study::run_study_with(&cfg, &progress, opts)?;
     bar.finish_and_clear();
@@ -150,7 +165,7 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-fn toml_str(s: &str) -> String {
+pub(crate) fn toml_str(s: &str) -> String {
     format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }
 
