@@ -175,16 +175,17 @@ pub fn load_checkpoint(cfg: &Config, path: &Path) -> Result<Option<Checkpoint>> 
 /// Runs the campaign described by `cfg` and returns its summary, writing
 /// checkpoints and/or starting from one as `opts` says.
 pub fn run_study_with(cfg: &Config, progress: Progress, opts: StudyOptions) -> Result<Summary> {
-    run_study_rows(cfg, progress, opts).map(|(s, _)| s)
+    run_study_rows(cfg, progress, opts).map(|(s, _, _)| s)
 }
 
 /// [`run_study_with`], also returning the rows of [`StudyOptions::run_rows`]
-/// of every run in run order (empty without it).
+/// of every run in run order (empty without it) and the merged
+/// accumulators the summary was made from.
 pub fn run_study_rows(
     cfg: &Config,
     progress: Progress,
     opts: StudyOptions,
-) -> Result<(Summary, Vec<Vec<f64>>)> {
+) -> Result<(Summary, Vec<Vec<f64>>, RunResult)> {
     let plan = Plan::new(cfg)?;
     let runs = cfg.study.runs;
     let jobs = effective_jobs(cfg.study.jobs)
@@ -340,7 +341,7 @@ pub fn run_study_rows(
         elapsed_s: started.elapsed().as_secs_f64(),
         mode: "campaign".into(),
     };
-    Ok((summary, rows))
+    Ok((summary, rows, total))
 }
 
 /// `jobs = 0` means one worker per core.
