@@ -625,15 +625,42 @@ mod tests {
         at: u64,
         pos_only: bool,
     ) -> f64 {
+        mean_nees_with(
+            FilterMotion::Relative,
+            28.0,
+            q_true,
+            q_filter,
+            sp,
+            sv,
+            runs,
+            at,
+            pos_only,
+        )
+    }
+
+    /// [`mean_nees`] with a filter motion and the host's initial speed.
+    #[allow(clippy::too_many_arguments)]
+    fn mean_nees_with(
+        motion: FilterMotion,
+        host_speed: f64,
+        q_true: f64,
+        q_filter: f64,
+        sp: f64,
+        sv: f64,
+        runs: u64,
+        at: u64,
+        pos_only: bool,
+    ) -> f64 {
         let dt = 0.1;
         let mut prm = params(q_filter);
+        prm.motion = motion;
         prm.measure_velocity = !pos_only;
         let mut total = 0.0;
         for run in 0..runs {
             let mut rng = stream_rng(11, Stream::Test, run, 0);
             let mut obj = [30.0, 1.75, 25.0 + rng.random::<f64>(), 0.1];
             let mut host = [0.0, -1.75];
-            let mut vh = [28.0, 0.0];
+            let mut vh = [host_speed, 0.0];
             let meas = |rng: &mut v2x_common::rng::ChaCha8Rng, obj: &[f64; 4], host: &[f64; 2]| {
                 let n: [f64; 4] = std::array::from_fn(|_| rng.sample(StandardNormal));
                 [
@@ -667,11 +694,15 @@ mod tests {
                     obj[axis + 2] += l21 * n1 + l22 * n2;
                     host[axis] += vh[axis] * dt;
                 }
-                f.predict(dt, vh, q_filter);
-                vh = [
-                    vh[0] + rng.random_range(-0.3..0.3),
-                    rng.random_range(-0.2..0.2),
-                ];
+                f.predict(dt, prm.motion.host_term(vh), q_filter);
+                vh = if host_speed == 0.0 {
+                    [0.0, 0.0]
+                } else {
+                    [
+                        vh[0] + rng.random_range(-0.3..0.3),
+                        rng.random_range(-0.2..0.2),
+                    ]
+                };
                 let z = meas(&mut rng, &obj, &host);
                 f.update(z, sp, sv, &prm);
                 let _ = k;
@@ -700,6 +731,39 @@ mod tests {
         assert_consistent(mean_nees(1.0, 1.0, 0.2, 0.2, runs, 15, false), runs);
         // the "high" noise magnitudes at 100 m
         assert_consistent(mean_nees(1.0, 1.0, 5.01, 0.1, runs, 10, false), runs);
+    }
+
+    /// The `ground-velocity` reading (MODEL.md §3) is consistent for a host
+    /// at rest (it is then the model's filter) and not for a moving one:
+    /// each prediction misses the host's own displacement v_host dt, so the
+    /// error is a bias the covariance does not hold. A large q only widens
+    /// the covariance until the filter follows its measurements. The
+    /// numbers printed are those of docs/sensing.md ("Filter motion").
+    #[test]
+    fn ground_velocity_reading_is_consistent_only_for_a_host_at_rest() {
+        let runs = 2000;
+        let gv = FilterMotion::GroundVelocity;
+        // the model-matched case of `nees_consistent_for_model_matched_target`
+        assert_consistent(
+            mean_nees_with(gv, 0.0, 1.0, 1.0, 0.2, 0.2, runs, 15, false),
+            runs,
+        );
+        assert_consistent(
+            mean_nees_with(gv, 0.0, 1.0, 1.0, 5.01, 0.1, runs, 10, false),
+            runs,
+        );
+        let bound = 4.0 + 3.5 * (8.0 / runs as f64).sqrt();
+        for (q, sp, sv) in [
+            (1.0, 0.1, 0.1),
+            (1.0, 5.01, 0.1),
+            (1000.0, 0.1, 0.1),
+            (1000.0, 5.01, 0.1),
+            (3000.0, 5.01, 0.1),
+        ] {
+            let m = mean_nees_with(gv, 28.0, 1.0, q, sp, sv, runs, 15, false);
+            eprintln!("ground-velocity, host at 28 m/s, q {q}, sigma_pos {sp}: mean NEES {m:.1}");
+            assert!(m > bound, "q {q} sigma {sp}: mean NEES {m}");
+        }
     }
 
     #[test]
