@@ -570,61 +570,6 @@ pub mod png {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn png_pixels_decode_back() {
-        let (w, h) = (7u32, 5u32);
-        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 251) as u8).collect();
-        let bytes = png::encode_rgb(w, h, &rgb).unwrap();
-        let dec = ::png::Decoder::new(std::io::Cursor::new(bytes));
-        let mut reader = dec.read_info().unwrap();
-        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-        let info = reader.next_frame(&mut buf).unwrap();
-        assert_eq!((info.width, info.height), (w, h));
-        assert_eq!(&buf[..info.buffer_size()], &rgb[..]);
-    }
-
-    #[test]
-    fn scenario_colours_are_distinct() {
-        let cs: Vec<RGBColor> = SCENARIOS.iter().map(|s| scenario_colour(s)).collect();
-        for i in 0..cs.len() {
-            for j in i + 1..cs.len() {
-                assert_ne!(cs[i], cs[j], "{} and {}", SCENARIOS[i], SCENARIOS[j]);
-            }
-        }
-    }
-
-    #[test]
-    fn noise_levels_in_canonical_order() {
-        let mut s = crate::outputs::tests::synthetic();
-        s.results.reverse();
-        s.results[0].noise = "none".into();
-        s.results[1].noise = "extreme".into();
-        assert_eq!(noise_levels(&s), ["none", "low", "high", "extreme"]);
-        let figs = render_all(&s).unwrap();
-        let names: Vec<&str> = figs.iter().map(|f| f.name.as_str()).collect();
-        assert!(names.contains(&"oar_extreme") && names.contains(&"clusters_none"));
-    }
-
-    #[test]
-    fn empty_summary_still_draws() {
-        let mut s = crate::outputs::tests::synthetic();
-        s.results.clear();
-        s.v2x.clear();
-        let figs = render_all(&s).unwrap();
-        assert_eq!(figs.len(), 1, "only loc_error, with no boxes");
-        // NaN values are skipped, not drawn.
-        let mut s = crate::outputs::tests::synthetic();
-        s.results[0].oar[0].oar = f64::NAN;
-        s.results[0].loc_error_m.p50 = f64::NAN;
-        s.results[0].clusters_by_bin[0].clusters = f64::INFINITY;
-        assert_eq!(render_all(&s).unwrap().len(), 5);
-    }
-}
-
 /// Colours of the variants of a sweep, in variant order (Okabe-Ito; the
 /// first variant, the reference, black).
 const VARIANT_COLOURS: [RGBColor; 8] = [
@@ -719,4 +664,59 @@ where
         }
     }
     draw_legend(&mut chart, SeriesLabelPosition::LowerLeft)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn png_pixels_decode_back() {
+        let (w, h) = (7u32, 5u32);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let bytes = png::encode_rgb(w, h, &rgb).unwrap();
+        let dec = ::png::Decoder::new(std::io::Cursor::new(bytes));
+        let mut reader = dec.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        assert_eq!((info.width, info.height), (w, h));
+        assert_eq!(&buf[..info.buffer_size()], &rgb[..]);
+    }
+
+    #[test]
+    fn scenario_colours_are_distinct() {
+        let cs: Vec<RGBColor> = SCENARIOS.iter().map(|s| scenario_colour(s)).collect();
+        for i in 0..cs.len() {
+            for j in i + 1..cs.len() {
+                assert_ne!(cs[i], cs[j], "{} and {}", SCENARIOS[i], SCENARIOS[j]);
+            }
+        }
+    }
+
+    #[test]
+    fn noise_levels_in_canonical_order() {
+        let mut s = crate::outputs::tests::synthetic();
+        s.results.reverse();
+        s.results[0].noise = "none".into();
+        s.results[1].noise = "extreme".into();
+        assert_eq!(noise_levels(&s), ["none", "low", "high", "extreme"]);
+        let figs = render_all(&s).unwrap();
+        let names: Vec<&str> = figs.iter().map(|f| f.name.as_str()).collect();
+        assert!(names.contains(&"oar_extreme") && names.contains(&"clusters_none"));
+    }
+
+    #[test]
+    fn empty_summary_still_draws() {
+        let mut s = crate::outputs::tests::synthetic();
+        s.results.clear();
+        s.v2x.clear();
+        let figs = render_all(&s).unwrap();
+        assert_eq!(figs.len(), 1, "only loc_error, with no boxes");
+        // NaN values are skipped, not drawn.
+        let mut s = crate::outputs::tests::synthetic();
+        s.results[0].oar[0].oar = f64::NAN;
+        s.results[0].loc_error_m.p50 = f64::NAN;
+        s.results[0].clusters_by_bin[0].clusters = f64::INFINITY;
+        assert_eq!(render_all(&s).unwrap().len(), 5);
+    }
 }

@@ -164,7 +164,7 @@ fn v2x_scenario(summary: &Summary, noise: &str) -> String {
 fn linearised(rows: &[Vec<f64>], j: usize) -> Vec<f64> {
     let obs: Vec<(f64, f64)> = rows.iter().map(|r| (r[2 * j], r[2 * j + 1])).collect();
     let sw: f64 = obs.iter().map(|o| o.1).sum();
-    if !(sw > 0.0) {
+    if sw.is_nan() || sw <= 0.0 {
         return vec![0.0; obs.len()];
     }
     let r = obs.iter().map(|o| o.0 * o.1).sum::<f64>() / sw;
