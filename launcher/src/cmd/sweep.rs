@@ -889,6 +889,50 @@ mod tests {
         assert_eq!(files.len(), 4, "{files:?}");
         let md = std::fs::read_to_string(d.path().join("sw/sweep.md")).unwrap();
         assert!(md.contains("| O2 | high | oar 0-50 |"), "{md}");
+        // An interrupted variant: its checkpoint holds runs 0..2 (written by
+        // the study's code with the per-run rows); --resume runs only run 2
+        // and gives the same numbers and rows as the uninterrupted sweep.
+        let vdir = d.path().join("sw").join(&variants[1].name);
+        std::fs::remove_file(vdir.join(RUNS_FILE)).unwrap();
+        let mut two = cfgs[1].clone();
+        two.study.runs = 2;
+        let plan = Plan::new(&two).unwrap();
+        let row = |r: &crate::campaign::RunResult| Layout::row(&plan, &two, r);
+        run_study_rows(
+            &two,
+            &|_, _| {},
+            StudyOptions {
+                checkpoint: Some(checkpoint_path(&vdir)),
+                resume: None,
+                run_rows: Some(&row),
+            },
+        )
+        .unwrap();
+        let cp = load_checkpoint(&cfgs[1], &checkpoint_path(&vdir))
+            .unwrap()
+            .unwrap();
+        assert_eq!((cp.merged, cp.rows.len()), (2, 2));
+        let resumed = SweepSpec {
+            resume: true,
+            ..spec.clone()
+        };
+        let done = std::sync::Mutex::new(Vec::new());
+        let again = run_variants(&resumed, &variants, &cfgs, &|vi, d, _| {
+            done.lock().unwrap().push((vi, d))
+        })
+        .unwrap();
+        assert_eq!(again[1].summary.results, results[1].summary.results);
+        assert_eq!(again[1].summary.v2x, results[1].summary.v2x);
+        let bits = |r: &VariantResult| -> Vec<Vec<u64>> {
+            r.rows
+                .iter()
+                .map(|x| x.iter().map(|v| v.to_bits()).collect())
+                .collect()
+        };
+        assert_eq!(bits(&again[1]), bits(&results[1]));
+        let done = done.into_inner().unwrap();
+        assert!(done.contains(&(0, 3)) && done.contains(&(1, 2)), "{done:?}");
+        assert!(!checkpoint_path(&vdir).exists(), "removed once written");
         // --resume finds both variants finished: nothing runs again, same
         // numbers exactly.
         let spec = SweepSpec {
