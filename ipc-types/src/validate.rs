@@ -870,7 +870,7 @@ mod tests {
             Err(ValidationError::NotSymmetric { .. })
         ));
         let mut c = cpm();
-        c.header.version = 2;
+        c.header.version = crate::PROTOCOL_VERSION + 1;
         assert!(matches!(c.validate(), Err(ValidationError::Version { .. })));
     }
 
@@ -941,7 +941,7 @@ mod tests {
             Err(ValidationError::NonFinite { .. })
         ));
         let mut g = gnss();
-        g.count = 513;
+        g.count = crate::MAX_VEHICLES as u32 + 1;
         assert!(matches!(
             g.validate(),
             Err(ValidationError::CountOverCapacity { .. })
@@ -989,7 +989,7 @@ mod tests {
             Err(ValidationError::OutOfRange { .. })
         ));
         r.samples[0].distance_m = 1.0;
-        r.count = 600;
+        r.count = crate::MAX_VEHICLES as u32 + 88;
         assert!(matches!(
             r.validate(),
             Err(ValidationError::CountOverCapacity { .. })
