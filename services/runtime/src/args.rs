@@ -69,6 +69,20 @@ pub struct StageArgs {
     /// tick T on one tick late (a V2X latency of one tick).
     #[arg(long, value_parser = parse_fault)]
     pub fault: Option<Fault>,
+    /// Deployment rehearsal: run on these cores only (`0,1`;
+    /// `sched_setaffinity`), reported as applied or refused
+    /// (docs/pipeline.md, "Fleet file").
+    #[arg(long, value_delimiter = ',')]
+    pub cpu_affinity: Vec<usize>,
+    /// Deployment rehearsal: `SCHED_FIFO` at this priority (1..=99),
+    /// reported as applied or refused.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=99))]
+    pub sched_fifo_priority: Option<u32>,
+    /// Deployment rehearsal: lock every page in memory
+    /// (`mlockall(MCL_CURRENT | MCL_FUTURE)`), reported as applied or
+    /// refused.
+    #[arg(long)]
+    pub mlockall: bool,
 }
 
 /// What an injected fault does (see [`StageArgs::fault`]).

@@ -13,6 +13,11 @@
 //!   late inputs counted; [`DoneInbox`] for the per-tick completion markers.
 //! - [`latency`]: HdrHistogram recording of processing time, input-to-output
 //!   and since-tick latency, written as HdrHistogram V2 files.
+//! - [`clock`]: precise absolute sleeps on `CLOCK_MONOTONIC`
+//!   (`clock_nanosleep(TIMER_ABSTIME)`, 1 ns timer slack, optional final
+//!   spin) for the real-time clock.
+//! - [`deploy`]: the deployment-rehearsal knobs of a process (CPU affinity,
+//!   `SCHED_FIFO`, `mlockall`), applied at start and reported.
 //! - [`stage`]: [`StageRuntime`], the per-process harness: endpoint, waiter,
 //!   stop requests, readiness and completion markers, deadlines, counters,
 //!   the files written at the end.
@@ -21,7 +26,9 @@
 //! so stage-specific configuration is read by each `main.rs`.
 
 pub mod args;
+pub mod clock;
 pub mod config;
+pub mod deploy;
 pub mod fusion_process;
 pub mod inbox;
 pub mod latency;

@@ -73,6 +73,10 @@ pub struct StageStats {
     pub gaps: u64,
     /// Per input topic.
     pub inputs: Vec<InputStats>,
+    /// Deployment knobs requested for this process, each applied or
+    /// refused (`crate::deploy`).
+    #[serde(default)]
+    pub deployment: crate::deploy::Deployment,
 }
 
 /// The harness of one stage process.
@@ -115,6 +119,7 @@ impl StageRuntime {
     /// Reads the configuration, opens the node `<stage>[-<shard>]`, the stop
     /// topic and (except for the world) the stage's completion topic.
     pub fn start(stage: Stage, args: StageArgs) -> Result<StageRuntime> {
+        let deployment = crate::deploy::apply_args(&args);
         if args.fault.is_some_and(|f| f.kind == FaultKind::Lag) && stage != Stage::Channel {
             bail!(
                 "--fault lag@T: only the channel stage delays its output (CPMs), not {}",
@@ -147,6 +152,7 @@ impl StageRuntime {
             stage: stage.name().into(),
             name,
             clock: args.clock.name().into(),
+            deployment,
             ..Default::default()
         };
         Ok(StageRuntime {

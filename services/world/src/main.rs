@@ -2,13 +2,18 @@
 //! ground-truth frame per tick on `ground_truth`: in lockstep once the eval
 //! stage has finished the previous tick (`done/eval`), in real time at 10 Hz
 //! on absolute `CLOCK_MONOTONIC` deadlines (tick k at t0 + k x 100 ms,
-//! stamped in `header.scheduled_ns`). See docs/pipeline.md.
+//! stamped in `header.scheduled_ns`). In real time it waits in its waiter
+//! (a stop request wakes it) until `COARSE_GUARD_NS` before the tick, then
+//! sleeps precisely (`clock_nanosleep(TIMER_ABSTIME)`, 1 ns timer slack,
+//! `--spin-us` of final spin; `stage_runtime::clock`). See docs/pipeline.md.
 
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use ipc_types::{GroundTruthFrame, Stage, TICK_NS};
+use stage_runtime::clock::{self, COARSE_GUARD_NS, DEFAULT_SPIN_NS, WaitPlan};
+use stage_runtime::deploy::KnobReport;
 use stage_runtime::latency::Metric;
 use stage_runtime::{Clock, DoneInbox, InputStats, StageArgs, StageRuntime, topics};
 use transport::now_ns;
@@ -19,6 +24,11 @@ use transport::now_ns;
 struct Args {
     #[command(flatten)]
     common: StageArgs,
+    /// Real time: spin on the clock for this long at the end of each
+    /// precise sleep, microseconds (0: `clock_nanosleep` alone).
+    #[arg(long, default_value_t = DEFAULT_SPIN_NS / 1000,
+          value_parser = clap::value_parser!(u64).range(0..=clock::MAX_SPIN_NS / 1000))]
+    spin_us: u64,
 }
 
 fn main() -> ExitCode {
@@ -34,6 +44,31 @@ fn run(args: Args) -> Result<()> {
         .publisher(Some(Stage::World))?;
     let mut eval_done = DoneInbox::open(&rt.ep, &rt.topics.done(Stage::Eval, 0))?;
     let realtime = rt.clock() == Clock::Realtime;
+    let spin_ns = args.spin_us * 1000;
+    if realtime {
+        // The kernel adds the timer slack (default 50 us) to every sleep.
+        let k = match clock::set_timer_slack_ns(1) {
+            Ok((before, after)) => KnobReport {
+                knob: "timer_slack_ns".into(),
+                requested: "1".into(),
+                applied: after == 1,
+                detail: format!("PR_SET_TIMERSLACK: was {before} ns, now {after} ns"),
+            },
+            Err(e) => KnobReport {
+                knob: "timer_slack_ns".into(),
+                requested: "1".into(),
+                applied: false,
+                detail: format!("PR_SET_TIMERSLACK: {e}"),
+            },
+        };
+        rt.stats.deployment.push(k);
+        eprintln!(
+            "world: precise sleep: clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME), waiter until {} us before each tick, final spin {} us",
+            COARSE_GUARD_NS / 1000,
+            spin_ns / 1000
+        );
+    }
+    let cpu_start = clock::process_cpu_ns();
     // Real time: the first tick is scheduled one period after start-up.
     let t0 = now_ns() + TICK_NS;
     let mut index = 0u64;
@@ -47,11 +82,16 @@ fn run(args: Args) -> Result<()> {
         gt.header.run = rt.args.run;
         if realtime {
             let scheduled = t0 + index * TICK_NS;
-            while now_ns() < scheduled {
-                if !rt.wait(&[], scheduled)? {
+            // In the waiter (millisecond-granular, but a stop request
+            // wakes it) until shortly before the tick, then precisely.
+            while let WaitPlan::Coarse(until) =
+                clock::precise_wait_plan(now_ns(), scheduled, COARSE_GUARD_NS)
+            {
+                if !rt.wait(&[], until)? {
                     break 'ticks;
                 }
             }
+            clock::sleep_until_ns(scheduled, spin_ns);
             gt.header.scheduled_ns = scheduled;
         }
         let s = gt.header.stamp_mut(Stage::World);
@@ -91,6 +131,16 @@ fn run(args: Args) -> Result<()> {
         let deadline = rt.wait_deadline(0);
         rt.wait(&[eval_done.waitable()], deadline)?;
         eval_done.drain(u64::MAX)?;
+    }
+    if realtime {
+        let cpu_ns = clock::process_cpu_ns() - cpu_start;
+        eprintln!(
+            "world: CPU time over {} ticks: {:.1} ms ({:.1} us per tick, user + system), spin {} us",
+            rt.stats.ticks,
+            cpu_ns as f64 / 1e6,
+            cpu_ns as f64 / 1e3 / rt.stats.ticks.max(1) as f64,
+            spin_ns / 1000
+        );
     }
     rt.write_reports(vec![InputStats::of(eval_done.subscriber())])?;
     Ok(())
