@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use stage_runtime::Clock;
+use stage_runtime::deploy::DeployRequest;
 
 /// Stage names a fleet may configure, in start-up order reversed (the
 /// launcher starts them downstream first).
@@ -49,6 +50,42 @@ pub struct StageSpec {
     /// A stage that publishes nothing for this long after its first output
     /// is considered hung, ms (0 = no check; not implemented yet).
     pub health_timeout_ms: u64,
+    /// Deployment rehearsal: cores the process may run on (empty: any).
+    /// Every sensing shard gets the same set.
+    pub cpu_affinity: Vec<usize>,
+    /// Deployment rehearsal: `SCHED_FIFO` at this priority (1..=99).
+    pub sched_fifo_priority: Option<u32>,
+    /// Deployment rehearsal: `mlockall(MCL_CURRENT | MCL_FUTURE)`.
+    pub mlockall: bool,
+}
+
+impl StageSpec {
+    /// The deployment knobs as a request (`stage_runtime::deploy`).
+    pub fn deploy_request(&self) -> DeployRequest {
+        DeployRequest {
+            cpu_affinity: self.cpu_affinity.clone(),
+            sched_fifo_priority: self.sched_fifo_priority,
+            mlockall: self.mlockall,
+        }
+    }
+
+    /// The common arguments that pass the deployment knobs to the stage
+    /// (`--cpu-affinity 0,1`, `--sched-fifo-priority N`, `--mlockall`);
+    /// none if none is set.
+    pub fn deploy_args(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        if !self.cpu_affinity.is_empty() {
+            let cores: Vec<String> = self.cpu_affinity.iter().map(|c| c.to_string()).collect();
+            a.extend(["--cpu-affinity".to_string(), cores.join(",")]);
+        }
+        if let Some(p) = self.sched_fifo_priority {
+            a.extend(["--sched-fifo-priority".to_string(), p.to_string()]);
+        }
+        if self.mlockall {
+            a.push("--mlockall".to_string());
+        }
+        a
+    }
 }
 
 /// The fleet file.
@@ -126,8 +163,14 @@ impl Fleet {
         Ok(f)
     }
 
-    /// Checks stage names, shards and policies.
+    /// Checks stage names, shards, policies and deployment knobs
+    /// (priority 1..=99, cores that the machine has).
     pub fn validate(&self) -> Result<()> {
+        self.validate_on(stage_runtime::deploy::machine_cpus())
+    }
+
+    /// [`Fleet::validate`] for a machine of `cpus` cores.
+    pub fn validate_on(&self, cpus: usize) -> Result<()> {
         for (name, s) in &self.stages {
             if !STAGES.contains(&name.as_str()) {
                 bail!(
@@ -141,6 +184,8 @@ impl Fleet {
                     s.restart
                 );
             }
+            stage_runtime::deploy::validate(&s.deploy_request(), &format!("stages.{name}"), cpus)
+                .map_err(|e| anyhow::anyhow!("fleet: {e}"))?;
         }
         if self.shards == 0 || self.shards > 8 {
             bail!("fleet: shards = {}: expected 1..=8", self.shards);
@@ -182,5 +227,71 @@ mod tests {
         assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("never"));
         std::fs::write(&p, "bogus = 1\n").unwrap();
         assert!(Fleet::read(&p).is_err());
+    }
+
+    #[test]
+    fn deployment_knobs_parse_and_pass_as_arguments() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("f.toml");
+        std::fs::write(
+            &p,
+            "clock = \"realtime\"\n[stages.world]\ncpu_affinity = [0]\n\
+             sched_fifo_priority = 80\nmlockall = true\n[stages.eval]\ncpu_affinity = [0]\n",
+        )
+        .unwrap();
+        let f = Fleet::read(&p).unwrap();
+        let w = f.stage("world");
+        assert_eq!(w.cpu_affinity, vec![0]);
+        assert_eq!(w.sched_fifo_priority, Some(80));
+        assert!(w.mlockall);
+        assert_eq!(
+            w.deploy_args(),
+            [
+                "--cpu-affinity",
+                "0",
+                "--sched-fifo-priority",
+                "80",
+                "--mlockall"
+            ]
+        );
+        assert_eq!(f.stage("eval").deploy_args(), ["--cpu-affinity", "0"]);
+        assert!(f.stage("fusion").deploy_args().is_empty());
+        let two = StageSpec {
+            cpu_affinity: vec![0, 1],
+            ..Default::default()
+        };
+        assert_eq!(two.deploy_args(), ["--cpu-affinity", "0,1"]);
+    }
+
+    #[test]
+    fn deployment_knobs_are_validated_naming_the_field() {
+        let mut f = Fleet::default();
+        f.stages.insert(
+            "fusion".into(),
+            StageSpec {
+                sched_fifo_priority: Some(0),
+                ..Default::default()
+            },
+        );
+        let e = format!("{:#}", f.validate_on(2).unwrap_err());
+        assert!(e.contains("stages.fusion.sched_fifo_priority = 0"), "{e}");
+        assert!(e.contains("1..=99"), "{e}");
+        f.stages.get_mut("fusion").unwrap().sched_fifo_priority = Some(100);
+        assert!(f.validate_on(2).is_err());
+        f.stages.get_mut("fusion").unwrap().sched_fifo_priority = Some(99);
+        f.validate_on(2).unwrap();
+        f.stages.get_mut("fusion").unwrap().cpu_affinity = vec![1, 2];
+        let e = format!("{:#}", f.validate_on(2).unwrap_err());
+        assert!(
+            e.contains("stages.fusion.cpu_affinity: core 2 beyond the machine"),
+            "{e}"
+        );
+        f.validate_on(3).unwrap();
+        // A file with a type error names the key.
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("f.toml");
+        std::fs::write(&p, "[stages.world]\nsched_fifo_priority = -3\n").unwrap();
+        let e = format!("{:#}", Fleet::read(&p).unwrap_err());
+        assert!(e.contains("sched_fifo_priority"), "{e}");
     }
 }

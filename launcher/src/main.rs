@@ -12,6 +12,7 @@ mod cmd;
 mod config;
 mod figures;
 mod fleet;
+mod hlog;
 mod orchestrate;
 mod outputs;
 mod pipeline;

@@ -71,6 +71,9 @@ pub struct ProcessRun {
     pub summary: Summary,
     /// The iceoryx2 prefix the run used (files removed at the end).
     pub run: RunConfig,
+    /// Wall-clock start (the world's start) and length of the run: the
+    /// interval logs' `StartTime`/`BaseTime` and interval length.
+    pub window: crate::hlog::RunWindow,
 }
 
 /// The executable of `stage`: the fleet's path, else `v2xfuse-<stage>` in
@@ -186,9 +189,11 @@ fn run_with(
             std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
         let err = file.try_clone()?;
         let mut cmd = Command::new(&exe);
+        let spec = fleet.stage(stage);
         cmd.args(common(stage))
+            .args(spec.deploy_args())
             .args(extra)
-            .args(&fleet.stage(stage).args)
+            .args(&spec.args)
             .envs(run.env())
             .stdin(Stdio::null())
             .stdout(file)
@@ -234,6 +239,7 @@ fn run_with(
             bail!("stages not ready after {timeout:?}: {}", missing.join(", "));
         }
     }
+    let wall_start = std::time::SystemTime::now();
     spawn(&mut g, "world", "world", &[])?;
     let run_started = Instant::now();
     let mut last_progress = Instant::now();
@@ -285,7 +291,14 @@ fn run_with(
         mode: "processes".into(),
     };
     drop(g);
-    Ok(ProcessRun { summary, run })
+    Ok(ProcessRun {
+        summary,
+        run,
+        window: crate::hlog::RunWindow {
+            start: wall_start,
+            length: elapsed,
+        },
+    })
 }
 
 /// The eval process's output file (see `services/eval/src/main.rs`).
@@ -398,12 +411,16 @@ pub struct LatencyReport {
 /// sensing shards merged into `sensing`) and counters
 /// (`<out>/stats/<name>.json`) into `<out>/latency.json` (per stage and
 /// metric: count, p50, p90, p99, p99.9, max in microseconds) and one
-/// HdrHistogram interval log per stage (`<out>/latency/<stage>.hlog`, one
-/// interval per metric, tagged with the metric name).
-pub fn write_latency(out: &Path, clock: stage_runtime::Clock) -> Result<LatencyReport> {
+/// HdrHistogram interval log per stage (`<out>/latency/<stage>.hlog`, the
+/// standard format of [`crate::hlog`]: one interval per metric over
+/// `window`, tagged with the metric name). The table ends with one line per
+/// deployment knob a process refused.
+pub fn write_latency(
+    out: &Path,
+    clock: stage_runtime::Clock,
+    window: crate::hlog::RunWindow,
+) -> Result<LatencyReport> {
     use hdrhistogram::Histogram;
-    use hdrhistogram::serialization::V2Serializer;
-    use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
     use stage_runtime::latency::{Metric, new_histogram, read_histogram};
     use std::collections::BTreeMap;
 
@@ -476,21 +493,12 @@ pub fn write_latency(out: &Path, clock: stage_runtime::Clock) -> Result<LatencyR
             .push((metric.to_string(), h.clone()));
     }
     for (stage, hs) in &logs {
-        let mut buf = Vec::new();
-        let mut ser = V2Serializer::new();
-        {
-            let mut w = IntervalLogWriterBuilder::new()
-                .add_comment(&format!(
-                    "v2xfuse {stage} latency, nanoseconds, {} clock",
-                    clock.name()
-                ))
-                .begin_log_with(&mut buf, &mut ser)?;
-            for (metric, h) in hs {
-                let tag = Tag::new(metric).ok_or_else(|| anyhow!("bad tag {metric}"))?;
-                w.write_histogram(h, Duration::ZERO, Duration::from_secs(1), Some(tag))
-                    .map_err(|e| anyhow!("writing {stage}.hlog: {e:?}"))?;
-            }
-        }
+        let comment = format!(
+            "v2xfuse {stage} latency, nanoseconds, {} clock",
+            clock.name()
+        );
+        let buf = crate::hlog::interval_log(&comment, window, hs)
+            .with_context(|| format!("writing {stage}.hlog"))?;
         let p = dir.join(format!("{stage}.hlog"));
         std::fs::write(&p, &buf).with_context(|| format!("writing {}", p.display()))?;
     }
@@ -522,6 +530,16 @@ pub fn write_latency(out: &Path, clock: stage_runtime::Clock) -> Result<LatencyR
                 v["rejected"],
                 v["gaps"]
             ));
+            if let Some(knobs) = v["deployment"]["knobs"].as_array() {
+                for k in knobs.iter().filter(|k| k["applied"] == false) {
+                    table.push_str(&format!(
+                        "warning: {name}: deployment knob {} = {} refused: {}\n",
+                        k["knob"].as_str().unwrap_or("?"),
+                        k["requested"].as_str().unwrap_or("?"),
+                        k["detail"].as_str().unwrap_or("?")
+                    ));
+                }
+            }
             counters.insert(name, c);
         }
     }
@@ -536,4 +554,135 @@ pub fn write_latency(out: &Path, clock: stage_runtime::Clock) -> Result<LatencyR
     v2x_common::atomic::write_atomic(&p, serde_json::to_string_pretty(&json)?.as_bytes())
         .with_context(|| format!("writing {}", p.display()))?;
     Ok(LatencyReport { table, json })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hlog::tests::read_log;
+    use crate::hlog::{LEGEND, RunWindow};
+    use stage_runtime::latency::{LatencyRecorder, Metric};
+    use std::time::SystemTime;
+
+    /// Deterministic pseudo-random latencies, ns (1 us .. 50 ms).
+    fn values(seed: u64, n: usize) -> Vec<u64> {
+        let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+        (0..n)
+            .map(|_| {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                1_000 + (x >> 33) % 50_000_000
+            })
+            .collect()
+    }
+
+    #[test]
+    fn interval_logs_of_write_latency_decode_to_the_counts_written() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path();
+        let lat = out.join("latency");
+        // Histograms written by the stages' own writer; two sensing shards
+        // merged into one `sensing` log.
+        let procs = ["world", "sensing-0", "sensing-1", "fusion", "eval"];
+        let mut expected: BTreeMap<(String, String), hdrhistogram::Histogram<u64>> =
+            BTreeMap::new();
+        for (i, p) in procs.iter().enumerate() {
+            let mut r = LatencyRecorder::default();
+            for (j, m) in Metric::ALL.iter().enumerate() {
+                if *m == Metric::EndToEnd && *p != "eval" {
+                    continue;
+                }
+                for (tick, v) in values((i * 10 + j) as u64, 300 + 7 * i).iter().enumerate() {
+                    r.record(*m, tick as u64, 1_000_000, 1_000_000 + v);
+                }
+                let stage = p.split('-').next().unwrap().to_string();
+                expected
+                    .entry((stage, m.name().to_string()))
+                    .or_insert_with(stage_runtime::latency::new_histogram)
+                    .add(r.get(*m))
+                    .unwrap();
+            }
+            r.write(&lat, p).unwrap();
+        }
+        std::fs::create_dir_all(out.join("stats")).unwrap();
+        let mut stats = stage_runtime::StageStats {
+            name: "world".into(),
+            ..Default::default()
+        };
+        stats.deployment.knobs.push(stage_runtime::deploy::KnobReport {
+            knob: "sched_fifo_priority".into(),
+            requested: "80".into(),
+            applied: false,
+            detail: "sched_setscheduler: InsufficientPermissions".into(),
+        });
+        std::fs::write(
+            out.join("stats/world.json"),
+            serde_json::to_string(&stats).unwrap(),
+        )
+        .unwrap();
+        let window = RunWindow {
+            start: SystemTime::now(),
+            length: Duration::from_millis(31_250),
+        };
+        let report = write_latency(out, stage_runtime::Clock::Realtime, window).unwrap();
+        assert!(report.table.contains("world.since_tick"));
+        assert!(
+            report.table.contains(
+                "warning: world: deployment knob sched_fifo_priority = 80 refused: sched_setscheduler: InsufficientPermissions"
+            ),
+            "{}",
+            report.table
+        );
+        let start_s = window
+            .start
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap()
+            .as_secs_f64();
+        let mut seen = 0;
+        for stage in ["world", "sensing", "fusion", "eval"] {
+            let bytes = std::fs::read(lat.join(format!("{stage}.hlog"))).unwrap();
+            let text = String::from_utf8(bytes.clone()).unwrap();
+            assert!(text.contains("#[StartTime: "), "{stage}");
+            assert!(text.contains("#[BaseTime: "), "{stage}");
+            assert!(text.contains(LEGEND), "{stage}");
+            // The legend follows the headers and precedes every interval.
+            let legend_at = text.find(LEGEND).unwrap();
+            assert!(legend_at > text.find("#[BaseTime: ").unwrap());
+            assert!(legend_at < text.find("Tag=").unwrap());
+            let (st, bt, intervals) = read_log(&bytes);
+            let st = st.expect("StartTime parsed").as_secs_f64();
+            assert!((st - start_s).abs() < 0.001, "{st} vs {start_s}");
+            assert_eq!(bt.map(|b| b.as_secs_f64()), Some(st));
+            let want: Vec<_> = expected.iter().filter(|((s, _), _)| s == stage).collect();
+            assert_eq!(intervals.len(), want.len(), "{stage}");
+            for (tag, max_ms, length, h) in &intervals {
+                let e = &expected[&(stage.to_string(), tag.clone())];
+                assert_eq!(h.len(), e.len(), "{stage}.{tag}");
+                assert_eq!(h.max(), e.max(), "{stage}.{tag}");
+                assert_eq!(h.min(), e.min(), "{stage}.{tag}");
+                for q in [0.0, 0.25, 0.5, 0.9, 0.99, 0.999, 1.0] {
+                    assert_eq!(
+                        h.value_at_quantile(q),
+                        e.value_at_quantile(q),
+                        "{stage}.{tag} q{q}"
+                    );
+                }
+                // Every recorded value, bucket by bucket.
+                let a: Vec<(u64, u64)> = h
+                    .iter_recorded()
+                    .map(|v| (v.value_iterated_to(), v.count_at_value()))
+                    .collect();
+                let b: Vec<(u64, u64)> = e
+                    .iter_recorded()
+                    .map(|v| (v.value_iterated_to(), v.count_at_value()))
+                    .collect();
+                assert_eq!(a, b, "{stage}.{tag}");
+                // Interval_Max in ms (ratio 1e6, 3 decimals).
+                assert!((max_ms - e.max() as f64 / 1e6).abs() < 0.0006, "{stage}.{tag}");
+                assert_eq!(*length, Duration::from_millis(31_250));
+                seen += 1;
+            }
+        }
+        // world 3 metrics, sensing 3, fusion 3, eval 4.
+        assert_eq!(seen, 13);
+    }
 }

@@ -79,7 +79,7 @@ pub fn run(args: Args) -> Result<()> {
         crate::pipeline::run_in_process(&cfg, scenario, label, false)?
     } else {
         let r = crate::orchestrate::run_processes(&cfg, scenario, label, &fleet, &args.out)?;
-        let lat = crate::orchestrate::write_latency(&args.out, fleet.clock)?;
+        let lat = crate::orchestrate::write_latency(&args.out, fleet.clock, r.window)?;
         print!("{}", lat.table);
         println!(
             "iceoryx2 prefix {} (files removed: {})",

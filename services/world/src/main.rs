@@ -47,11 +47,12 @@ fn run(args: Args) -> Result<()> {
     let spin_ns = args.spin_us * 1000;
     if realtime {
         // The kernel adds the timer slack (default 50 us) to every sleep.
+        // A SCHED_FIFO thread has no slack at all (the kernel reports 0).
         let k = match clock::set_timer_slack_ns(1) {
             Ok((before, after)) => KnobReport {
                 knob: "timer_slack_ns".into(),
                 requested: "1".into(),
-                applied: after == 1,
+                applied: after <= 1,
                 detail: format!("PR_SET_TIMERSLACK: was {before} ns, now {after} ns"),
             },
             Err(e) => KnobReport {
@@ -69,11 +70,17 @@ fn run(args: Args) -> Result<()> {
         );
     }
     let cpu_start = clock::process_cpu_ns();
+    // How late each precise sleep woke (ns), and how often the waiter
+    // itself overshot the tick (its millisecond timeout past the guard).
+    let mut wake_late = stage_runtime::latency::new_histogram();
+    let mut coarse_overshoots = 0u64;
+    let mut publish_cost = stage_runtime::latency::new_histogram();
     // Real time: the first tick is scheduled one period after start-up.
     let t0 = now_ns() + TICK_NS;
     let mut index = 0u64;
     'ticks: loop {
         let start = now_ns();
+        let mut woke = 0;
         let Some(mut gt) = world.next_frame() else {
             break;
         };
@@ -91,7 +98,11 @@ fn run(args: Args) -> Result<()> {
                     break 'ticks;
                 }
             }
-            clock::sleep_until_ns(scheduled, spin_ns);
+            if now_ns() > scheduled {
+                coarse_overshoots += 1;
+            }
+            wake_late.saturating_record(clock::sleep_until_ns(scheduled, spin_ns).max(1));
+            woke = now_ns();
             gt.header.scheduled_ns = scheduled;
         }
         let s = gt.header.stamp_mut(Stage::World);
@@ -101,6 +112,7 @@ fn run(args: Args) -> Result<()> {
         let published = now_ns();
         rt.latency.record(Metric::Processing, tick, start, end);
         if realtime {
+            publish_cost.saturating_record(published.saturating_sub(woke).max(1));
             rt.latency
                 .record(Metric::SinceTick, tick, gt.header.scheduled_ns, published);
             if published > gt.header.scheduled_ns + rt.deadline_ns {
@@ -140,6 +152,23 @@ fn run(args: Args) -> Result<()> {
             cpu_ns as f64 / 1e6,
             cpu_ns as f64 / 1e3 / rt.stats.ticks.max(1) as f64,
             spin_ns / 1000
+        );
+        let q = |p: f64| wake_late.value_at_quantile(p) as f64 / 1e3;
+        eprintln!(
+            "world: precise sleep woke late by p50 {:.1} / p90 {:.1} / p99 {:.1} / max {:.1} us; waiter past the tick {} times",
+            q(0.5),
+            q(0.9),
+            q(0.99),
+            wake_late.max() as f64 / 1e3,
+            coarse_overshoots
+        );
+        let q = |p: f64| publish_cost.value_at_quantile(p) as f64 / 1e3;
+        eprintln!(
+            "world: wake-up to published (stamping, publish_copy) p50 {:.1} / p90 {:.1} / p99 {:.1} / max {:.1} us",
+            q(0.5),
+            q(0.9),
+            q(0.99),
+            publish_cost.max() as f64 / 1e3
         );
     }
     rt.write_reports(vec![InputStats::of(eval_done.subscriber())])?;
