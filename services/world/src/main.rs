@@ -75,6 +75,8 @@ fn run(args: Args) -> Result<()> {
     let mut wake_late = stage_runtime::latency::new_histogram();
     let mut coarse_overshoots = 0u64;
     let mut publish_cost = stage_runtime::latency::new_histogram();
+    // CPU time spent waiting for ticks: in the waiter, in the precise sleep.
+    let (mut cpu_coarse, mut cpu_precise) = (0u64, 0u64);
     // Real time: the first tick is scheduled one period after start-up.
     let t0 = now_ns() + TICK_NS;
     let mut index = 0u64;
@@ -91,6 +93,7 @@ fn run(args: Args) -> Result<()> {
             let scheduled = t0 + index * TICK_NS;
             // In the waiter (millisecond-granular, but a stop request
             // wakes it) until shortly before the tick, then precisely.
+            let c0 = clock::thread_cpu_ns();
             while let WaitPlan::Coarse(until) =
                 clock::precise_wait_plan(now_ns(), scheduled, COARSE_GUARD_NS)
             {
@@ -101,8 +104,11 @@ fn run(args: Args) -> Result<()> {
             if now_ns() > scheduled {
                 coarse_overshoots += 1;
             }
+            let c1 = clock::thread_cpu_ns();
             wake_late.saturating_record(clock::sleep_until_ns(scheduled, spin_ns).max(1));
             woke = now_ns();
+            cpu_precise += clock::thread_cpu_ns() - c1;
+            cpu_coarse += c1 - c0;
             gt.header.scheduled_ns = scheduled;
         }
         let s = gt.header.stamp_mut(Stage::World);
@@ -146,11 +152,14 @@ fn run(args: Args) -> Result<()> {
     }
     if realtime {
         let cpu_ns = clock::process_cpu_ns() - cpu_start;
+        let per_tick = |ns: u64| ns as f64 / 1e3 / rt.stats.ticks.max(1) as f64;
         eprintln!(
-            "world: CPU time over {} ticks: {:.1} ms ({:.1} us per tick, user + system), spin {} us",
+            "world: CPU time over {} ticks: {:.1} ms ({:.1} us per tick, user + system), of which waiting in the waiter {:.1} us and in the precise sleep {:.1} us per tick (spin {} us)",
             rt.stats.ticks,
             cpu_ns as f64 / 1e6,
-            cpu_ns as f64 / 1e3 / rt.stats.ticks.max(1) as f64,
+            per_tick(cpu_ns),
+            per_tick(cpu_coarse),
+            per_tick(cpu_precise),
             spin_ns / 1000
         );
         let q = |p: f64| wake_late.value_at_quantile(p) as f64 / 1e3;
