@@ -127,8 +127,8 @@ pub(crate) mod tests {
                     let raw = base64::engine::general_purpose::STANDARD
                         .decode(i.encoded_histogram())
                         .expect("base64");
-                    // Compressed V2: cookie 0x1c849304.
-                    assert_eq!(&raw[..4], &[0x1c, 0x84, 0x93, 0x04]);
+                    // Compressed V2: cookie 0x1c849314 (0x1c849304 | 0x10).
+                    assert_eq!(&raw[..4], &[0x1c, 0x84, 0x93, 0x14]);
                     let h: Histogram<u64> = de.deserialize(&mut &raw[..]).expect("V2 deflate");
                     let tag = i.tag().map(|t| t.as_str().to_string()).unwrap_or_default();
                     intervals.push((tag, i.max(), i.duration(), h));
@@ -164,10 +164,17 @@ pub(crate) mod tests {
             lines[2],
             "#[StartTime: 1766217600.123 (seconds since epoch)]"
         );
-        assert_eq!(lines[3], "#[BaseTime: 1766217600.123 (seconds since epoch)]");
+        assert_eq!(
+            lines[3],
+            "#[BaseTime: 1766217600.123 (seconds since epoch)]"
+        );
         assert_eq!(lines[4], "#[MaxValueDivisor: 1000000.000]");
         assert_eq!(lines[5], LEGEND.trim_end());
-        assert!(lines[6].starts_with("Tag=one,0.000,31.002,45.023,HISTFAAA"), "{}", lines[6]);
+        assert!(
+            lines[6].starts_with("Tag=one,0.000,31.002,45.023,HISTFAAA"),
+            "{}",
+            lines[6]
+        );
         assert!(lines[7].starts_with("Tag=empty,0.000,31.002,0.000,HISTFAAA"));
         assert_eq!(lines.len(), 8);
         let (s, bt, iv) = read_log(&log);

@@ -562,6 +562,7 @@ mod tests {
     use crate::hlog::tests::read_log;
     use crate::hlog::{LEGEND, RunWindow};
     use stage_runtime::latency::{LatencyRecorder, Metric};
+    use std::collections::BTreeMap;
     use std::time::SystemTime;
 
     /// Deterministic pseudo-random latencies, ns (1 us .. 50 ms).
@@ -569,7 +570,9 @@ mod tests {
         let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
         (0..n)
             .map(|_| {
-                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 1_000 + (x >> 33) % 50_000_000
             })
             .collect()
@@ -608,12 +611,15 @@ mod tests {
             name: "world".into(),
             ..Default::default()
         };
-        stats.deployment.knobs.push(stage_runtime::deploy::KnobReport {
-            knob: "sched_fifo_priority".into(),
-            requested: "80".into(),
-            applied: false,
-            detail: "sched_setscheduler: InsufficientPermissions".into(),
-        });
+        stats
+            .deployment
+            .knobs
+            .push(stage_runtime::deploy::KnobReport {
+                knob: "sched_fifo_priority".into(),
+                requested: "80".into(),
+                applied: false,
+                detail: "sched_setscheduler: InsufficientPermissions".into(),
+            });
         std::fs::write(
             out.join("stats/world.json"),
             serde_json::to_string(&stats).unwrap(),
@@ -677,7 +683,10 @@ mod tests {
                     .collect();
                 assert_eq!(a, b, "{stage}.{tag}");
                 // Interval_Max in ms (ratio 1e6, 3 decimals).
-                assert!((max_ms - e.max() as f64 / 1e6).abs() < 0.0006, "{stage}.{tag}");
+                assert!(
+                    (max_ms - e.max() as f64 / 1e6).abs() < 0.0006,
+                    "{stage}.{tag}"
+                );
                 assert_eq!(*length, Duration::from_millis(31_250));
                 seen += 1;
             }

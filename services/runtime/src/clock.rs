@@ -164,7 +164,10 @@ mod tests {
             precise_wait_plan(d - COARSE_GUARD_NS, d, COARSE_GUARD_NS),
             WaitPlan::Precise
         );
-        assert_eq!(precise_wait_plan(d + 1, d, COARSE_GUARD_NS), WaitPlan::Precise);
+        assert_eq!(
+            precise_wait_plan(d + 1, d, COARSE_GUARD_NS),
+            WaitPlan::Precise
+        );
     }
 
     #[test]

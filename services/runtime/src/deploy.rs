@@ -148,7 +148,10 @@ pub fn apply_cpu_affinity(cores: &[usize]) -> KnobReport {
             return KnobReport::refused(
                 KNOB,
                 requested,
-                format!("core {c} beyond the kernel's CPU set size {}", CpuSet::MAX_CPU),
+                format!(
+                    "core {c} beyond the kernel's CPU set size {}",
+                    CpuSet::MAX_CPU
+                ),
             );
         }
         set.set(c);
