@@ -62,14 +62,9 @@ pub fn sleep_until_ns(deadline_ns: u64, spin_ns: u64) -> u64 {
             tv_sec: (sleep_to / 1_000_000_000) as i64,
             tv_nsec: (sleep_to % 1_000_000_000) as _,
         };
-        loop {
-            match clock_nanosleep_absolute(ClockId::Monotonic, &ts) {
-                Err(rustix::io::Errno::INTR) => continue,
-                // Ok, or an error that cannot happen with a valid
-                // timespec: fall through to the spin, which still ends
-                // at the deadline.
-                _ => break,
-            }
+        // Ok, or an error that cannot happen with a valid timespec: fall
+        // through to the spin, which still ends at the deadline.
+        while let Err(rustix::io::Errno::INTR) = clock_nanosleep_absolute(ClockId::Monotonic, &ts) {
         }
     }
     let mut now = now_ns();
