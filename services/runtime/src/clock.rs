@@ -110,6 +110,136 @@ pub fn thread_cpu_ns() -> u64 {
     t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
 }
 
+/// The real-time clock's wait for each tick, with its own accounting:
+/// [`TickSleeper::sleep_until`] waits in the caller's waiter until
+/// `guard_ns` before the deadline (so a stop request still wakes it),
+/// then with [`sleep_until_ns`]; it records how late each precise sleep
+/// woke, how often the waiter itself overshot the deadline, the thread CPU
+/// time of both phases and (through [`TickSleeper::published`]) the time
+/// from the wake-up to the end of the publish. [`TickSleeper::report`]
+/// gives the lines the world logs at its end.
+#[derive(Debug)]
+pub struct TickSleeper {
+    /// Final spin of each precise sleep, ns.
+    pub spin_ns: u64,
+    /// How long before the deadline the waiter hands over, ns.
+    pub guard_ns: u64,
+    wake_late: hdrhistogram::Histogram<u64>,
+    to_published: hdrhistogram::Histogram<u64>,
+    waiter_overshoots: u64,
+    cpu_waiter_ns: u64,
+    cpu_precise_ns: u64,
+    cpu_start_ns: u64,
+    woke_ns: u64,
+}
+
+impl TickSleeper {
+    /// A sleeper with `spin_ns` of final spin and [`COARSE_GUARD_NS`].
+    pub fn new(spin_ns: u64) -> TickSleeper {
+        TickSleeper {
+            spin_ns: spin_ns.min(MAX_SPIN_NS),
+            guard_ns: COARSE_GUARD_NS,
+            wake_late: crate::latency::new_histogram(),
+            to_published: crate::latency::new_histogram(),
+            waiter_overshoots: 0,
+            cpu_waiter_ns: 0,
+            cpu_precise_ns: 0,
+            cpu_start_ns: process_cpu_ns(),
+            woke_ns: 0,
+        }
+    }
+
+    /// Sleeps until `deadline_ns`: `waiter(until)` (which returns false,
+    /// or an error, to stop) until the guard, then precisely. Returns
+    /// false if the waiter said stop.
+    pub fn sleep_until<E>(
+        &mut self,
+        deadline_ns: u64,
+        mut waiter: impl FnMut(u64) -> Result<bool, E>,
+    ) -> Result<bool, E> {
+        let c0 = thread_cpu_ns();
+        while let WaitPlan::Coarse(until) = precise_wait_plan(now_ns(), deadline_ns, self.guard_ns)
+        {
+            if !waiter(until)? {
+                return Ok(false);
+            }
+        }
+        if now_ns() > deadline_ns {
+            self.waiter_overshoots += 1;
+        }
+        let c1 = thread_cpu_ns();
+        let late = sleep_until_ns(deadline_ns, self.spin_ns);
+        self.woke_ns = now_ns();
+        self.wake_late.saturating_record(late.max(1));
+        self.cpu_precise_ns += thread_cpu_ns() - c1;
+        self.cpu_waiter_ns += c1 - c0;
+        Ok(true)
+    }
+
+    /// The output of the tick was published at `published_ns` (after the
+    /// last [`TickSleeper::sleep_until`]).
+    pub fn published(&mut self, published_ns: u64) {
+        self.to_published
+            .saturating_record(published_ns.saturating_sub(self.woke_ns).max(1));
+    }
+
+    /// Log lines: CPU time (process total since [`TickSleeper::new`], and
+    /// per wait phase), the precise sleep's lateness, the wake-up to
+    /// publish time; `ticks` for the per-tick figures.
+    pub fn report(&self, ticks: u64) -> Vec<String> {
+        let cpu = process_cpu_ns() - self.cpu_start_ns;
+        let per_tick = |ns: u64| ns as f64 / 1e3 / ticks.max(1) as f64;
+        let q = |h: &hdrhistogram::Histogram<u64>| {
+            let us = |v: u64| v as f64 / 1e3;
+            format!(
+                "p50 {:.1} / p90 {:.1} / p99 {:.1} / max {:.1} us",
+                us(h.value_at_quantile(0.5)),
+                us(h.value_at_quantile(0.9)),
+                us(h.value_at_quantile(0.99)),
+                us(h.max())
+            )
+        };
+        vec![
+            format!(
+                "CPU time over {ticks} ticks: {:.1} ms ({:.1} us per tick, user + system), of which waiting in the waiter {:.1} us and in the precise sleep {:.1} us per tick (spin {} us)",
+                cpu as f64 / 1e6,
+                per_tick(cpu),
+                per_tick(self.cpu_waiter_ns),
+                per_tick(self.cpu_precise_ns),
+                self.spin_ns / 1000
+            ),
+            format!(
+                "precise sleep woke late by {}; waiter past the tick {} times",
+                q(&self.wake_late),
+                self.waiter_overshoots
+            ),
+            format!(
+                "wake-up to published (stamping, publish_copy) {}",
+                q(&self.to_published)
+            ),
+        ]
+    }
+}
+
+/// The timer slack set to 1 ns ([`set_timer_slack_ns`]) as a deployment
+/// report: applied if the kernel reads back at most 1 ns (a `SCHED_FIFO`
+/// thread has no slack at all: 0).
+pub fn timer_slack_1ns() -> crate::deploy::KnobReport {
+    let (applied, detail) = match set_timer_slack_ns(1) {
+        Ok((before, after)) => (
+            after <= 1,
+            format!("PR_SET_TIMERSLACK: was {before} ns, now {after} ns"),
+        ),
+        Err(e) => (false, format!("PR_SET_TIMERSLACK: {e}")),
+    };
+    crate::deploy::KnobReport {
+        knob: "timer_slack_ns".into(),
+        requested: "1".into(),
+        applied,
+        detail,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -163,6 +293,44 @@ mod tests {
             precise_wait_plan(d + 1, d, COARSE_GUARD_NS),
             WaitPlan::Precise
         );
+    }
+
+    #[test]
+    fn tick_sleeper_waits_in_the_waiter_then_precisely() {
+        std::thread::spawn(|| {
+            assert!(timer_slack_1ns().applied);
+            let mut s = TickSleeper::new(DEFAULT_SPIN_NS);
+            let deadline = now_ns() + 20_000_000;
+            let mut handed = Vec::new();
+            let go = s
+                .sleep_until(deadline, |until| {
+                    handed.push(until);
+                    // A waiter that returns early a few times, then on time.
+                    let to = if handed.len() < 3 {
+                        now_ns() + 1_000_000
+                    } else {
+                        until
+                    };
+                    sleep_until_ns(to.min(until), 0);
+                    Ok::<bool, ()>(true)
+                })
+                .unwrap();
+            assert!(go);
+            assert!(now_ns() >= deadline);
+            assert!(handed.iter().all(|u| *u == deadline - COARSE_GUARD_NS));
+            assert!(handed.len() >= 3);
+            s.published(now_ns());
+            let r = s.report(1);
+            assert_eq!(r.len(), 3);
+            assert!(r[1].contains("waiter past the tick 0 times"), "{}", r[1]);
+            // A stop request ends the wait at once.
+            let stopped = s
+                .sleep_until(now_ns() + 50_000_000, |_| Ok::<bool, ()>(false))
+                .unwrap();
+            assert!(!stopped);
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]
