@@ -15,6 +15,11 @@
 //! - [`latency`]: HdrHistogram recording of processing time, input-to-output
 //!   and since-tick latency, written as HdrHistogram V2 files.
 //! - [`alloc`]: the counting allocator of the stage binaries.
+//! - [`clock`]: precise absolute sleeps on `CLOCK_MONOTONIC`
+//!   (`clock_nanosleep(TIMER_ABSTIME)`, 1 ns timer slack, optional final
+//!   spin) for the real-time clock.
+//! - [`deploy`]: the deployment-rehearsal knobs of a process (CPU affinity,
+//!   `SCHED_FIFO`, `mlockall`), applied at start and reported.
 //! - [`stage`]: [`StageRuntime`], the per-process harness: endpoint, wake-ups,
 //!   stop requests, readiness and completion markers, deadlines, counters,
 //!   the files written at the end.
@@ -24,7 +29,9 @@
 
 pub mod alloc;
 pub mod args;
+pub mod clock;
 pub mod config;
+pub mod deploy;
 pub mod fusion_process;
 pub mod inbox;
 pub mod latency;

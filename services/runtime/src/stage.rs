@@ -93,6 +93,10 @@ pub struct StageStats {
     /// deadline.
     #[serde(default)]
     pub wake_failures: u64,
+    /// Deployment knobs requested for this process, each applied or
+    /// refused (`crate::deploy`).
+    #[serde(default)]
+    pub deployment: crate::deploy::Deployment,
 }
 
 /// Ticks after which a stage is in its steady state for the allocation
@@ -144,6 +148,7 @@ impl StageRuntime {
     /// notifier per consuming process, the stop topic and (except for the
     /// world) the stage's completion topic.
     pub fn start(stage: Stage, args: StageArgs) -> Result<StageRuntime> {
+        let deployment = crate::deploy::apply_args(&args);
         if args.fault.is_some_and(|f| f.kind == FaultKind::Lag) && stage != Stage::Channel {
             bail!(
                 "--fault lag@T: only the channel stage delays its output (CPMs), not {}",
@@ -182,6 +187,7 @@ impl StageRuntime {
             name,
             clock: args.clock.name().into(),
             allocations_counted: crate::alloc::counting(),
+            deployment,
             ..Default::default()
         };
         Ok(StageRuntime {

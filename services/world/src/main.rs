@@ -2,13 +2,17 @@
 //! ground-truth frame per tick on `ground_truth`: in lockstep once the eval
 //! stage has finished the previous tick (`done/eval`), in real time at 10 Hz
 //! on absolute `CLOCK_MONOTONIC` deadlines (tick k at t0 + k x 100 ms,
-//! stamped in `header.scheduled_ns`). See docs/pipeline.md.
+//! stamped in `header.scheduled_ns`). In real time it waits in its waiter
+//! (a stop request wakes it) until `COARSE_GUARD_NS` before the tick, then
+//! sleeps precisely (`clock_nanosleep(TIMER_ABSTIME)`, 1 ns timer slack,
+//! `--spin-us` of final spin; `stage_runtime::clock`). See docs/pipeline.md.
 
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use ipc_types::{GroundTruthFrame, Stage, TICK_NS};
+use stage_runtime::clock::{self, DEFAULT_SPIN_NS};
 use stage_runtime::latency::Metric;
 use stage_runtime::{Clock, DoneInbox, StageArgs, StageRuntime, topics};
 use transport::now_ns;
@@ -19,6 +23,11 @@ use transport::now_ns;
 struct Args {
     #[command(flatten)]
     common: StageArgs,
+    /// Real time: spin on the clock for this long at the end of each
+    /// precise sleep, microseconds (0: `clock_nanosleep` alone).
+    #[arg(long, default_value_t = DEFAULT_SPIN_NS / 1000,
+          value_parser = clap::value_parser!(u64).range(0..=clock::MAX_SPIN_NS / 1000))]
+    spin_us: u64,
 }
 
 #[global_allocator]
@@ -38,6 +47,16 @@ fn run(args: Args) -> Result<()> {
         .quiet_publisher(Some(Stage::World))?;
     let mut eval_done = DoneInbox::open(&rt.ep, &rt.topics.done(Stage::Eval, 0))?;
     let realtime = rt.clock() == Clock::Realtime;
+    let mut sleeper = clock::TickSleeper::new(args.spin_us * 1000);
+    if realtime {
+        // The kernel adds the timer slack (default 50 us) to every sleep.
+        rt.stats.deployment.push(clock::timer_slack_1ns());
+        eprintln!(
+            "world: precise sleep: clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME), waiter until {} us before each tick, final spin {} us",
+            sleeper.guard_ns / 1000,
+            sleeper.spin_ns / 1000
+        );
+    }
     // Real time: the first tick is scheduled one period after start-up.
     let t0 = now_ns() + TICK_NS;
     let mut index = 0u64;
@@ -54,10 +73,10 @@ fn run(args: Args) -> Result<()> {
         gt.header.run = rt.args.run;
         if realtime {
             let scheduled = t0 + index * TICK_NS;
-            while now_ns() < scheduled {
-                if !rt.wait(scheduled)? {
-                    break 'ticks;
-                }
+            // On the wake-up listener (a stop request wakes it) until
+            // shortly before the tick, then precisely.
+            if !sleeper.sleep_until(scheduled, |until| rt.wait(until))? {
+                break 'ticks;
             }
             gt.header.scheduled_ns = scheduled;
         }
@@ -70,6 +89,7 @@ fn run(args: Args) -> Result<()> {
         let published = now_ns();
         rt.latency.record(Metric::Processing, tick, start, end);
         if realtime {
+            sleeper.published(published);
             rt.latency
                 .record(Metric::SinceTick, tick, scheduled_ns, published);
             if published > scheduled_ns + rt.deadline_ns {
@@ -102,6 +122,11 @@ fn run(args: Args) -> Result<()> {
         let deadline = rt.wait_deadline(0);
         rt.wait(deadline)?;
         eval_done.drain(u64::MAX)?;
+    }
+    if realtime {
+        for line in sleeper.report(rt.stats.ticks) {
+            eprintln!("world: {line}");
+        }
     }
     rt.write_reports(&[&eval_done])?;
     Ok(())
