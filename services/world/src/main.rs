@@ -73,9 +73,16 @@ fn run(args: Args) -> Result<()> {
         gt.header.run = rt.args.run;
         if realtime {
             let scheduled = t0 + index * TICK_NS;
-            // On the wake-up listener (a stop request wakes it) until
-            // shortly before the tick, then precisely.
-            if !sleeper.sleep_until(scheduled, |until| rt.wait(until))? {
+            // On the wake-up listener (a stop request wakes it, and so do
+            // eval's markers, which are read as they come) until shortly
+            // before the tick, then precisely.
+            let waiter = |until| -> Result<bool> {
+                let go_on = rt.wait(until)?;
+                eval_done.drain(0)?;
+                eval_done.consume(u64::MAX);
+                Ok(go_on)
+            };
+            if !sleeper.sleep_until(scheduled, waiter)? {
                 break 'ticks;
             }
             gt.header.scheduled_ns = scheduled;
