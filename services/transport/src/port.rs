@@ -111,8 +111,8 @@ impl<T: Message> Publisher<T> {
         // initialised: zero-filled by the kernel when the segment was
         // created, later the bytes of an earlier sample of this service.
         // iceoryx2 returns `MaybeUninit` because it cannot know that for an
-        // arbitrary payload type. Zeroing every 37-122 KiB message whole
-        // instead would write about 5.6 MB per tick of the pipeline (some
+        // arbitrary payload type. Zeroing every message whole instead
+        // would write about 6 MB per tick of the pipeline (some
         // 240 messages, most of them TrackLists and CPMs holding a few
         // dozen of their 256 entries) for nothing a reader looks at
         // (docs/transport.md, "zero-copy").
