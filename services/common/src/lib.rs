@@ -2,7 +2,9 @@
 //! holds messages only):
 //! - [`rng`]: the seeding scheme that makes every random draw reproducible
 //!   and independent of process layout, sharding and scenario order;
-//! - [`atomic`]: atomic file writes (temporary file + rename).
+//! - [`atomic`]: atomic file writes (temporary file + rename);
+//! - [`reuse`]: keeping the allocation of per-tick vectors of references.
 
 pub mod atomic;
+pub mod reuse;
 pub mod rng;

@@ -151,6 +151,29 @@ pub struct PairScratch {
     groups: Vec<u32>,
 }
 
+/// Room for `n` items in `v`, with as much again of headroom when it has
+/// to grow: a buffer reused from call to call then reallocates only when
+/// an input is twice as large as every one before.
+pub(crate) fn room<T>(v: &mut Vec<T>, n: usize) {
+    if v.capacity() < n {
+        v.reserve(2 * n - v.len());
+    }
+}
+
+impl PairScratch {
+    /// Room for a search on `m` items (see [`room`]).
+    pub(crate) fn presize(&mut self, m: usize) {
+        room(&mut self.order, m);
+        room(&mut self.keys, m);
+        room(&mut self.sorted, m);
+        room(&mut self.compact, m);
+        room(&mut self.ids, m);
+        room(&mut self.vals, m);
+        room(&mut self.tmp, m);
+        room(&mut self.groups, m + 1);
+    }
+}
+
 /// Sorts unique `u128` keys by a counting pass on buckets of `vals` in
 /// `[lo, hi]`, then sorts each bucket; the same result as `sort_unstable`
 /// (keys are unique, so the sorted order is unique) provided `vals[k]` is a
@@ -250,6 +273,9 @@ pub fn candidate_pairs_grouped(
 ) {
     out.clear();
     groups.clear();
+    scratch.presize(items.len());
+    room(out, 4 * items.len());
+    room(groups, items.len() + 1);
     groups.push(0);
     match search {
         CandidateSearch::AllPairs => all_pairs(items, gate, out),

@@ -191,7 +191,6 @@ impl ClusterMembers {
     /// ids; the header is left to the caller).
     pub fn majority_labels(&self, labels: &[&TruthLabels], out: &mut TruthLabels) {
         let n = self.len().min(MAX_TRACKS);
-        let mut votes: Vec<(u32, u32)> = Vec::new();
         let label_of = |r: &InputRef| {
             labels
                 .get(r.list as usize)
@@ -208,20 +207,21 @@ impl ClusterMembers {
                 out.truth_ids[k] = first;
                 continue;
             }
-            votes.clear();
-            for r in members {
+            // Votes counted in place (a cluster has a handful of members;
+            // no allocation): the most votes, ties to the smallest id.
+            let mut best: Option<(u32, u32)> = None;
+            for (i, r) in members.iter().enumerate() {
                 let id = label_of(r);
-                match votes.iter_mut().find(|v| v.0 == id) {
-                    Some(v) => v.1 += 1,
-                    None => votes.push((id, 1)),
+                if members[..i].iter().any(|q| label_of(q) == id) {
+                    continue;
                 }
+                let votes = members[i..].iter().filter(|q| label_of(q) == id).count() as u32;
+                best = match best {
+                    Some((b, bv)) if bv > votes || (bv == votes && b < id) => Some((b, bv)),
+                    _ => Some((id, votes)),
+                };
             }
-            let best = votes
-                .iter()
-                .max_by(|a, b| a.1.cmp(&b.1).then(b.0.cmp(&a.0)))
-                .map(|v| v.0)
-                .unwrap_or(NO_TRUTH);
-            out.truth_ids[k] = best;
+            out.truth_ids[k] = best.map(|b| b.0).unwrap_or(NO_TRUTH);
         }
         for id in out.truth_ids[n..].iter_mut() {
             *id = 0;

@@ -36,4 +36,4 @@ mod tests;
 pub use config::{NoiseModel, OccluderIndexKind, SensingConfig, VisibilityRuleKind};
 pub use error::{ConfigError, SensingError};
 pub use shard::{SensingShard, SensorOutput, ShardSpec, all_perceivers};
-pub use visibility::Visibility;
+pub use visibility::{Visibility, VisibilityEngine};

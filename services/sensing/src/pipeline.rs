@@ -8,6 +8,8 @@
 use fusion::Fusion;
 use ipc_types::{GroundTruthFrame, TrackList, TruthLabels};
 
+use v2x_common::reuse::RefBuf;
+
 use crate::noise::TickDraws;
 use crate::{SensingConfig, SensingError, SensingShard, SensorOutput, ShardSpec, Visibility};
 
@@ -65,6 +67,9 @@ pub struct SensingStage {
     pool: Vec<CavView>,
     /// The current host's sensor outputs.
     host_out: Vec<SensorOutput>,
+    /// The allocations of a CAV's list and label references.
+    list_refs: RefBuf<&'static TrackList>,
+    label_refs: RefBuf<&'static TruthLabels>,
 }
 
 impl SensingStage {
@@ -88,6 +93,8 @@ impl SensingStage {
             buf: Vec::new(),
             pool: Vec::new(),
             host_out: Vec::new(),
+            list_refs: RefBuf::default(),
+            label_refs: RefBuf::default(),
         })
     }
 
@@ -118,6 +125,7 @@ impl SensingStage {
         // Last tick's buffers go back to the pools.
         self.buf.append(&mut self.out.ego);
         self.pool.append(&mut self.out.cavs);
+        self.presize(gt);
         let ego_id = gt.vehicles().iter().find(|v| v.is_ego()).map(|v| v.id);
         // Host by host: a CAV's sensor lists are fused (or copied) as soon
         // as they are computed and their buffers go straight back to
@@ -139,14 +147,31 @@ impl SensingStage {
                 continue;
             }
             if self.raw {
-                self.out.cavs.push(CavView {
-                    host_id,
-                    lists: sensors.iter().map(|s| s.list.clone()).collect(),
-                    labels: sensors.iter().map(|s| *s.labels).collect(),
-                });
+                // The sensors' list buffers become the view's (and the
+                // view's go back to `buf`): no copy of the lists.
+                let n = sensors.len();
+                let mut view = match self.pool.pop() {
+                    Some(v) if v.lists.len() == n && v.labels.len() == n => v,
+                    _ => CavView {
+                        host_id,
+                        lists: (0..n).map(|_| bytemuck::zeroed_box()).collect(),
+                        labels: vec![bytemuck::Zeroable::zeroed(); n],
+                    },
+                };
+                view.host_id = host_id;
+                for (s, (l, lab)) in sensors
+                    .iter_mut()
+                    .zip(view.lists.iter_mut().zip(view.labels.iter_mut()))
+                {
+                    std::mem::swap(&mut s.list, l);
+                    *lab = *s.labels;
+                }
+                self.out.cavs.push(view);
             } else {
-                let lists: Vec<&TrackList> = sensors.iter().map(|s| &*s.list).collect();
-                let labels: Vec<&TruthLabels> = sensors.iter().map(|s| &*s.labels).collect();
+                let mut lists: Vec<&TrackList> = self.list_refs.take();
+                let mut labels: Vec<&TruthLabels> = self.label_refs.take();
+                lists.extend(sensors.iter().map(|s| &*s.list));
+                labels.extend(sensors.iter().map(|s| &*s.labels));
                 let mut view = match self.pool.pop() {
                     Some(v) if v.lists.len() == 1 && v.labels.len() == 1 => v,
                     _ => CavView {
@@ -166,12 +191,41 @@ impl SensingStage {
                 );
                 view.labels[0].header = view.lists[0].header;
                 self.members.majority_labels(&labels, &mut view.labels[0]);
+                self.list_refs.put(lists);
+                self.label_refs.put(labels);
                 self.out.cavs.push(view);
             }
         }
         self.buf.append(&mut sensors);
         self.host_out = sensors;
         &self.out
+    }
+
+    /// Sizes the output and its pools for every perceiving vehicle of the
+    /// shard in `gt` (allocating only when the frame holds more than ever
+    /// before), so that a CAV coming within the perceiver radius allocates
+    /// nothing: one view per such CAV waits in the pool.
+    fn presize(&mut self, gt: &GroundTruthFrame) {
+        let spec = self.shard.spec();
+        let bound = gt
+            .vehicles()
+            .iter()
+            .filter(|v| (v.is_cav() || v.is_ego()) && spec.contains(v.id))
+            .count();
+        let nsens = self.shard.config().sensors as usize;
+        let per_view = if self.raw { nsens } else { 1 };
+        self.out.cavs.reserve(bound);
+        self.out.ego.reserve(nsens);
+        self.host_out.reserve(nsens);
+        self.buf.reserve(3 * nsens);
+        self.pool.reserve(bound);
+        while self.pool.len() < bound {
+            self.pool.push(CavView {
+                host_id: 0,
+                lists: (0..per_view).map(|_| bytemuck::zeroed_box()).collect(),
+                labels: vec![bytemuck::Zeroable::zeroed(); per_view],
+            });
+        }
     }
 
     /// A tick whose outputs nobody reads (the campaign's warm-up when the

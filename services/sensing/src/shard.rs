@@ -12,8 +12,6 @@
 //! [`reference::ReferenceShard`] is the implementation this replaced (same
 //! model, outputs equal up to rounding, tested), kept as the baseline.
 
-use std::collections::BTreeMap;
-
 use ipc_types::{
     FrameHeader, GroundTruthFrame, MAX_TRACKS, PositionFrame, SourceKind, Track, TrackList,
     TruthLabels, VehicleState,
@@ -96,6 +94,71 @@ struct HostState {
     lockstep: bool,
     groups: Vec<(u32, GroupFilter)>,
     states: Vec<[f64; 4]>,
+}
+
+/// The perceivers' states by host id, ascending: a sorted vector (a tick
+/// visits its hosts in that order) whose removed states are kept in `free`
+/// and reused, with their vectors, by the hosts that appear later, so that
+/// hosts coming and going allocate nothing once warm.
+#[derive(Debug, Clone, Default)]
+struct HostMap {
+    entries: Vec<(u32, HostState)>,
+    free: Vec<HostState>,
+}
+
+impl HostMap {
+    #[cfg(test)]
+    fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    fn values(&self) -> impl Iterator<Item = &HostState> {
+        self.entries.iter().map(|e| &e.1)
+    }
+
+    fn values_mut(&mut self) -> impl Iterator<Item = &mut HostState> {
+        self.entries.iter_mut().map(|e| &mut e.1)
+    }
+
+    /// Keeps the hosts in `keep` (ascending); the others go to `free`.
+    fn retain_sorted(&mut self, keep: &[u32]) {
+        let mut w = 0;
+        for r in 0..self.entries.len() {
+            if keep.binary_search(&self.entries[r].0).is_ok() {
+                self.entries.swap(w, r);
+                w += 1;
+            }
+        }
+        self.free.extend(self.entries.drain(w..).map(|e| e.1));
+    }
+
+    /// Room for `bound` hosts (the frame's perceivers of the shard), the
+    /// missing ones made by `fresh` into `free`.
+    fn reserve(&mut self, bound: usize, fresh: impl Fn() -> HostState) {
+        self.entries.reserve(bound);
+        self.free.reserve(bound);
+        while self.entries.len() + self.free.len() < bound {
+            self.free.push(fresh());
+        }
+    }
+
+    /// The state of `host`, made by `init` (from a free state, if any)
+    /// when it has none.
+    fn get_or_insert_with(
+        &mut self,
+        host: u32,
+        init: impl FnOnce(Option<HostState>) -> HostState,
+    ) -> &mut HostState {
+        let at = match self.entries.binary_search_by_key(&host, |e| e.0) {
+            Ok(at) => at,
+            Err(at) => {
+                let st = init(self.free.pop());
+                self.entries.insert(at, (host, st));
+                at
+            }
+        };
+        &mut self.entries[at].1
+    }
 }
 
 /// Every live filter of the shard in two arenas: `old`, written in the
@@ -189,7 +252,7 @@ pub struct SensingShard {
     prm: FilterParams,
     run_seed: u64,
     shard: ShardSpec,
-    hosts: BTreeMap<u32, HostState>,
+    hosts: HostMap,
     arena: Arena,
     scratch: Scratch,
     /// New hosts start in lockstep (tests switch it off to compare).
@@ -221,7 +284,7 @@ impl SensingShard {
             cfg: cfg.clone(),
             run_seed,
             shard,
-            hosts: BTreeMap::new(),
+            hosts: HostMap::default(),
             arena: Arena::default(),
             scratch: Scratch::default(),
             lockstep: true,
@@ -311,6 +374,7 @@ impl SensingShard {
     pub(crate) fn begin_tick(&mut self, gt: &GroundTruthFrame, vis: &Visibility) -> usize {
         let vs = gt.vehicles();
         self.scratch.index(vs);
+        self.presize(vs);
         let mut hosts = std::mem::take(&mut self.scratch.hosts);
         hosts.clear();
         hosts.extend(
@@ -320,7 +384,7 @@ impl SensingShard {
                 .filter(|&h| vis.perceiver(h).is_some()),
         );
         hosts.sort_unstable();
-        self.hosts.retain(|h, _| hosts.binary_search(h).is_ok());
+        self.hosts.retain_sorted(&hosts);
         // New generation: last tick's arena is read, a fresh one written.
         // A kept host not stepped last tick has its filters in the old
         // arena: they are carried over first, so every host's filters sit
@@ -338,9 +402,62 @@ impl SensingShard {
         }
         std::mem::swap(&mut a.old, &mut a.new);
         a.new.clear();
+        // headroom: the fleet's filter count grows without reallocation
+        a.new.reserve(2 * a.old.len());
         a.gen_ += 1;
         self.scratch.hosts = hosts;
         self.scratch.hosts.len()
+    }
+
+    /// Sizes every container of a tick for the frame `vs` (allocating
+    /// only when the frame is larger than every one before): the host
+    /// states of every perceiving vehicle of the shard, with room for a
+    /// filter of every vehicle, and the scratch buffers for a sensor that
+    /// detects every vehicle. A vehicle appearing, or the traffic around a
+    /// sensor growing denser, then allocates nothing.
+    fn presize(&mut self, vs: &[VehicleState]) {
+        let n = vs.len();
+        let nsens = self.cfg.sensors as usize;
+        let bound = vs
+            .iter()
+            .filter(|v| (v.is_cav() || v.is_ego()) && self.shard.contains(v.id))
+            .count();
+        if self.hosts.entries.len() + self.hosts.free.len() < bound {
+            self.hosts.reserve(bound, || HostState {
+                prev_time_s: 0.0,
+                prev_v: [0.0; 2],
+                gen_: 0,
+                sensors: Vec::with_capacity(nsens),
+                lockstep: true,
+                groups: Vec::with_capacity(n),
+                states: Vec::with_capacity(n * nsens),
+            });
+        }
+        // (every one of these is cleared before its use in a tick; the
+        // lockstep groups and states reserve their own room)
+        let sc = &mut self.scratch;
+        sc.hosts.reserve(bound);
+        for v in [&mut sc.emitted] {
+            v.clear();
+            v.reserve(n);
+        }
+        for v in [&mut sc.normals, &mut sc.z] {
+            v.clear();
+            v.reserve(n.max(nsens));
+        }
+        sc.member_normals.clear();
+        sc.member_normals.reserve(n * nsens);
+        for v in [&mut sc.visible, &mut sc.dists_ids] {
+            v.clear();
+            v.reserve(n);
+        }
+        sc.dists.clear();
+        sc.dists.reserve(n);
+    }
+
+    /// The shard.
+    pub fn spec(&self) -> ShardSpec {
+        self.shard
     }
 
     /// Perceiver `k` of the tick started by [`SensingShard::begin_tick`].
@@ -372,14 +489,25 @@ impl SensingShard {
             return;
         };
         let arena = &mut self.arena;
-        let st = self.hosts.entry(host).or_insert_with(|| HostState {
-            prev_time_s: t,
-            prev_v: [hv.vx, hv.vy],
-            gen_: arena.gen_.wrapping_sub(1),
-            sensors: vec![SensorState::default(); nsens],
-            lockstep: self.lockstep,
-            groups: Vec::new(),
-            states: Vec::new(),
+        let lockstep_new = self.lockstep;
+        let st = self.hosts.get_or_insert_with(host, |free| {
+            let (mut sensors, mut groups, mut states) = match free {
+                Some(f) => (f.sensors, f.groups, f.states),
+                None => (Vec::new(), Vec::new(), Vec::new()),
+            };
+            sensors.clear();
+            sensors.resize(nsens, SensorState::default());
+            groups.clear();
+            states.clear();
+            HostState {
+                prev_time_s: t,
+                prev_v: [hv.vx, hv.vy],
+                gen_: arena.gen_.wrapping_sub(1),
+                sensors,
+                lockstep: lockstep_new,
+                groups,
+                states,
+            }
         });
         let lockstep = Lockstep {
             noise: self.noise,
@@ -725,6 +853,12 @@ impl Lockstep<'_> {
         let mut new_x = std::mem::take(&mut sc.new_states);
         new_g.clear();
         new_x.clear();
+        // The vectors circulate between the hosts and the scratch: each
+        // one gets room for every vehicle (or every filter it may hold)
+        // on its first use, so none grows with the traffic later.
+        let room = vs.len().max(old_g.len() + n);
+        new_g.reserve(room);
+        new_x.reserve(room * members);
         sc.emitted.clear();
         let mut i = 0usize;
         // predicts group `i` and keeps it if alive

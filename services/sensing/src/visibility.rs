@@ -20,6 +20,17 @@ use crate::config::{OccluderIndexKind, SensingConfig, VisibilityRuleKind};
 use crate::error::SensingError;
 use crate::geometry::{Rect, rotate};
 
+/// The buffers of a [`Scene`], kept from frame to frame by
+/// [`VisibilityEngine`] ([`Scene::new_in`], [`Scene::into_buffers`]).
+#[derive(Debug, Clone, Default)]
+pub struct SceneBuffers {
+    rects: Vec<Rect>,
+    order: Vec<u32>,
+    xs: Vec<f64>,
+    boxes: Vec<[f64; 4]>,
+    by_id: Vec<(u32, u32)>,
+}
+
 /// The vehicles of one frame, indexed for occluder look-up.
 #[derive(Debug, Clone)]
 pub struct Scene<'a> {
@@ -41,16 +52,37 @@ pub struct Scene<'a> {
 impl<'a> Scene<'a> {
     /// Indexes `vehicles` with the look-up `kind`.
     pub fn new(vehicles: &'a [VehicleState], kind: OccluderIndexKind) -> Scene<'a> {
-        let rects: Vec<Rect> = vehicles.iter().map(Rect::of).collect();
-        let mut order: Vec<u32> = (0..vehicles.len() as u32).collect();
+        Scene::new_in(vehicles, kind, SceneBuffers::default())
+    }
+
+    /// [`Scene::new`] in the buffers of an earlier scene
+    /// ([`Scene::into_buffers`]): no allocation once they have grown to
+    /// the frame's size.
+    pub fn new_in(
+        vehicles: &'a [VehicleState],
+        kind: OccluderIndexKind,
+        bufs: SceneBuffers,
+    ) -> Scene<'a> {
+        let SceneBuffers {
+            mut rects,
+            mut order,
+            mut xs,
+            mut boxes,
+            mut by_id,
+        } = bufs;
+        rects.clear();
+        rects.extend(vehicles.iter().map(Rect::of));
+        order.clear();
+        order.extend(0..vehicles.len() as u32);
+        // stable sort (equal x keep frame order); its scratch sits on the
+        // stack up to 1024 vehicles
         order.sort_by(|&a, &b| vehicles[a as usize].x.total_cmp(&vehicles[b as usize].x));
-        let xs = order.iter().map(|&i| vehicles[i as usize].x).collect();
-        let boxes = order.iter().map(|&i| rects[i as usize].bounds()).collect();
-        let mut by_id: Vec<(u32, u32)> = vehicles
-            .iter()
-            .enumerate()
-            .map(|(i, v)| (v.id, i as u32))
-            .collect();
+        xs.clear();
+        xs.extend(order.iter().map(|&i| vehicles[i as usize].x));
+        boxes.clear();
+        boxes.extend(order.iter().map(|&i| rects[i as usize].bounds()));
+        by_id.clear();
+        by_id.extend(vehicles.iter().enumerate().map(|(i, v)| (v.id, i as u32)));
         by_id.sort_unstable();
         let max_radius = rects.iter().map(Rect::radius).fold(0.0, f64::max);
         Scene {
@@ -62,6 +94,17 @@ impl<'a> Scene<'a> {
             by_id,
             max_radius,
             kind,
+        }
+    }
+
+    /// The scene's buffers, for [`Scene::new_in`] on the next frame.
+    pub fn into_buffers(self) -> SceneBuffers {
+        SceneBuffers {
+            rects: self.rects,
+            order: self.order,
+            xs: self.xs,
+            boxes: self.boxes,
+            by_id: self.by_id,
         }
     }
 
@@ -266,7 +309,7 @@ pub struct PerceiverView {
 
 /// Visibility of one frame for a set of perceivers: for each perceiver and
 /// sensor, the detected vehicle ids. Independent of the noise model.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Visibility {
     /// Tick of the frame.
     pub tick: u64,
@@ -277,50 +320,17 @@ pub struct Visibility {
 impl Visibility {
     /// Computes the visibility of `gt` for `perceivers` (any order,
     /// duplicates ignored) under `cfg` (rule, range, mount offsets, index).
+    /// A loop over frames should keep a [`VisibilityEngine`] and one
+    /// `Visibility` instead ([`VisibilityEngine::compute_into`]: the same
+    /// result, no allocation once warm).
     pub fn compute(
         cfg: &SensingConfig,
         gt: &GroundTruthFrame,
         perceivers: &[u32],
     ) -> Result<Visibility, SensingError> {
-        cfg.validate()?;
-        let rule = rule_from_name(cfg)?;
-        let kind = OccluderIndexKind::from_name(&cfg.occluder_index)?;
-        let scene = Scene::new(gt.vehicles(), kind);
-        let mut ids = perceivers.to_vec();
-        ids.sort_unstable();
-        ids.dedup();
-        let same_mounts = cfg.mount_offsets.windows(2).all(|w| w[0] == w[1]);
-        let mut out = Vec::with_capacity(ids.len());
-        for id in ids {
-            let host = scene.index_of(id).ok_or(SensingError::UnknownPerceiver {
-                id,
-                tick: gt.header.tick,
-            })?;
-            let hv = &scene.vehicles()[host];
-            let mut sensors: Vec<SensorView> = Vec::with_capacity(cfg.sensors as usize);
-            for s in 0..cfg.sensors {
-                if s > 0 && same_mounts {
-                    let first = sensors[0].clone();
-                    sensors.push(first);
-                    continue;
-                }
-                let off = rotate(cfg.mount_offset(s), hv.heading);
-                let pos = [hv.x + off[0], hv.y + off[1]];
-                let visible = sensor_view(&scene, rule.as_ref(), cfg.range_m, pos, host);
-                sensors.push(SensorView {
-                    position: pos,
-                    visible,
-                });
-            }
-            out.push(PerceiverView {
-                host_id: id,
-                sensors,
-            });
-        }
-        Ok(Visibility {
-            tick: gt.header.tick,
-            perceivers: out,
-        })
+        let mut out = Visibility::default();
+        VisibilityEngine::new(cfg)?.compute_into(gt, perceivers, &mut out)?;
+        Ok(out)
     }
 
     /// The view of perceiver `host_id`, if it was computed.
@@ -337,6 +347,150 @@ impl Visibility {
             .and_then(|p| p.sensors.get(sensor as usize))
             .map(|s| s.visible.as_slice())
             .unwrap_or(&[])
+    }
+}
+
+/// [`Visibility::compute`] for a loop over frames: the configuration is
+/// parsed once (rule, occluder index, mounts) and every buffer (the scene's
+/// index, the perceiver list, the per-perceiver and per-sensor vectors of
+/// the output, kept in the output `Visibility` and in a pool here) is
+/// reused, so that [`VisibilityEngine::compute_into`] allocates nothing
+/// once the buffers have grown to the largest frame and perceiver set seen.
+#[derive(Debug)]
+pub struct VisibilityEngine {
+    rule: Box<dyn VisibilityRule>,
+    kind: OccluderIndexKind,
+    range_m: f64,
+    sensors: u32,
+    offsets: Vec<[f64; 2]>,
+    same_mounts: bool,
+    scene: SceneBuffers,
+    ids: Vec<u32>,
+    /// Perceiver views not used by the last output, with their vectors.
+    spare: Vec<PerceiverView>,
+}
+
+impl VisibilityEngine {
+    /// An engine for `cfg` (validated here once).
+    pub fn new(cfg: &SensingConfig) -> Result<VisibilityEngine, SensingError> {
+        cfg.validate()?;
+        Ok(VisibilityEngine {
+            rule: rule_from_name(cfg)?,
+            kind: OccluderIndexKind::from_name(&cfg.occluder_index)?,
+            range_m: cfg.range_m,
+            sensors: cfg.sensors,
+            offsets: (0..cfg.sensors).map(|s| cfg.mount_offset(s)).collect(),
+            same_mounts: cfg.mount_offsets.windows(2).all(|w| w[0] == w[1]),
+            scene: SceneBuffers::default(),
+            ids: Vec::new(),
+            spare: Vec::new(),
+        })
+    }
+
+    /// The visibility of `gt` for `perceivers` (any order, duplicates
+    /// ignored) into `out`, whose vectors are reused: exactly
+    /// [`Visibility::compute`]'s result. On an error (a perceiver not in
+    /// the frame) `out` holds the perceivers before it.
+    ///
+    /// The sensing process calls this every tick with one engine and one
+    /// `Visibility` kept for the run (see `tests/alloc.rs`).
+    pub fn compute_into(
+        &mut self,
+        gt: &GroundTruthFrame,
+        perceivers: &[u32],
+        out: &mut Visibility,
+    ) -> Result<(), SensingError> {
+        let scene = Scene::new_in(gt.vehicles(), self.kind, std::mem::take(&mut self.scene));
+        let r = self.fill(&scene, gt.header.tick, perceivers, out);
+        self.scene = scene.into_buffers();
+        r
+    }
+
+    fn fill(
+        &mut self,
+        scene: &Scene<'_>,
+        tick: u64,
+        perceivers: &[u32],
+        out: &mut Visibility,
+    ) -> Result<(), SensingError> {
+        out.tick = tick;
+        let vs = scene.vehicles();
+        let nsens = self.sensors as usize;
+        // Pre-sized for every perceiving vehicle of the frame, with room
+        // for every vehicle in each sensor's list: a CAV coming within the
+        // perceiver radius later finds its view ready.
+        let bound = vs.iter().filter(|v| v.is_cav() || v.is_ego()).count();
+        self.ids.clear();
+        self.ids.reserve(perceivers.len().max(bound));
+        while out.perceivers.len() + self.spare.len() < bound {
+            self.spare.push(PerceiverView {
+                host_id: 0,
+                sensors: (0..nsens)
+                    .map(|_| SensorView {
+                        position: [0.0; 2],
+                        visible: Vec::with_capacity(vs.len()),
+                    })
+                    .collect(),
+            });
+        }
+        out.perceivers.reserve(bound);
+        self.ids.extend_from_slice(perceivers);
+        self.ids.sort_unstable();
+        self.ids.dedup();
+        // The k-th perceiver reuses the k-th view of the last frame (the
+        // same vehicle, mostly: its vectors have the right capacity);
+        // views beyond this frame's count wait in `spare`.
+        let n = self.ids.len();
+        while out.perceivers.len() > n {
+            self.spare.extend(out.perceivers.pop());
+        }
+        while out.perceivers.len() < n {
+            out.perceivers
+                .push(self.spare.pop().unwrap_or_else(|| PerceiverView {
+                    host_id: 0,
+                    sensors: Vec::new(),
+                }));
+        }
+        for (k, &id) in self.ids.iter().enumerate() {
+            let Some(host) = scene.index_of(id) else {
+                self.spare.extend(out.perceivers.drain(k..));
+                return Err(SensingError::UnknownPerceiver { id, tick });
+            };
+            let hv = &scene.vehicles()[host];
+            let view = &mut out.perceivers[k];
+            view.host_id = id;
+            view.sensors.truncate(nsens);
+            while view.sensors.len() < nsens {
+                view.sensors.push(SensorView {
+                    position: [0.0; 2],
+                    visible: Vec::new(),
+                });
+            }
+            for s in 0..nsens {
+                if s > 0 && self.same_mounts {
+                    let (first, rest) = view.sensors.split_at_mut(s);
+                    rest[0].position = first[0].position;
+                    let (src, dst) = (&first[0].visible, &mut rest[0].visible);
+                    dst.clear();
+                    dst.reserve(src.capacity());
+                    dst.extend_from_slice(src);
+                    continue;
+                }
+                let off = rotate(self.offsets[s], hv.heading);
+                let pos = [hv.x + off[0], hv.y + off[1]];
+                let sv = &mut view.sensors[s];
+                sv.position = pos;
+                sensor_view_into(
+                    scene,
+                    self.rule.as_ref(),
+                    self.range_m,
+                    pos,
+                    host,
+                    &mut sv.visible,
+                );
+            }
+        }
+        Ok(())
     }
 }
 
@@ -366,18 +520,36 @@ pub fn sensor_view(
     pos: [f64; 2],
     host: usize,
 ) -> Vec<u32> {
-    let vs = scene.vehicles();
-    let mut visible: Vec<u32> = scene
-        .centres_in_x(pos[0] - range_m, pos[0] + range_m)
-        .iter()
-        .map(|&i| i as usize)
-        .filter(|&t| t != host)
-        .filter(|&t| within(vs[t].x - pos[0], vs[t].y - pos[1], range_m))
-        .filter(|&t| rule.visible(scene, pos, host, t))
-        .map(|t| vs[t].id)
-        .collect();
-    visible.sort_unstable();
+    let mut visible = Vec::new();
+    sensor_view_into(scene, rule, range_m, pos, host, &mut visible);
     visible
+}
+
+/// [`sensor_view`] into `visible` (cleared first, its capacity reused).
+pub fn sensor_view_into(
+    scene: &Scene<'_>,
+    rule: &dyn VisibilityRule,
+    range_m: f64,
+    pos: [f64; 2],
+    host: usize,
+    visible: &mut Vec<u32>,
+) {
+    let vs = scene.vehicles();
+    let candidates = scene.centres_in_x(pos[0] - range_m, pos[0] + range_m);
+    visible.clear();
+    // room for every vehicle of the frame: a reused vector grows only with
+    // the frame, not with the traffic around the sensor
+    visible.reserve(vs.len());
+    visible.extend(
+        candidates
+            .iter()
+            .map(|&i| i as usize)
+            .filter(|&t| t != host)
+            .filter(|&t| within(vs[t].x - pos[0], vs[t].y - pos[1], range_m))
+            .filter(|&t| rule.visible(scene, pos, host, t))
+            .map(|t| vs[t].id),
+    );
+    visible.sort_unstable();
 }
 
 #[cfg(test)]

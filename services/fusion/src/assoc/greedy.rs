@@ -47,6 +47,10 @@ impl Cluster {
     }
     #[inline]
     fn add(&mut self, idx: u32, it: &AssocItem, wide: bool) {
+        if self.items.len() == self.items.capacity() {
+            // a big cluster: headroom for the next one
+            self.items.reserve(self.items.len() + 16);
+        }
         self.items.push(idx);
         if wide {
             let p = self.sources.partition_point(|&s| s < it.source);
@@ -447,6 +451,47 @@ impl Greedy {
     }
 }
 
+use crate::gate::room;
+
+impl Greedy {
+    /// Sizes every buffer of a call on `m` items ahead of it (see
+    /// [`room`]): no allocation in the steady state of a stage loop, where
+    /// inputs vary around a stable size.
+    fn presize(&mut self, m: usize) {
+        room(&mut self.pairs, 4 * m);
+        room(&mut self.keys64, 4 * m);
+        room(&mut self.order, 4 * m);
+        room(&mut self.groups, m + 1);
+        for v in [
+            &mut self.cluster_of,
+            &mut self.merge_buf,
+            &mut self.remap,
+            &mut self.track_seen,
+            &mut self.source_seen,
+            &mut self.parent,
+            &mut self.free_remap,
+            &mut self.root_cl,
+            &mut self.seeded,
+            &mut self.rest,
+            &mut self.best_used,
+        ] {
+            room(v, m);
+        }
+        room(&mut self.best, 8 * m);
+        room(&mut self.clusters, m);
+        while self.clusters.len() < m {
+            self.clusters.push(Cluster {
+                items: Vec::with_capacity(16),
+                mask: 0,
+                sources: Vec::new(),
+                ego: false,
+                not_ego: false,
+            });
+        }
+        self.scratch.presize(m);
+    }
+}
+
 impl Associator for Greedy {
     fn name(&self) -> &'static str {
         "greedy"
@@ -458,6 +503,7 @@ impl Associator for Greedy {
         ctx: &AssocContext,
         labels: &mut Vec<u32>,
     ) -> usize {
+        self.presize(items.len());
         // Step 1: pairs under the gate, in groups that share no track.
         candidate_pairs_grouped(
             items,
