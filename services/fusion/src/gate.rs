@@ -170,7 +170,7 @@ impl PairScratch {
         room(&mut self.ids, m);
         room(&mut self.vals, m);
         room(&mut self.tmp, m);
-        room(&mut self.groups, m + 1);
+        // (`groups` is lent out by `candidate_pairs` during the call)
     }
 }
 
