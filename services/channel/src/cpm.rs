@@ -164,11 +164,17 @@ impl CpmGenerator {
     /// A generator for `transmitter_id`. `cfg` should have passed
     /// [`CpmConfig::validate`]; a `max_objects` outside 1..=256 is clamped.
     pub fn new(cfg: &CpmConfig, transmitter_id: u32) -> Self {
+        // The ETSI rules build every CPM through the candidates and the
+        // memory: room for a full CPM from the start (the channel stage
+        // makes its generators before they first transmit, so a CAV
+        // coming within range allocates nothing).
+        let etsi = cfg.inclusion == Inclusion::Etsi;
+        let room = if etsi { 2 * MAX_TRACKS } else { 0 };
         CpmGenerator {
             cfg: cfg.clone(),
             transmitter_id,
-            memory: HashMap::new(),
-            cands: Vec::new(),
+            memory: HashMap::with_capacity(room),
+            cands: Vec::with_capacity(room),
         }
     }
 
@@ -362,6 +368,15 @@ impl CpmGenerator {
         };
         let mut cands = std::mem::take(&mut self.cands);
         cands.clear();
+        // Room for every offered track, and twice that for the ETSI memory,
+        // so that a busier tick than before allocates nothing.
+        let offered: usize = views.iter().map(|v| v.tracks().len()).sum();
+        if cands.capacity() < offered {
+            cands.reserve(2 * offered);
+        }
+        if self.cfg.inclusion == Inclusion::Etsi && self.memory.capacity() < self.memory.len() + offered {
+            self.memory.reserve(2 * offered);
+        }
         self.for_each_offered(views, labels, &mut stats, |vi, ti, t, label, sub| {
             cands.push(Candidate {
                 view: vi as u32,
@@ -389,7 +404,13 @@ impl CpmGenerator {
                         let st = c.track(views).state;
                         c.range = st[0].hypot(st[1]);
                     }
-                    cands.sort_by(|a, b| a.range.total_cmp(&b.range));
+                    // the stable sort by range, without its buffer:
+                    // ties in candidate order, which is (view, index)
+                    cands.sort_unstable_by(|a, b| {
+                        a.range
+                            .total_cmp(&b.range)
+                            .then((a.view, a.index).cmp(&(b.view, b.index)))
+                    });
                 }
             }
             overflow = cands.len() - cap;

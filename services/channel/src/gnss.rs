@@ -113,6 +113,13 @@ impl GnssModel {
             _ => self.cfg.sigma_m,
         };
         let vehicles = gt.vehicles();
+        // Room for a state per vehicle of the frame before any is
+        // inserted (and as many again): vehicles entering allocate nothing.
+        if self.cfg.model == GnssKind::GaussMarkov
+            && self.state.capacity() < self.state.len() + vehicles.len()
+        {
+            self.state.reserve(2 * vehicles.len());
+        }
         for (i, v) in vehicles.iter().enumerate().take(MAX_VEHICLES) {
             let e = self.error(v.id, tick);
             out.fixes[i] = GnssFix {

@@ -30,6 +30,117 @@ pub struct ViewRef<'a> {
     pub labels: Vec<&'a TruthLabels>,
 }
 
+/// The CAV views of one tick in flat vectors, for
+/// [`ChannelStage::step_views`]: unlike a `Vec<ViewRef>` (two vectors per
+/// view), a `CavViews` kept from tick to tick allocates nothing once its
+/// vectors have grown. Its references live for one tick; between ticks the
+/// caller keeps it empty as a `CavViews<'static>` and changes the lifetime
+/// with [`CavViews::recycle`] (no allocation):
+///
+/// ```
+/// # use channel::pipeline::CavViews;
+/// # use ipc_types::{TrackList, TruthLabels};
+/// let mut kept: CavViews<'static> = CavViews::default();
+/// for _tick in 0..3 {
+///     let list: Box<TrackList> = bytemuck::zeroed_box();
+///     let labels: Box<TruthLabels> = bytemuck::zeroed_box();
+///     let mut views = std::mem::take(&mut kept).recycle();
+///     views.push(7, [&*list], [&*labels]);
+///     // stage.step_views(&gt, ego_id, &views);
+///     assert_eq!(views.len(), 1);
+///     kept = views.recycle();
+/// }
+/// ```
+#[derive(Debug, Default)]
+pub struct CavViews<'a> {
+    /// (host id, end of its lists, end of its labels).
+    views: Vec<(u32, u32, u32)>,
+    lists: Vec<&'a TrackList>,
+    labels: Vec<&'a TruthLabels>,
+}
+
+impl<'a> CavViews<'a> {
+    /// Appends the view of CAV `host_id`: its lists and the labels aligned
+    /// with them (may be empty).
+    pub fn push(
+        &mut self,
+        host_id: u32,
+        lists: impl IntoIterator<Item = &'a TrackList>,
+        labels: impl IntoIterator<Item = &'a TruthLabels>,
+    ) {
+        self.lists.extend(lists);
+        self.labels.extend(labels);
+        self.views
+            .push((host_id, self.lists.len() as u32, self.labels.len() as u32));
+    }
+
+    /// Number of views.
+    pub fn len(&self) -> usize {
+        self.views.len()
+    }
+
+    /// True if there is no view.
+    pub fn is_empty(&self) -> bool {
+        self.views.is_empty()
+    }
+
+    /// Removes every view (keeps the allocations).
+    pub fn clear(&mut self) {
+        self.views.clear();
+        self.lists.clear();
+        self.labels.clear();
+    }
+
+    /// View `i`: (host id, lists, labels).
+    pub fn get(&self, i: usize) -> (u32, &[&'a TrackList], &[&'a TruthLabels]) {
+        let (host, le, be) = self.views[i];
+        let (ls, bs) = match i {
+            0 => (0, 0),
+            _ => (self.views[i - 1].1, self.views[i - 1].2),
+        };
+        (
+            host,
+            &self.lists[ls as usize..le as usize],
+            &self.labels[bs as usize..be as usize],
+        )
+    }
+
+    /// Emptied, with its allocations, for references of another lifetime.
+    pub fn recycle<'b>(self) -> CavViews<'b> {
+        use v2x_common::reuse::recycle;
+        CavViews {
+            views: self.views.into_iter().filter(|_| false).collect(),
+            lists: recycle(self.lists),
+            labels: recycle(self.labels),
+        }
+    }
+}
+
+/// The views a step reads: a slice of [`ViewRef`] or a [`CavViews`].
+trait Views {
+    fn count(&self) -> usize;
+    fn view(&self, i: usize) -> (u32, &[&TrackList], &[&TruthLabels]);
+}
+
+impl Views for [ViewRef<'_>] {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    fn view(&self, i: usize) -> (u32, &[&TrackList], &[&TruthLabels]) {
+        let v = &self[i];
+        (v.host_id, &v.lists, &v.labels)
+    }
+}
+
+impl Views for CavViews<'_> {
+    fn count(&self) -> usize {
+        self.len()
+    }
+    fn view(&self, i: usize) -> (u32, &[&TrackList], &[&TruthLabels]) {
+        self.get(i)
+    }
+}
+
 /// A delivered CPM with its evaluation labels.
 #[derive(Debug)]
 pub struct DeliveredCpm {
@@ -120,6 +231,34 @@ impl ChannelStage {
         self.step_inner(gt, receiver, views, None)
     }
 
+    /// [`ChannelStage::step_ref`] on views in a [`CavViews`]: the same
+    /// output; with the caller's `CavViews` kept from tick to tick, no
+    /// allocation once warm (the stage process calls this every tick).
+    pub fn step_views(
+        &mut self,
+        gt: &GroundTruthFrame,
+        receiver: u32,
+        views: &CavViews,
+    ) -> &ChannelOut {
+        self.step_inner(gt, receiver, views, None)
+    }
+
+    /// [`ChannelStage::step_ref_like`] on views in a [`CavViews`].
+    pub fn step_views_like(
+        &mut self,
+        gt: &GroundTruthFrame,
+        receiver: u32,
+        views: &CavViews,
+        like: &ChannelStage,
+    ) -> &ChannelOut {
+        let lent = if self.shares_draws_with(like) {
+            like.last_out()
+        } else {
+            None
+        };
+        self.step_inner(gt, receiver, views, lent)
+    }
+
     /// True if `other` draws exactly what this stage draws on every tick:
     /// the same run seed, the same link model (the same shared instance)
     /// and the same memoryless GNSS model or none for both. Its output of a
@@ -165,11 +304,11 @@ impl ChannelStage {
         self.step_inner(gt, receiver, views, lent)
     }
 
-    fn step_inner(
+    fn step_inner<V: Views + ?Sized>(
         &mut self,
         gt: &GroundTruthFrame,
         receiver: u32,
-        views: &[ViewRef],
+        views: &V,
         like: Option<&ChannelOut>,
     ) -> &ChannelOut {
         let tick = gt.header.tick;
@@ -177,6 +316,7 @@ impl ChannelStage {
         let like = like.filter(|l| l.links.header.tick == tick && l.links.receiver_id == receiver);
         let mut out = self.out.take().unwrap_or_else(|| ChannelOut::empty(gt));
         self.pool.append(&mut out.delivered);
+        let cavs = self.presize(gt);
         let lent_fixes = like
             .map(|l| &*l.fixes)
             .filter(|f| f.header.tick == tick && f.header.run == gt.header.run);
@@ -225,15 +365,18 @@ impl ChannelStage {
         links.header = FrameHeader::new(SourceKind::Cpm, receiver, tick, t);
         links.receiver_id = receiver;
         links.count = 0;
-        let mut delivered = Vec::new();
+        // (emptied into the pool above; its allocation is kept)
+        let mut delivered = std::mem::take(&mut out.delivered);
+        delivered.reserve(cavs.max(views.count()));
         let rx = find(receiver).copied();
         // `like`'s fates in the order its views were sent (the same views
         // of other content: one per CAV, in the same order).
         let lent: &[LinkSample] = like.map(|l| l.links.samples()).unwrap_or(&[]);
         let mut next = 0usize;
-        for view in views {
+        for i in 0..views.count() {
             let Some(rx) = rx else { break };
-            let Some(tx) = find(view.host_id) else {
+            let (host_id, view_lists, view_labels) = views.view(i);
+            let Some(tx) = find(host_id) else {
                 continue;
             };
             if tx.id == rx.id {
@@ -268,8 +411,8 @@ impl ChannelStage {
                 tick,
                 t,
                 fix_of(tx.id),
-                &view.lists,
-                &view.labels,
+                view_lists,
+                view_labels,
                 &mut d.cpm,
                 &mut d.labels,
             );
@@ -281,6 +424,31 @@ impl ChannelStage {
         }
         out.delivered = delivered;
         self.out.insert(out)
+    }
+}
+
+impl ChannelStage {
+    /// Sizes the stage for the frame `gt` (allocating only for a CAV never
+    /// seen before, or a frame with more CAVs than any before): a CPM
+    /// generator for every CAV of the frame, made before it first
+    /// transmits (a generator's state starts with its first CPM, so making
+    /// it early changes nothing), and one CPM buffer per CAV in the pool
+    /// and the output, so that a CAV coming within range allocates nothing.
+    /// Returns the number of CAVs (and ego) in the frame.
+    fn presize(&mut self, gt: &GroundTruthFrame) -> usize {
+        let mut cavs = 0;
+        for v in gt.vehicles().iter().filter(|v| v.is_cav() || v.is_ego()) {
+            cavs += 1;
+            if !self.generators.contains_key(&v.id) {
+                self.generators
+                    .insert(v.id, CpmGenerator::new(&self.cpm_cfg, v.id));
+            }
+        }
+        self.pool.reserve(cavs);
+        while self.pool.len() < cavs {
+            self.pool.push(DeliveredCpm::zeroed());
+        }
+        cavs
     }
 }
 
