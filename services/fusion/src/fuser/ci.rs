@@ -22,6 +22,7 @@
 //! (the spread of the gradient) vanishes, so identical covariances give the
 //! plain average; otherwise the minimiser is unique in practice.
 
+use crate::gate::room;
 use super::{FuseInput, Fuser};
 use crate::linalg::{self, M4, V4, ZERO, axis_separable};
 
@@ -427,6 +428,21 @@ pub struct SimplexScratch {
     buf: Vec<f64>,
 }
 
+impl SimplexScratch {
+    /// Room for `n` weights (see `crate::gate::room`).
+    fn presize(&mut self, n: usize) {
+        for v in [
+            &mut self.g,
+            &mut self.gn,
+            &mut self.wn,
+            &mut self.trial,
+            &mut self.buf,
+        ] {
+            room(v, n);
+        }
+    }
+}
+
 /// Optimal CI weights for n tracks (information matrices `infos`) written to
 /// `w`; `None` on numerical breakdown.
 pub fn ci_weights_simplex(
@@ -777,6 +793,14 @@ impl Ci {
         self.infos.clear();
         self.info_x.clear();
         self.sep.clear();
+        // Room for this cluster and a twice larger one (a larger cluster
+        // than every one before is what made these grow in a stage loop).
+        let n = tracks.iter().count();
+        room(&mut self.infos, n);
+        room(&mut self.info_x, n);
+        room(&mut self.sep, n);
+        room(&mut self.w, n);
+        self.scratch.presize(n);
         if !self.dense_only && tracks.iter().all(|t| axis_separable(&t.cov)) {
             for t in tracks.iter() {
                 let [cx, cy] = split_axes(&t.cov);
