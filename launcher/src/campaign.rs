@@ -17,7 +17,7 @@ use ipc_types::{FusedList, TrackList, TruthLabels};
 
 use channel::ChannelModel;
 use sensing::noise::TickDraws;
-use sensing::{ShardSpec, Visibility};
+use sensing::{ShardSpec, Visibility, VisibilityEngine};
 
 use crate::config::Config;
 use crate::scenario::{NoiseLevel, Scenario};
@@ -25,7 +25,7 @@ use crate::summary::{
     ClustersBin, Gospa, OarBin, PdrBin, Percentiles, SUMMARY_SCHEMA, ScenarioResult, Summary,
     V2xResult,
 };
-use channel::pipeline::{ChannelStage, ViewRef, exact_fixes_into, fix_of};
+use channel::pipeline::{CavViews, ChannelStage, exact_fixes_into, fix_of};
 use eval::pipeline::{EvalStage, EvalTick, union_labels_into};
 use fusion::pipeline::FusionStage;
 use sensing::pipeline::{SensingOut, SensingStage, perceivers_near_ego};
@@ -324,12 +324,23 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         .filter(|&&l| l != NoiseLevel::None)
         .count();
 
+    // The visibility of each frame, its buffers kept (the same result as
+    // `Visibility::compute`).
+    let mut engine = VisibilityEngine::new(&cfg.sensing).context("visibility")?;
+    let mut vis = Visibility::default();
+    // Per level: the CAV views as the channel takes them, the allocations
+    // kept from tick to tick.
+    let mut kept_views: Vec<CavViews<'static>> = Vec::new();
+
     while let Some(mut gt) = world.next_frame() {
         gt.header.run = run;
         let tick = gt.header.tick;
         let t = gt.header.sim_time_s;
         let perceivers = perceivers_near_ego(&gt, cfg.study.perceiver_radius_m);
-        let vis = Visibility::compute(&cfg.sensing, &gt, &perceivers).context("visibility")?;
+        engine
+            .compute_into(&gt, &perceivers, &mut vis)
+            .context("visibility")?;
+        let vis = &vis;
         let ego_vis = if all_v2x {
             None
         } else {
@@ -340,7 +351,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         };
         let vis_of = |k: usize| match &ego_vis {
             Some(e) if ego_only[k] => e,
-            _ => &vis,
+            _ => vis,
         };
         let warm_up = tick < first;
         // One set of noise draws for every noisy level (common random
@@ -367,19 +378,16 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             .collect();
         exact_fixes_into(&gt, &mut exact);
         // Per level: the CAV views as the channel takes them.
-        let views: Vec<Vec<ViewRef>> = outs
-            .iter()
-            .map(|(_, s)| {
-                s.cavs
-                    .iter()
-                    .map(|c| ViewRef {
-                        host_id: c.host_id,
-                        lists: c.lists.iter().map(|l| &**l).collect(),
-                        labels: c.labels.iter().collect(),
-                    })
-                    .collect()
-            })
+        kept_views.resize_with(outs.len(), CavViews::default);
+        let mut views: Vec<CavViews> = std::mem::take(&mut kept_views)
+            .into_iter()
+            .map(CavViews::recycle)
             .collect();
+        for ((_, s), v) in outs.iter().zip(views.iter_mut()) {
+            for c in &s.cavs {
+                v.push(c.host_id, c.lists.iter().map(|l| &**l), c.labels.iter());
+            }
+        }
         for (i, c) in plan.combos.iter().enumerate() {
             let Some(li) = outs.iter().position(|(l, _)| *l == c.level) else {
                 continue;
@@ -388,8 +396,8 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             let (earlier, rest) = channels.split_at_mut(i);
             let like = like_of[i].and_then(|j| earlier[j].as_ref());
             let ch = rest[0].as_mut().map(|ch| match like {
-                Some(l) => ch.step_ref_like(&gt, ego_id, &views[li], l),
-                None => ch.step_ref(&gt, ego_id, &views[li]),
+                Some(l) => ch.step_views_like(&gt, ego_id, &views[li], l),
+                None => ch.step_views(&gt, ego_id, &views[li]),
             });
             let fixes = ch.map(|o| &*o.fixes).unwrap_or(&*exact);
             let Some(ego_fix) = fix_of(fixes, ego_id).copied() else {
@@ -417,8 +425,8 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             while unions.len() < n_unions {
                 unions.push(bytemuck::zeroed_box());
             }
-            for (v, u) in views[li].iter().zip(unions.iter_mut()).take(n_unions) {
-                union_labels_into(&v.labels, u, &mut union_ids);
+            for (k, u) in unions.iter_mut().enumerate().take(n_unions) {
+                union_labels_into(views[li].get(k).2, u, &mut union_ids);
             }
             let union_refs: Vec<&TruthLabels> = unions[..n_unions].iter().map(|l| &**l).collect();
             evals[i].step(
@@ -435,6 +443,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
                 },
             );
         }
+        kept_views = views.into_iter().map(CavViews::recycle).collect();
     }
     let mut result = RunResult::empty(plan);
     result.runs = 1;

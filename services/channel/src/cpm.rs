@@ -374,7 +374,9 @@ impl CpmGenerator {
         if cands.capacity() < offered {
             cands.reserve(2 * offered);
         }
-        if self.cfg.inclusion == Inclusion::Etsi && self.memory.capacity() < self.memory.len() + offered {
+        if self.cfg.inclusion == Inclusion::Etsi
+            && self.memory.capacity() < self.memory.len() + offered
+        {
             self.memory.reserve(2 * offered);
         }
         self.for_each_offered(views, labels, &mut stats, |vi, ti, t, label, sub| {

@@ -49,7 +49,13 @@ fn steady_state_channel_allocates_nothing() {
         Arc::from(channel::channel_from_config(&cfg, beta).unwrap())
     };
     let cases = [
-        ("ideal/exact", LinkKind::Ideal, None, Inclusion::All, Content::Fused),
+        (
+            "ideal/exact",
+            LinkKind::Ideal,
+            None,
+            Inclusion::All,
+            Content::Fused,
+        ),
         (
             "cv2x/gauss-markov/etsi",
             LinkKind::Cv2xMode4,
@@ -113,6 +119,9 @@ fn steady_state_channel_allocates_nothing() {
             counted, 0,
             "{name}: {counted} allocations in {COUNTED} steady-state ticks"
         );
-        assert!(delivered > 500, "{name}: a realistic load: {delivered} CPMs");
+        assert!(
+            delivered > 500,
+            "{name}: a realistic load: {delivered} CPMs"
+        );
     }
 }

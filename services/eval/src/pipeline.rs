@@ -73,6 +73,15 @@ impl EvalStage {
         // Localisation error before fusion (MODEL.md §7): every input track
         // after alignment (§5.1), self-reports excluded.
         self.aligned.clear();
+        let inputs = t
+            .onboard
+            .iter()
+            .map(|(l, _)| l.tracks().len())
+            .sum::<usize>()
+            + t.cpms.iter().map(|(c, _)| c.objects().len()).sum::<usize>();
+        if self.aligned.capacity() < inputs {
+            self.aligned.reserve(2 * inputs);
+        }
         for (list, labels) in t.onboard {
             let origin = if relative { [0.0, 0.0] } else { ego_fix };
             let ids = labels.labels(); // once per list, not per track
@@ -149,6 +158,12 @@ pub fn union_labels(labels: &[&TruthLabels]) -> Box<TruthLabels> {
 /// keep stale data, which no reader looks at.
 pub fn union_labels_into(labels: &[&TruthLabels], out: &mut TruthLabels, ids: &mut Vec<u32>) {
     ids.clear();
+    // room for this union and a twice larger one: a caller keeping `ids`
+    // allocates nothing once warm
+    let total: usize = labels.iter().map(|l| l.labels().len()).sum();
+    if ids.capacity() < total {
+        ids.reserve(2 * total);
+    }
     ids.extend(labels.iter().flat_map(|l| l.labels().iter().copied()));
     ids.sort_unstable();
     ids.dedup();

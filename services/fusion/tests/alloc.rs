@@ -95,6 +95,9 @@ fn steady_state_fusion_allocates_nothing() {
             counted, 0,
             "{name}: {counted} allocations in {COUNTED} steady-state ticks"
         );
-        assert!(objects > 1000, "{name}: a realistic load: {objects} fused objects");
+        assert!(
+            objects > 1000,
+            "{name}: a realistic load: {objects} fused objects"
+        );
     }
 }

@@ -9,11 +9,12 @@
 //! The count is process-wide, so this file holds this one test (the
 //! harness runs it alone; nothing else allocates meanwhile).
 //!
-//! Checked to fail: a `let _probe: Vec<u8> = Vec::with_capacity(8);` at the
-//! top of `SensingStage::step_ref_with` made it fail with "30 allocations
-//! in 30 steady-state ticks" (one per tick), as did the former per-tick
-//! `Visibility::compute` (a scene, a boxed rule, vectors per perceiver and
-//! sensor: thousands a tick).
+//! Checked to fail: with a buffer of the pair search re-made on every
+//! call (a slip made while writing this: `PairScratch::presize` reserved
+//! the group buffer that `candidate_pairs` lends out), it failed with
+//! "noise high, raw false, ShardSpec { index: 0, count: 1 }: 2 allocations
+//! in 30 steady-state ticks"; the former per-tick `Visibility::compute`
+//! and the `BTreeMap` of host states allocated on every tick.
 
 use ipc_types::GroundTruthFrame;
 use sensing::pipeline::SensingStage;
@@ -75,7 +76,11 @@ fn steady_state_sensing_allocates_nothing() {
             let out = stage.step_ref(&gt, &vis);
             let n = allocations() - before;
             tracks += out.ego.iter().map(|o| o.list.count as usize).sum::<usize>();
-            tracks += out.cavs.iter().map(|c| c.lists[0].count as usize).sum::<usize>();
+            tracks += out
+                .cavs
+                .iter()
+                .map(|c| c.lists[0].count as usize)
+                .sum::<usize>();
             if tick >= WARM_UP {
                 counted += n;
             }

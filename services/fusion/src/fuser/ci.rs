@@ -22,8 +22,8 @@
 //! (the spread of the gradient) vanishes, so identical covariances give the
 //! plain average; otherwise the minimiser is unique in practice.
 
-use crate::gate::room;
 use super::{FuseInput, Fuser};
+use crate::gate::room;
 use crate::linalg::{self, M4, V4, ZERO, axis_separable};
 
 /// What CI minimises.
