@@ -263,13 +263,15 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         let mut scfg = cfg.sensing.clone();
         scfg.noise = level.name().to_string();
         let raw = cfg.channel.cpm.content == channel::config::Content::Raw;
-        let stage = SensingStage::new(
+        let mut stage = SensingStage::new(
             &scfg,
             &cfg.fusion,
             raw,
             seed,
             ShardSpec { index: 0, count: 1 },
         )?;
+        // buffers as many as used (not one per CAV of the fleet)
+        stage.set_fleet_pool(false);
         sensing.push((level, stage));
     }
     let mut channels: Vec<Option<ChannelStage>> = Vec::new();
@@ -281,7 +283,10 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
                 plan.ideal.clone()
             };
             let gnss = c.scenario.gnss_error().then_some(&cfg.channel.gnss);
-            Some(ChannelStage::new(seed, gnss, model, &cfg.channel.cpm)?)
+            let mut ch = ChannelStage::new(seed, gnss, model, &cfg.channel.cpm)?;
+            // buffers as many as used (not one per CAV of the fleet)
+            ch.set_fleet_pool(false);
+            Some(ch)
         } else {
             None
         });

@@ -175,6 +175,8 @@ pub struct ChannelStage {
     pool: Vec<DeliveredCpm>,
     /// This tick's frame index: vehicle id -> position (dense ids only).
     index: Vec<u32>,
+    /// Keep a CPM buffer for every CAV of the frame ([`ChannelStage::set_fleet_pool`]).
+    fleet_pool: bool,
 }
 
 impl ChannelStage {
@@ -199,7 +201,18 @@ impl ChannelStage {
             out: None,
             pool: Vec::new(),
             index: Vec::new(),
+            fleet_pool: true,
         })
+    }
+
+    /// Whether the stage keeps one CPM buffer (46 KiB) for every CAV of
+    /// the frame, in range or not (default on: a CAV coming within range
+    /// allocates nothing, as the stage process needs). Off, the buffers
+    /// are as many as the most CPMs built in a tick so far (the campaign,
+    /// which runs many channel stages and need not be allocation-free,
+    /// saves the memory). Outputs are the same either way.
+    pub fn set_fleet_pool(&mut self, on: bool) {
+        self.fleet_pool = on;
     }
 
     /// True if this stage keeps no state from tick to tick (the stateless
@@ -445,7 +458,7 @@ impl ChannelStage {
             }
         }
         self.pool.reserve(cavs);
-        while self.pool.len() < cavs {
+        while self.fleet_pool && self.pool.len() < cavs {
             self.pool.push(DeliveredCpm::zeroed());
         }
         cavs

@@ -70,6 +70,8 @@ pub struct SensingStage {
     /// The allocations of a CAV's list and label references.
     list_refs: RefBuf<&'static TrackList>,
     label_refs: RefBuf<&'static TruthLabels>,
+    /// Keep a view for every CAV of the frame ([`SensingStage::set_fleet_pool`]).
+    fleet_pool: bool,
 }
 
 impl SensingStage {
@@ -95,7 +97,19 @@ impl SensingStage {
             host_out: Vec::new(),
             list_refs: RefBuf::default(),
             label_refs: RefBuf::default(),
+            fleet_pool: true,
         })
+    }
+
+    /// Whether the stage keeps one shared-view buffer (46 KiB a list) for
+    /// every CAV of the shard in the frame, perceiving or not (default on:
+    /// a CAV coming within the perceiver radius allocates nothing, as the
+    /// stage process needs). Off, the buffers are as many as the most
+    /// views of a tick so far (the campaign, whose onboard-only levels
+    /// perceive with the ego alone, saves the memory). Outputs are the
+    /// same either way.
+    pub fn set_fleet_pool(&mut self, on: bool) {
+        self.fleet_pool = on;
     }
 
     /// One tick on `gt` with the visibility `vis`, as an owned output.
@@ -219,7 +233,7 @@ impl SensingStage {
         self.host_out.reserve(nsens);
         self.buf.reserve(3 * nsens);
         self.pool.reserve(bound);
-        while self.pool.len() < bound {
+        while self.fleet_pool && self.pool.len() < bound {
             self.pool.push(CavView {
                 host_id: 0,
                 lists: (0..per_view).map(|_| bytemuck::zeroed_box()).collect(),

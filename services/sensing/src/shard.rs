@@ -94,6 +94,12 @@ struct HostState {
     lockstep: bool,
     groups: Vec<(u32, GroupFilter)>,
     states: Vec<[f64; 4]>,
+    /// The buffers the next lockstep step writes (swapped with `groups`
+    /// and `states`): a host's vectors stay its own, sized by its own
+    /// traffic, so they neither grow as they pass between hosts nor
+    /// scatter the hosts' filters.
+    groups_next: Vec<(u32, GroupFilter)>,
+    states_next: Vec<[f64; 4]>,
 }
 
 /// The perceivers' states by host id, ascending: a sorted vector (a tick
@@ -197,15 +203,16 @@ struct Scratch {
     dists_pos: [f64; 2],
     /// This tick's perceivers ([`SensingShard::begin_tick`]).
     hosts: Vec<u32>,
-    /// Lockstep hosts: the groups and states being written, the normals
-    /// of every member (member-major) and one object's measurements.
-    new_groups: Vec<(u32, GroupFilter)>,
-    new_states: Vec<[f64; 4]>,
+    /// Lockstep hosts: the normals of every member (member-major) and one
+    /// object's measurements.
     member_normals: Vec<[f64; 4]>,
     z: Vec<[f64; 4]>,
 }
 
 const NO_INDEX: u32 = u32::MAX;
+
+/// Filters (objects) a new host's lockstep buffers have room for.
+const HOST_GROUPS: usize = 64;
 
 impl Scratch {
     /// Indexes `vs` by id: a dense table when ids are small (the world and
@@ -423,14 +430,19 @@ impl SensingShard {
             .filter(|v| (v.is_cav() || v.is_ego()) && self.shard.contains(v.id))
             .count();
         if self.hosts.entries.len() + self.hosts.free.len() < bound {
+            // room for a busy host's filters; a busier one grows its own
+            // (with headroom, see the lockstep step)
+            let g = HOST_GROUPS.min(n);
             self.hosts.reserve(bound, || HostState {
                 prev_time_s: 0.0,
                 prev_v: [0.0; 2],
                 gen_: 0,
                 sensors: Vec::with_capacity(nsens),
                 lockstep: true,
-                groups: Vec::with_capacity(n),
-                states: Vec::with_capacity(n * nsens),
+                groups: Vec::with_capacity(g),
+                states: Vec::with_capacity(g * nsens),
+                groups_next: Vec::with_capacity(g),
+                states_next: Vec::with_capacity(g * nsens),
             });
         }
         // (every one of these is cleared before its use in a tick; the
@@ -491,9 +503,9 @@ impl SensingShard {
         let arena = &mut self.arena;
         let lockstep_new = self.lockstep;
         let st = self.hosts.get_or_insert_with(host, |free| {
-            let (mut sensors, mut groups, mut states) = match free {
-                Some(f) => (f.sensors, f.groups, f.states),
-                None => (Vec::new(), Vec::new(), Vec::new()),
+            let (mut sensors, mut groups, mut states, groups_next, states_next) = match free {
+                Some(f) => (f.sensors, f.groups, f.states, f.groups_next, f.states_next),
+                None => Default::default(),
             };
             sensors.clear();
             sensors.resize(nsens, SensorState::default());
@@ -507,6 +519,8 @@ impl SensingShard {
                 lockstep: lockstep_new,
                 groups,
                 states,
+                groups_next,
+                states_next,
             }
         });
         let lockstep = Lockstep {
@@ -849,16 +863,19 @@ impl Lockstep<'_> {
         let alive = |f: &GroupFilter| t - f.last_detection_s <= self.limit + 1e-9;
         let old_g = std::mem::take(&mut st.groups);
         let mut old_x = std::mem::take(&mut st.states);
-        let mut new_g = std::mem::take(&mut sc.new_groups);
-        let mut new_x = std::mem::take(&mut sc.new_states);
+        let mut new_g = std::mem::take(&mut st.groups_next);
+        let mut new_x = std::mem::take(&mut st.states_next);
         new_g.clear();
         new_x.clear();
-        // The vectors circulate between the hosts and the scratch: each
-        // one gets room for every vehicle (or every filter it may hold)
-        // on its first use, so none grows with the traffic later.
-        let room = vs.len().max(old_g.len() + n);
-        new_g.reserve(room);
-        new_x.reserve(room * members);
+        // At most every old filter and every detection: room for that and
+        // as much again when the host's buffers must grow.
+        let most = old_g.len() + n;
+        if new_g.capacity() < most {
+            new_g.reserve(2 * most);
+        }
+        if new_x.capacity() < most * members {
+            new_x.reserve(2 * most * members);
+        }
         sc.emitted.clear();
         let mut i = 0usize;
         // predicts group `i` and keeps it if alive
@@ -928,8 +945,8 @@ impl Lockstep<'_> {
         }
         st.groups = new_g;
         st.states = new_x;
-        sc.new_groups = old_g;
-        sc.new_states = old_x;
+        st.groups_next = old_g;
+        st.states_next = old_x;
         st.prev_time_s = t;
         st.prev_v = [hv.vx, hv.vy];
         let Some(out) = out else {

@@ -350,6 +350,9 @@ impl Visibility {
     }
 }
 
+/// Detections a pre-made sensor view has room for.
+const SENSOR_ROOM: usize = 64;
+
 /// [`Visibility::compute`] for a loop over frames: the configuration is
 /// parsed once (rule, occluder index, mounts) and every buffer (the scene's
 /// index, the perceiver list, the per-perceiver and per-sensor vectors of
@@ -428,7 +431,7 @@ impl VisibilityEngine {
                 sensors: (0..nsens)
                     .map(|_| SensorView {
                         position: [0.0; 2],
-                        visible: Vec::with_capacity(vs.len()),
+                        visible: Vec::with_capacity(SENSOR_ROOM.min(vs.len())),
                     })
                     .collect(),
             });
@@ -537,9 +540,12 @@ pub fn sensor_view_into(
     let vs = scene.vehicles();
     let candidates = scene.centres_in_x(pos[0] - range_m, pos[0] + range_m);
     visible.clear();
-    // room for every vehicle of the frame: a reused vector grows only with
-    // the frame, not with the traffic around the sensor
-    visible.reserve(vs.len());
+    // room for every candidate and as many again when the vector must
+    // grow: a reused one then grows only when the road around the sensor
+    // is twice as dense as ever before
+    if visible.capacity() < candidates.len() {
+        visible.reserve(2 * candidates.len());
+    }
     visible.extend(
         candidates
             .iter()
