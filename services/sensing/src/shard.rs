@@ -94,12 +94,6 @@ struct HostState {
     lockstep: bool,
     groups: Vec<(u32, GroupFilter)>,
     states: Vec<[f64; 4]>,
-    /// The buffers the next lockstep step writes (swapped with `groups`
-    /// and `states`): a host's vectors stay its own, sized by its own
-    /// traffic, so they neither grow as they pass between hosts nor
-    /// scatter the hosts' filters.
-    groups_next: Vec<(u32, GroupFilter)>,
-    states_next: Vec<[f64; 4]>,
 }
 
 /// The perceivers' states by host id, ascending: a sorted vector (a tick
@@ -203,8 +197,11 @@ struct Scratch {
     dists_pos: [f64; 2],
     /// This tick's perceivers ([`SensingShard::begin_tick`]).
     hosts: Vec<u32>,
-    /// Lockstep hosts: the normals of every member (member-major) and one
-    /// object's measurements.
+    /// Lockstep hosts: the groups and states being written (see
+    /// `Lockstep::step`), the normals of every member (member-major) and
+    /// one object's measurements.
+    new_groups: Vec<(u32, GroupFilter)>,
+    new_states: Vec<[f64; 4]>,
     member_normals: Vec<[f64; 4]>,
     z: Vec<[f64; 4]>,
 }
@@ -441,8 +438,6 @@ impl SensingShard {
                 lockstep: true,
                 groups: Vec::with_capacity(g),
                 states: Vec::with_capacity(g * nsens),
-                groups_next: Vec::with_capacity(g),
-                states_next: Vec::with_capacity(g * nsens),
             });
         }
         // (every one of these is cleared before its use in a tick; the
@@ -465,6 +460,11 @@ impl SensingShard {
         }
         sc.dists.clear();
         sc.dists.reserve(n);
+        if sc.new_groups.capacity() < HOST_GROUPS {
+            sc.new_groups.reserve(HOST_GROUPS - sc.new_groups.len());
+            sc.new_states
+                .reserve(HOST_GROUPS * nsens - sc.new_states.len());
+        }
     }
 
     /// The shard.
@@ -503,9 +503,13 @@ impl SensingShard {
         let arena = &mut self.arena;
         let lockstep_new = self.lockstep;
         let st = self.hosts.get_or_insert_with(host, |free| {
-            let (mut sensors, mut groups, mut states, groups_next, states_next) = match free {
-                Some(f) => (f.sensors, f.groups, f.states, f.groups_next, f.states_next),
-                None => Default::default(),
+            let (mut sensors, mut groups, mut states) = match free {
+                Some(f) => (f.sensors, f.groups, f.states),
+                None => (
+                    Vec::new(),
+                    Vec::with_capacity(HOST_GROUPS),
+                    Vec::with_capacity(HOST_GROUPS * nsens),
+                ),
             };
             sensors.clear();
             sensors.resize(nsens, SensorState::default());
@@ -519,8 +523,6 @@ impl SensingShard {
                 lockstep: lockstep_new,
                 groups,
                 states,
-                groups_next,
-                states_next,
             }
         });
         let lockstep = Lockstep {
@@ -863,19 +865,14 @@ impl Lockstep<'_> {
         let alive = |f: &GroupFilter| t - f.last_detection_s <= self.limit + 1e-9;
         let old_g = std::mem::take(&mut st.groups);
         let mut old_x = std::mem::take(&mut st.states);
-        let mut new_g = std::mem::take(&mut st.groups_next);
-        let mut new_x = std::mem::take(&mut st.states_next);
+        // Written into the scratch's buffers (the last host's, hot in
+        // cache), whose old ones become the scratch's: the buffers pass
+        // from host to host, every one made with room for HOST_GROUPS
+        // filters, so that none grows in a steady state.
+        let mut new_g = std::mem::take(&mut sc.new_groups);
+        let mut new_x = std::mem::take(&mut sc.new_states);
         new_g.clear();
         new_x.clear();
-        // At most every old filter and every detection: room for that and
-        // as much again when the host's buffers must grow.
-        let most = old_g.len() + n;
-        if new_g.capacity() < most {
-            new_g.reserve(2 * most);
-        }
-        if new_x.capacity() < most * members {
-            new_x.reserve(2 * most * members);
-        }
         sc.emitted.clear();
         let mut i = 0usize;
         // predicts group `i` and keeps it if alive
@@ -945,8 +942,8 @@ impl Lockstep<'_> {
         }
         st.groups = new_g;
         st.states = new_x;
-        st.groups_next = old_g;
-        st.states_next = old_x;
+        sc.new_groups = old_g;
+        sc.new_states = old_x;
         st.prev_time_s = t;
         st.prev_v = [hv.vx, hv.vy];
         let Some(out) = out else {
