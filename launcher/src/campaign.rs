@@ -362,7 +362,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         // One set of noise draws for every noisy level (common random
         // numbers, MODEL.md §6); `none` draws nothing.
         let shared = if noisy_levels > 1 {
-            draws.fill(seed, &vis);
+            draws.fill(seed, vis);
             Some(&draws)
         } else {
             None

@@ -444,10 +444,8 @@ impl SensingShard {
         // lockstep groups and states reserve their own room)
         let sc = &mut self.scratch;
         sc.hosts.reserve(bound);
-        for v in [&mut sc.emitted] {
-            v.clear();
-            v.reserve(n);
-        }
+        sc.emitted.clear();
+        sc.emitted.reserve(n);
         for v in [&mut sc.normals, &mut sc.z] {
             v.clear();
             v.reserve(n.max(nsens));
