@@ -15,9 +15,10 @@
 //! `ScenarioAccumulator::add_tick_with`): the unconstrained assignment's
 //! solvers build their matrices and vectors per call (`nearest_distinct`,
 //! `unconstrained_keyed`, `keyed_matrix`, `solve_rect_keyed`: `vec!` and
-//! `collect`), about 11 000 allocations a tick on this input. The caller's
-//! side (`union_labels_into` with a kept id scratch, the `RefBuf`s) and
-//! the step's own input alignment allocate nothing. Run it with
+//! `collect`): 1066 allocations in the 30 counted ticks of this input
+//! (about 36 a tick). The caller's side (`union_labels_into` with a kept
+//! id scratch, the `RefBuf`s) and the step's own input alignment allocate
+//! nothing. Run it with
 //! `cargo test --release -p eval --test alloc -- --ignored`.
 
 use std::alloc::System;
