@@ -14,11 +14,11 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use channel::ChannelModel;
 use channel::config::{BetaSource, LinkKind};
-use channel::pipeline::{ChannelStage, ViewRef, exact_fixes_into};
+use channel::pipeline::{CavViews, ChannelStage, exact_fixes_into};
 use clap::Parser;
 use ipc_types::{
-    Cpm, FrameHeader, GnssFixes, GroundTruthFrame, LinkReport, MAX_TRACKS, MAX_VEHICLES,
-    SourceKind, Stage, TrackList, TruthLabels,
+    Cpm, FrameHeader, GnssFixes, GroundTruthFrame, LinkReport, MAX_TRACKS, SourceKind, Stage,
+    TrackList, TruthLabels,
 };
 use stage_runtime::fusion_process::recycle;
 use stage_runtime::{
@@ -106,7 +106,7 @@ fn run(args: Args) -> Result<()> {
     let mut lagged: Vec<Lagged> = Vec::new();
     let mut exact: Box<GnssFixes> = bytemuck::zeroed_box();
     let mut pairs_store: Vec<(&TrackList, &TruthLabels)> = Vec::with_capacity(4 * MAX_TRACKS);
-    let mut views_store: Vec<ViewRef> = Vec::with_capacity(MAX_VEHICLES);
+    let mut views_store: CavViews<'static> = CavViews::default();
     rt.ready()?;
 
     let mut next = 0u64;
@@ -169,21 +169,15 @@ fn run(args: Args) -> Result<()> {
             }
             pairs.sort_unstable_by_key(|(l, _)| (l.host_id, l.header.sensor_index));
             let start = now_ns();
-            let mut views: Vec<ViewRef> = recycle(std::mem::take(&mut views_store));
-            for (l, b) in &pairs {
-                match views.last_mut() {
-                    Some(v) if v.host_id == l.host_id => {
-                        v.lists.push(l);
-                        v.labels.push(b);
-                    }
-                    _ => views.push(ViewRef {
-                        host_id: l.host_id,
-                        lists: vec![l],
-                        labels: vec![b],
-                    }),
-                }
+            let mut views = std::mem::take(&mut views_store).recycle();
+            for group in pairs.chunk_by(|a, b| a.0.host_id == b.0.host_id) {
+                views.push(
+                    group[0].0.host_id,
+                    group.iter().map(|p| p.0),
+                    group.iter().map(|p| p.1),
+                );
             }
-            let out = stage.as_mut().map(|s| s.step_ref(gt, gt.ego_id, &views));
+            let out = stage.as_mut().map(|s| s.step_views(gt, gt.ego_id, &views));
             if out.is_none() {
                 exact_fixes_into(gt, &mut exact);
             }
@@ -213,7 +207,7 @@ fn run(args: Args) -> Result<()> {
                 links = 1;
             }
             let ego_id = gt.ego_id;
-            views_store = recycle(views);
+            views_store = views.recycle();
             pairs_store = recycle(pairs);
             gt_in.release();
             for i in 0..shards as usize {

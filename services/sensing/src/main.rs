@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use ipc_types::{GroundTruthFrame, MAX_VEHICLES, SourceKind, Stage, TrackList, TruthLabels};
 use sensing::pipeline::{SensingStage, perceivers_near_ego_into};
-use sensing::{ShardSpec, Visibility};
+use sensing::{ShardSpec, Visibility, VisibilityEngine};
 use stage_runtime::{Inbox, StageArgs, StageRuntime, publish_used, topics};
 use transport::now_ns;
 
@@ -62,6 +62,8 @@ fn run(args: Args) -> Result<()> {
     rt.ready()?;
 
     let mut near: Vec<u32> = Vec::with_capacity(MAX_VEHICLES);
+    let mut engine = VisibilityEngine::new(&scfg).context("visibility")?;
+    let mut vis = Visibility::default();
     let mut next = 0u64;
     loop {
         let deadline = rt.wait_deadline(0);
@@ -78,7 +80,9 @@ fn run(args: Args) -> Result<()> {
             let start = now_ns();
             perceivers_near_ego_into(gt, radius, &mut near);
             near.retain(|&id| shard.contains(id));
-            let vis = Visibility::compute(&scfg, gt, &near).context("visibility")?;
+            engine
+                .compute_into(gt, &near, &mut vis)
+                .context("visibility")?;
             let out = stage.step_ref(gt, &vis);
             let end = now_ns();
             let times = [received, start, end];
