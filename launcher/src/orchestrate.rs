@@ -696,7 +696,8 @@ mod tests {
                 seen += 1;
             }
         }
-        // world 3 metrics, sensing 3, fusion 3, eval 4.
-        assert_eq!(seen, 13);
+        // Every metric but end_to_end per stage, end_to_end for eval too.
+        let per_stage = Metric::ALL.len() - 1;
+        assert_eq!(seen, 4 * per_stage + 1);
     }
 }
