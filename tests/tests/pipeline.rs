@@ -193,13 +193,18 @@ fn failed_runs_report_the_stage_and_leave_no_files() {
 /// `stats/<process>.json`. The count is of the whole process, so it covers
 /// the runtime, the transport and the stage step alike.
 ///
-/// Not met yet, hence ignored (run it with `--ignored`): the library steps
-/// of sensing, channel and fusion allocate nothing (their own
-/// `tests/alloc.rs`), but the processes still do (seed 3, 29 steady
-/// ticks: sensing 4141, channel 1723, fusion 59, eval 1038, the last from
-/// the exact assignments in `eval/src/assign.rs`); see issue 16's note.
+/// Not met yet, hence ignored (run it with `--ignored`). Seed 3, 29 steady
+/// ticks: sensing 4141, channel 1723, fusion 59, eval 1038. A callgrind
+/// profile of the processes (callers of `malloc`) shows where: iceoryx2
+/// 0.10 allocates one `Arc` per loaned sample
+/// (`SampleMutUninit::new` -> `ChunkMutSharedState::new`), which is one
+/// allocation per published message (fusion: its list and its marker, 2 a
+/// tick; sensing and channel: one per view, CPM, label list and marker),
+/// and eval's exact assignments (`eval/src/assign.rs`) allocate their
+/// matrices per call. The stage steps of sensing, channel and fusion
+/// allocate nothing (their own `tests/alloc.rs`).
 #[test]
-#[ignore = "issue 16: the stage processes still allocate in the steady state (counts in the doc comment)"]
+#[ignore = "issue 16: iceoryx2 0.10 allocates one Arc per loan, eval's assignments allocate (see the doc comment)"]
 fn steady_state_tick_loops_allocate_nothing() {
     let d = tempfile::tempdir().unwrap();
     // 10 warm-up + 40 recorded ticks: 29 ticks after tick 20.
