@@ -245,23 +245,18 @@ impl<T: Message> Service<T> {
         stage: Option<Stage>,
         wakes: bool,
     ) -> Result<Publisher<T>, TransportError> {
-        let port_err = |port: &'static str, detail: String| TransportError::Port {
-            port,
-            service: self.name.clone(),
-            detail,
-        };
         let publisher = self
             .pubsub
             .publisher_builder()
             .max_loaned_samples(self.limits.publisher_max_loaned_samples)
             .create()
-            .map_err(|e| port_err("publisher", e.to_string()))?;
+            .map_err(|e| self.port_err("publisher", e))?;
         let notifier = if wakes {
             Some(
                 self.event
                     .notifier_builder()
                     .create()
-                    .map_err(|e| port_err("notifier", e.to_string()))?,
+                    .map_err(|e| self.port_err("notifier", e))?,
             )
         } else {
             None
@@ -286,24 +281,27 @@ impl<T: Message> Service<T> {
         self.make_subscriber(false)
     }
 
-    fn make_subscriber(&self, listens: bool) -> Result<Subscriber<T>, TransportError> {
-        let port_err = |port: &'static str, detail: String| TransportError::Port {
+    fn port_err(&self, port: &'static str, e: impl core::fmt::Display) -> TransportError {
+        TransportError::Port {
             port,
             service: self.name.clone(),
-            detail,
-        };
+            detail: e.to_string(),
+        }
+    }
+
+    fn make_subscriber(&self, listens: bool) -> Result<Subscriber<T>, TransportError> {
         let subscriber = self
             .pubsub
             .subscriber_builder()
             .buffer_size(self.limits.subscriber_max_buffer_size)
             .create()
-            .map_err(|e| port_err("subscriber", e.to_string()))?;
+            .map_err(|e| self.port_err("subscriber", e))?;
         let listener = if listens {
             Some(
                 self.event
                     .listener_builder()
                     .create()
-                    .map_err(|e| port_err("listener", e.to_string()))?,
+                    .map_err(|e| self.port_err("listener", e))?,
             )
         } else {
             None
