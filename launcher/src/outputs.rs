@@ -177,7 +177,12 @@ fn tables(s: &Summary) -> Vec<(&'static str, String)> {
             row(
                 &mut oar,
                 &key,
-                &[b.bin_m[0], b.bin_m[1], b.oar, b.oar_unconstrained],
+                &[
+                    b.bin_m[0],
+                    b.bin_m[1],
+                    b.oar,
+                    b.oar_unconstrained.unwrap_or(f64::NAN),
+                ],
                 &[b.matched, b.truth],
             );
         }
@@ -287,7 +292,7 @@ pub(crate) mod tests {
                         OarBin {
                             bin_m: [50.0 * b as f64, 50.0 * (b + 1) as f64],
                             oar: v,
-                            oar_unconstrained: (v + 0.01).min(1.0),
+                            oar_unconstrained: None,
                             matched: (v * truth as f64).round() as u64,
                             truth,
                         }

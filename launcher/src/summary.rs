@@ -49,8 +49,10 @@ pub struct OarBin {
     pub bin_m: [f64; 2],
     /// Matches / truth with the constrained assignment (pairs >= 5 m forbidden).
     pub oar: f64,
-    /// The literal reading: assignment over all pairs, then count pairs < 5 m.
-    pub oar_unconstrained: f64,
+    /// The literal reading: assignment over all pairs, then count pairs
+    /// < 5 m; only with `eval.unconstrained = true`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oar_unconstrained: Option<f64>,
     /// Matched ground-truth vehicles in the bin, summed over ticks and runs.
     pub matched: u64,
     /// Ground-truth vehicles in the bin, summed over ticks and runs.

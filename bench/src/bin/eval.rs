@@ -89,7 +89,6 @@ fn main() {
         let mut split = Vec::new();
         let mut dense = Vec::new();
         let mut unc = Vec::new();
-        let mut unc_dense = Vec::new();
         let mut gospa = Vec::new();
         for s in &scenes {
             let ego = [s.gt.vehicles[0].x, s.gt.vehicles[0].y];
@@ -118,29 +117,14 @@ fn main() {
             let t0 = Instant::now();
             let u = std::hint::black_box(assign::unconstrained(&truth, &fused));
             unc.push(t0.elapsed().as_secs_f64() * 1e6);
-            let t0 = Instant::now();
-            let ud = std::hint::black_box(assign::unconstrained_dense(&truth, &fused));
-            unc_dense.push(t0.elapsed().as_secs_f64() * 1e6);
-            let cost = |m: &[Option<usize>]| -> f64 {
-                m.iter()
-                    .enumerate()
-                    .filter_map(|(i, j)| {
-                        j.map(|j| (truth[i][0] - fused[j][0]).hypot(truth[i][1] - fused[j][1]))
-                    })
-                    .sum()
-            };
-            assert!(
-                (cost(&u) - cost(&ud)).abs() < 1e-3,
-                "geometric and dense unconstrained disagree"
-            );
+            assert_eq!(u.len(), truth.len());
             let t0 = Instant::now();
             std::hint::black_box(assign::gospa(&truth, &fused, cfg.gospa_c_m, cfg.gospa_p));
             gospa.push(t0.elapsed().as_secs_f64() * 1e6);
         }
         let m_split = report("constrained, component split", split);
         let m_dense = report("constrained, one dense (baseline)", dense);
-        let m_unc = report("unconstrained (geometric or dense)", unc);
-        let m_unc_dense = report("unconstrained, dense (baseline)", unc_dense);
+        let m_unc = report("unconstrained (opt-in, dense)", unc);
         report("gospa (component split)", gospa);
         println!(
             "split / dense time ratio {:.3} (x{:.1} faster); full study 1e6 tick evaluations: {:.0} s of one core",
@@ -149,9 +133,8 @@ fn main() {
             mean_full * 1e6 / 1e6
         );
         println!(
-            "unconstrained / dense time ratio {:.3} (x{:.1} faster)",
-            m_unc / m_unc_dense,
-            m_unc_dense / m_unc
+            "unconstrained (eval.unconstrained = true) / constrained time ratio {:.1}",
+            m_unc / m_split
         );
         let m = acc.finish(&cfg);
         println!(

@@ -39,6 +39,12 @@ pub struct EvalConfig {
     /// Clusters per bin are averaged over the bins up to this distance when
     /// the ego fuses V2X too, m (MODEL.md §7: 500 m).
     pub clusters_range_v2x_m: f64,
+    /// Also compute the unconstrained OAR (`oar_unconstrained`, the literal
+    /// reading of MODEL.md §7: minimise the total distance over all pairs,
+    /// then count those under the threshold). Off by default: on a road the
+    /// reading is degenerate (docs/eval.md) and it costs one dense
+    /// assignment per tick.
+    pub unconstrained: bool,
 }
 
 impl Default for EvalConfig {
@@ -54,6 +60,7 @@ impl Default for EvalConfig {
             gospa_alpha: 2.0,
             clusters_range_onboard_m: 200.0,
             clusters_range_v2x_m: 500.0,
+            unconstrained: false,
         }
     }
 }

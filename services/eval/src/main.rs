@@ -199,6 +199,13 @@ fn run(args: Args) -> Result<()> {
                     // One union per CAV (labels grouped by host id).
                     let mut n_unions = 0;
                     if stage.v2x.is_some() {
+                        // One union buffer per vehicle of the frame, the
+                        // bound of the CAV views, grown once (not one per
+                        // new CAV as CAVs come into range).
+                        let bound = gt.vehicles().len();
+                        if unions.len() < bound {
+                            unions.resize_with(bound, bytemuck::zeroed_box);
+                        }
                         for group in
                             view_labels.chunk_by(|a, b| a.header.source_id == b.header.source_id)
                         {

@@ -77,7 +77,8 @@ pub struct TickEval {
     pub truth: Vec<u32>,
     /// Of those, matched by the constrained (OAR) assignment.
     pub matched: Vec<u32>,
-    /// Of those, paired under the threshold by the unconstrained assignment.
+    /// Of those, paired under the threshold by the unconstrained assignment
+    /// (all zero unless `eval.unconstrained`).
     pub matched_unconstrained: Vec<u32>,
     /// Fused objects whose position lies in each bin.
     pub clusters: Vec<u32>,
@@ -122,8 +123,7 @@ pub fn evaluate_tick(cfg: &EvalConfig, t: &TickInput) -> Result<TickEval, TickEr
 
 /// The working buffers of [`evaluate_tick_with`]: kept by the caller (the
 /// pipeline's `EvalStage`) from tick to tick, so that once they have grown
-/// to the study's sizes a tick allocates nothing in the evaluation except
-/// the unconstrained assignment's own result. Every buffer is cleared or
+/// to the study's sizes a tick allocates nothing in the evaluation. Every buffer is cleared or
 /// overwritten before it is read: a reused scratch gives exactly what a
 /// fresh one gives.
 #[derive(Debug, Default)]
@@ -135,6 +135,7 @@ pub struct EvalScratch {
     pairs: Vec<(usize, usize, f64)>,
     region_pairs: Vec<(usize, usize, f64)>,
     matches: Vec<Option<usize>>,
+    unconstrained: Vec<Option<usize>>,
     fused_matched: Vec<bool>,
     region_fused: Vec<Point>,
     fused_new: Vec<usize>,
@@ -206,6 +207,7 @@ pub fn evaluate_tick_with<'s>(
         pairs,
         region_pairs,
         matches: m,
+        unconstrained: mu,
         fused_matched,
         region_fused,
         fused_new,
@@ -247,7 +249,11 @@ pub fn evaluate_tick_with<'s>(
     // OAR, both assignments (fused anywhere, truth within the range).
     assign::near_pairs_into(truth_pos, fused_pos, cfg.match_threshold_m, scratch, pairs);
     assign::constrained_from_pairs_into(truth_pos, fused_pos, pairs, scratch, m);
-    let mu = assign::unconstrained(truth_pos, fused_pos);
+    if cfg.unconstrained {
+        assign::unconstrained_into(truth_pos, fused_pos, scratch, mu);
+    } else {
+        mu.clear();
+    }
     fused_matched.clear();
     fused_matched.resize(fused_pos.len(), false);
     for (i, p) in truth_pos.iter().enumerate() {
@@ -260,7 +266,7 @@ pub fn evaluate_tick_with<'s>(
             if m[i].is_some() {
                 out.matched[b] += 1;
             }
-            if let Some(j) = mu[i] {
+            if let Some(&Some(j)) = mu.get(i) {
                 let dx = fused_pos[j][0] - p[0];
                 let dy = fused_pos[j][1] - p[1];
                 if (dx * dx + dy * dy).sqrt() < cfg.match_threshold_m {
@@ -338,7 +344,10 @@ pub fn evaluate_tick_with<'s>(
         scratch,
     );
 
-    // Localisation error before fusion: every aligned input with a truth.
+    // Localisation error before fusion: every aligned input whose truth
+    // lies in the evaluated region (less than `max_distance_m` from the
+    // ego's true centre, the OAR bins' range), so that the population does
+    // not depend on which CAVs were simulated farther out.
     let lookup = VehicleLookup::new(vehicles, lookup_table, lookup_sorted);
     for a in t.aligned_inputs {
         if a.truth_id == NO_TRUTH {
@@ -347,8 +356,12 @@ pub fn evaluate_tick_with<'s>(
         match lookup.find(a.truth_id) {
             Some(k) => {
                 let v = &vehicles[k];
-                let dx = a.x - origin[0] - (v.x - ego_pos[0]);
-                let dy = a.y - origin[1] - (v.y - ego_pos[1]);
+                let (tx, ty) = (v.x - ego_pos[0], v.y - ego_pos[1]);
+                if (tx * tx + ty * ty).sqrt() >= cfg.max_distance_m {
+                    continue;
+                }
+                let dx = a.x - origin[0] - tx;
+                let dy = a.y - origin[1] - ty;
                 let e = (dx * dx + dy * dy).sqrt();
                 if e.is_finite() {
                     out.loc_errors_m.push(e);
@@ -596,9 +609,11 @@ impl ScenarioAccumulator {
                 OarBin {
                     bin_m: cfg.bin_edges(k),
                     oar: ratio(matched as f64, truth as f64),
-                    oar_unconstrained: ratio(mu as f64, truth as f64),
+                    oar_unconstrained: cfg
+                        .unconstrained
+                        .then(|| ratio(mu as f64, truth as f64)),
                     matched,
-                    matched_unconstrained: mu,
+                    matched_unconstrained: cfg.unconstrained.then_some(mu),
                     truth,
                 }
             })
@@ -657,12 +672,16 @@ pub struct OarBin {
     pub bin_m: [f64; 2],
     /// Constrained OAR: `matched / truth` (0 when `truth` is 0).
     pub oar: f64,
-    /// Unconstrained OAR: `matched_unconstrained / truth` (0 when `truth` is 0).
-    pub oar_unconstrained: f64,
+    /// Unconstrained OAR: `matched_unconstrained / truth` (0 when `truth` is
+    /// 0); only with `eval.unconstrained`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub oar_unconstrained: Option<f64>,
     /// Truth-tick pairs in the bin matched by the constrained assignment.
     pub matched: u64,
-    /// Truth-tick pairs paired under the threshold by the unconstrained one.
-    pub matched_unconstrained: u64,
+    /// Truth-tick pairs paired under the threshold by the unconstrained
+    /// one; only with `eval.unconstrained`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matched_unconstrained: Option<u64>,
     /// Truth-tick pairs in the bin.
     pub truth: u64,
 }
@@ -834,9 +853,17 @@ pub(crate) mod tests {
         let e = evaluate_tick(&cfg, &input(&g, &f, &[], true)).unwrap();
         assert_eq!(e.truth, vec![1, 1, 0, 0, 0, 0, 0, 0, 0, 1]);
         assert_eq!(e.matched, vec![1, 0, 0, 0, 0, 0, 0, 0, 0, 0]);
-        // The literal reading pairs truth 1 with the self-report ghost
-        // (10 + 39 m beats 1 + 50 m) and counts no match under 5 m.
+        // Off by default: not computed.
         assert_eq!(e.matched_unconstrained, vec![0; 10]);
+        // The literal reading pairs truth 1 with the self-report ghost
+        // (10 + 39 m beats 1 + 50 m) and counts no match under 5 m; truth
+        // 0 keeps its match.
+        let on = EvalConfig {
+            unconstrained: true,
+            ..EvalConfig::default()
+        };
+        let u = evaluate_tick(&on, &input(&g, &f, &[], true)).unwrap();
+        assert_eq!(u, e);
         assert_eq!(e.clusters, vec![2, 0, 0, 0, 0, 0, 0, 0, 0, 0]);
         assert_eq!((e.ghosts, e.misses), (1, 2));
         // Region: truths 1, 2, 3; estimates: the ghost and the match.
@@ -922,9 +949,23 @@ pub(crate) mod tests {
                 y: 0.0,
                 truth_id: 999,
             },
+            // Truth 3 at 499.9 m is in the evaluated region, truth 4 at
+            // 500 m is not (max_distance_m = 500, half-open): the latter
+            // is neither an error nor unlabelled.
+            AlignedTrack {
+                x: EGO_POS[0] + 499.9,
+                y: EGO_POS[1] + 0.5,
+                truth_id: 3,
+            },
+            AlignedTrack {
+                x: EGO_POS[0] + 500.0,
+                y: EGO_POS[1] + 2.0,
+                truth_id: 4,
+            },
         ];
         let e = evaluate_tick(&cfg, &input(&g, &f, &a, false)).unwrap();
-        assert_eq!(e.loc_errors_m.len(), 2);
+        assert_eq!(e.loc_errors_m.len(), 3);
+        assert!((e.loc_errors_m[2] - 0.5).abs() < 1e-9);
         assert!((e.loc_errors_m[0] - 0.3).abs() < 1e-9);
         assert!((e.loc_errors_m[1] - 0.4).abs() < 1e-9);
         assert_eq!(e.loc_unlabelled, 1);
@@ -1069,11 +1110,31 @@ pub(crate) mod tests {
         let m = all.finish(&cfg);
         assert!(m.oar[0].matched > 0 && m.ghosts_per_tick > 0.0 && m.loc_error_m.count > 0);
         for bin in &m.oar {
-            assert!(bin.matched <= bin.truth && bin.matched_unconstrained <= bin.truth);
+            assert!(bin.matched <= bin.truth);
+            assert_eq!((bin.matched_unconstrained, bin.oar_unconstrained), (None, None));
         }
         let total: u64 = m.oar.iter().map(|b| b.matched).sum();
-        let total_u: u64 = m.oar.iter().map(|b| b.matched_unconstrained).sum();
-        assert!(total > 0 && total_u > 0);
+        assert!(total > 0);
+        // With `eval.unconstrained` the literal reading is computed too,
+        // and the rest is unchanged.
+        let on = EvalConfig {
+            unconstrained: true,
+            ..EvalConfig::default()
+        };
+        let mut u = ScenarioAccumulator::default();
+        for k in 0..40u64 {
+            let (g, f, al) = random_tick(k);
+            u.add_tick(&on, &input(&g, &f, &al, k % 3 != 0));
+        }
+        let mu = u.finish(&on);
+        let mut total_u = 0;
+        for (bu, b) in mu.oar.iter().zip(&m.oar) {
+            let n = bu.matched_unconstrained.unwrap();
+            assert!(n <= bu.truth && bu.oar_unconstrained.is_some());
+            total_u += n;
+            assert_eq!((bu.oar, bu.matched, bu.truth), (b.oar, b.matched, b.truth));
+        }
+        assert!(total_u > 0);
     }
 
     /// One scratch reused over ticks of very different sizes (growing,
@@ -1161,9 +1222,10 @@ pub(crate) mod tests {
         let v = serde_json::to_value(acc.finish(&cfg)).unwrap();
         assert_eq!(v["oar"].as_array().unwrap().len(), 10);
         assert_eq!(v["oar"][9]["bin_m"], serde_json::json!([450.0, 500.0]));
-        for k in ["oar", "oar_unconstrained", "matched", "truth"] {
+        for k in ["oar", "matched", "truth"] {
             assert!(v["oar"][0][k].is_number(), "{k}");
         }
+        assert!(v["oar"][0].get("oar_unconstrained").is_none());
         for k in ["p5", "p25", "p50", "p75", "p95"] {
             assert!(v["loc_error_m"][k].is_number(), "{k}");
         }

@@ -10,16 +10,10 @@
 //!
 //! The count is process-wide, so this file holds this one test.
 //!
-//! NOT YET MET (hence `#[ignore]`): the step still allocates in the exact
-//! assignments of the scenario metrics (`assign.rs`, called from
-//! `ScenarioAccumulator::add_tick_with`): the unconstrained assignment's
-//! solvers build their matrices and vectors per call (`nearest_distinct`,
-//! `unconstrained_keyed`, `keyed_matrix`, `solve_rect_keyed`: `vec!` and
-//! `collect`): 1066 allocations in the 30 counted ticks of this input
-//! (about 36 a tick). The caller's side (`union_labels_into` with a kept
-//! id scratch, the `RefBuf`s) and the step's own input alignment allocate
-//! nothing. Run it with
-//! `cargo test --release -p eval --test alloc -- --ignored`.
+//! Shown to fail: before the union label buffers were sized to the frame
+//! (one new box per CAV coming into range) it counted 4 allocations in its
+//! 30 ticks, and 1066 when the unconstrained assignment's solvers built
+//! their matrices per call.
 
 use std::alloc::System;
 use std::sync::Arc;
@@ -47,7 +41,6 @@ const WARM_UP: u64 = 30;
 const COUNTED: u64 = 30;
 
 #[test]
-#[ignore = "the exact assignments (assign.rs) still allocate per tick"]
 fn steady_state_eval_allocates_nothing() {
     let wcfg = world::WorldConfig::default();
     let beta = wcfg.density_veh_per_km / 1000.0;
@@ -103,8 +96,10 @@ fn steady_state_eval_allocates_nothing() {
         cpm_refs.put(cpms);
         // Counted: what the evaluation process does with its inputs.
         let before = allocations();
-        while unions.len() < v.len() {
-            unions.push(bytemuck::zeroed_box());
+        // As the process does: one union buffer per vehicle of the frame
+        // (the bound of the views), grown when the frame grows.
+        if unions.len() < gt.vehicles().len() {
+            unions.resize_with(gt.vehicles().len(), bytemuck::zeroed_box);
         }
         for (i, u) in unions.iter_mut().enumerate().take(v.len()) {
             union_labels_into(v.get(i).2, u, &mut union_ids);
