@@ -337,11 +337,12 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
     // kept from tick to tick.
     let mut kept_views: Vec<CavViews<'static>> = Vec::new();
 
+    let radius = cfg.perceiver_radius_m();
     while let Some(mut gt) = world.next_frame() {
         gt.header.run = run;
         let tick = gt.header.tick;
         let t = gt.header.sim_time_s;
-        let perceivers = perceivers_near_ego(&gt, cfg.study.perceiver_radius_m);
+        let perceivers = perceivers_near_ego(&gt, radius);
         engine
             .compute_into(&gt, &perceivers, &mut vis)
             .context("visibility")?;

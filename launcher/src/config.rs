@@ -55,11 +55,12 @@ pub struct StudyConfig {
     /// Output directory.
     pub out: PathBuf,
     /// Perceiving vehicles (CAVs) farther than this from the ego at a tick
-    /// are not simulated at that tick, m. Ground truth enters the metrics
-    /// only within `eval.truth_range_m` (1000 m) of the ego and a sensor sees
-    /// 200 m, so a CAV beyond 1200 m contributes only objects that no metric
-    /// looks at. 0 = simulate every CAV on the road.
-    pub perceiver_radius_m: f64,
+    /// are not simulated at that tick, m; 0 = simulate every CAV on the
+    /// road. Absent (the default): derived from the configuration by
+    /// [`Config::perceiver_radius_m`], the smallest radius beyond which a
+    /// CAV cannot change a metric of the evaluated region.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perceiver_radius_m: Option<f64>,
     /// Seconds between checkpoints of a running study (the runs merged so
     /// far, `<out>/checkpoint.json`, written atomically), from which
     /// `v2xfuse study --resume` continues an interrupted study; 0 = after
@@ -76,7 +77,7 @@ impl Default for StudyConfig {
             noise: vec!["low".into(), "high".into()],
             jobs: 0,
             out: PathBuf::from("results"),
-            perceiver_radius_m: 1200.0,
+            perceiver_radius_m: None,
             checkpoint_s: 10.0,
         }
     }
@@ -127,8 +128,9 @@ impl Config {
         if self.study.runs == 0 {
             bail!("study.runs = 0: at least one run is needed");
         }
-        let r = self.study.perceiver_radius_m;
-        if !(r.is_finite() && r >= 0.0) {
+        if let Some(r) = self.study.perceiver_radius_m
+            && !(r.is_finite() && r >= 0.0)
+        {
             bail!("study.perceiver_radius_m = {r}: expected a finite value >= 0");
         }
         let c = self.study.checkpoint_s;
@@ -160,6 +162,44 @@ impl Config {
         })?;
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// The perceiver radius in use, m: `study.perceiver_radius_m` if set,
+    /// else derived from the configuration (0, every CAV, when the
+    /// mobility is not the built-in one, whose speeds bound it).
+    ///
+    /// A CAV `D` m from the ego reports objects no nearer than `D - range`
+    /// (its sensors see `sensing.range_m`), placed with its GNSS error and
+    /// the ego's (each within 5 sigma, `channel.gnss.sigma_m`); such an
+    /// object can touch the evaluated region (`max(eval.max_distance_m,
+    /// eval.region_m)`) only through a fusion gate (`fusion.gate_m`) or a
+    /// match (`eval.match_threshold_m`): `R0 = region + range + gate +
+    /// threshold + 10 sigma` (730 m with the defaults). A CAV's tracks,
+    /// though, remember every measurement since its trackers started, so a
+    /// CAV that comes within `R0` at any tick must have been simulated
+    /// since the first sensed tick: the radius adds the largest closing
+    /// distance of two vehicles over the sensed time, `2 v_max T` with
+    /// `v_max = speed_limit_mps * car_speed_max_factor` (or the truck
+    /// speed, if larger) and `T = sensing_warmup_s + record_s` (opposite
+    /// directions close at twice the speed): 1610 m with the defaults.
+    /// Nearer radii change the region metrics by small amounts (docs/eval.md).
+    pub fn perceiver_radius_m(&self) -> f64 {
+        if let Some(r) = self.study.perceiver_radius_m {
+            return r;
+        }
+        if self.world.mobility != "builtin" {
+            return 0.0;
+        }
+        let w = &self.world;
+        let v_max = (w.speed_limit_mps * w.car_speed_max_factor)
+            .max(w.speed_limit_mps.min(w.truck_max_speed_mps) * (1.0 + 2.0 * w.truck_speed_sigma));
+        let closing = 2.0 * v_max * (w.sensing_warmup_s + w.record_s);
+        self.eval.max_distance_m.max(self.eval.region_m)
+            + self.sensing.range_m
+            + self.fusion.gate_m
+            + self.eval.match_threshold_m
+            + 10.0 * self.channel.gnss.sigma_m
+            + closing
     }
 
     /// The configuration as JSON (for `summary.json`).
@@ -248,6 +288,35 @@ mod tests {
     fn defaults_validate_and_round_trip() {
         let c = Config::load(None, &[]).unwrap();
         assert_eq!(c, Config::default());
+    }
+
+    /// The derived radius follows its formula and its keys; a set value
+    /// wins; other mobility sources simulate every CAV.
+    #[test]
+    fn perceiver_radius_is_derived_from_the_keys() {
+        let c = Config::default();
+        // 500 + 200 + 5 + 5 + 10 * 2 + 2 * (33.3 * 1.2) * (1 + 10).
+        let want = 730.0 + 2.0 * 33.3 * 1.2 * 11.0;
+        assert!((c.perceiver_radius_m() - want).abs() < 1e-9);
+        let wider = Config::load(None, &["sensing.range_m=300".into()]).unwrap();
+        assert!((wider.perceiver_radius_m() - want - 100.0).abs() < 1e-9);
+        let longer = Config::load(None, &["world.record_s=20".into()]).unwrap();
+        assert!((longer.perceiver_radius_m() - want - 2.0 * 33.3 * 1.2 * 10.0).abs() < 1e-9);
+        let set = Config::load(None, &["study.perceiver_radius_m=900".into()]).unwrap();
+        assert_eq!(set.perceiver_radius_m(), 900.0);
+        let fcd = Config {
+            world: world::WorldConfig {
+                mobility: "fcd:trace.xml".into(),
+                ..Default::default()
+            },
+            ..Config::default()
+        };
+        assert_eq!(fcd.perceiver_radius_m(), 0.0);
+        let bad = Config::load(None, &["study.perceiver_radius_m=-1".into()]).unwrap_err();
+        assert!(
+            format!("{bad:#}").contains("study.perceiver_radius_m = -1"),
+            "{bad:#}"
+        );
     }
 
     #[test]

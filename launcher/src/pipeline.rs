@@ -37,6 +37,8 @@ pub fn single_scenario_config(cfg: &Config, scenario: Scenario, label: NoiseLeve
     c.study.scenarios = vec![scenario.id().to_string()];
     c.study.noise = vec![label.name().to_string()];
     c.study.runs = 1;
+    // The stage processes read the radius as a number.
+    c.study.perceiver_radius_m = Some(cfg.perceiver_radius_m());
     c
 }
 
@@ -135,7 +137,7 @@ fn run_threaded(
         // Sensing (with the CAVs' own fusion).
         let sensing_h = s.spawn(move || -> Result<()> {
             for gt in gt_s_rx {
-                let perceivers = perceivers_near_ego(&gt, cfg.study.perceiver_radius_m);
+                let perceivers = perceivers_near_ego(&gt, cfg.perceiver_radius_m());
                 let vis =
                     Visibility::compute(&cfg.sensing, &gt, &perceivers).context("visibility")?;
                 let out = Arc::new(sensing.step(&gt, &vis));

@@ -262,3 +262,54 @@ fn interrupted_study_resumes_to_the_same_numbers() {
     let doubled = read_json(&tampered.join("summary.json"));
     assert_ne!(doubled["results"], whole["results"]);
 }
+
+/// Every number of `value`, with its path (for the comparisons below).
+fn numbers(v: &Value, path: String, out: &mut Vec<(String, f64)>) {
+    match v {
+        Value::Number(n) => out.push((path, n.as_f64().unwrap())),
+        Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                numbers(x, format!("{path}[{i}]"), out);
+            }
+        }
+        Value::Object(o) => {
+            for (k, x) in o {
+                numbers(x, format!("{path}.{k}"), out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Issue 18: the derived perceiver radius (`study.perceiver_radius_m`
+/// absent) changes no region metric against simulating every CAV
+/// (radius 0): every number of `results` and `v2x` within 1e-6, the
+/// localisation error included (its population is the evaluated region).
+#[test]
+fn derived_perceiver_radius_changes_no_metric() {
+    let d = tempfile::tempdir().unwrap();
+    let args = ["--runs", "3", "--seed", "5"];
+    let derived = study(&d.path().join("derived"), &args);
+    let mut all = args.to_vec();
+    all.extend(["--set", "study.perceiver_radius_m=0"]);
+    let every = study(&d.path().join("every"), &all);
+    assert!(
+        derived["config"]["study"]
+            .get("perceiver_radius_m")
+            .is_none()
+    );
+    for (key, at_least) in [("results", 1000), ("v2x", 40)] {
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        numbers(&derived[key], key.into(), &mut a);
+        numbers(&every[key], key.into(), &mut b);
+        assert_eq!(a.len(), b.len(), "{key}: different shapes");
+        assert!(a.len() >= at_least, "{key}: {} numbers compared", a.len());
+        for ((pa, x), (pb, y)) in a.iter().zip(&b) {
+            assert_eq!(pa, pb);
+            assert!(
+                (x - y).abs() <= 1e-6 * x.abs().max(1.0),
+                "{pa}: {x} with the derived radius, {y} with every CAV"
+            );
+        }
+    }
+}

@@ -26,5 +26,13 @@ pub fn run(args: Args) -> Result<()> {
         "{}",
         toml::to_string_pretty(&cfg).context("serialising the configuration")?
     );
+    if cfg.study.perceiver_radius_m.is_none() {
+        // A comment, so that a copied file keeps deriving it.
+        println!(
+            "\n# study.perceiver_radius_m is derived from the keys above: {} m \
+             (see docs/config.md)",
+            cfg.perceiver_radius_m()
+        );
+    }
     Ok(())
 }

@@ -609,9 +609,7 @@ impl ScenarioAccumulator {
                 OarBin {
                     bin_m: cfg.bin_edges(k),
                     oar: ratio(matched as f64, truth as f64),
-                    oar_unconstrained: cfg
-                        .unconstrained
-                        .then(|| ratio(mu as f64, truth as f64)),
+                    oar_unconstrained: cfg.unconstrained.then(|| ratio(mu as f64, truth as f64)),
                     matched,
                     matched_unconstrained: cfg.unconstrained.then_some(mu),
                     truth,
@@ -1111,7 +1109,10 @@ pub(crate) mod tests {
         assert!(m.oar[0].matched > 0 && m.ghosts_per_tick > 0.0 && m.loc_error_m.count > 0);
         for bin in &m.oar {
             assert!(bin.matched <= bin.truth);
-            assert_eq!((bin.matched_unconstrained, bin.oar_unconstrained), (None, None));
+            assert_eq!(
+                (bin.matched_unconstrained, bin.oar_unconstrained),
+                (None, None)
+            );
         }
         let total: u64 = m.oar.iter().map(|b| b.matched).sum();
         assert!(total > 0);

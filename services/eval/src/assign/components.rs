@@ -314,4 +314,3 @@ fn dense(truth: &[Point], fused: &[Point], cost: impl Fn(f64) -> i64) -> Vec<Opt
     }
     out
 }
-

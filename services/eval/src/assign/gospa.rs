@@ -109,4 +109,3 @@ pub fn gospa_from_pairs_with(
     g.total = (g.localisation + g.missed + g.false_).powf(1.0 / p);
     g
 }
-

@@ -33,9 +33,9 @@ mod components;
 mod gospa;
 mod pairs;
 mod rect;
-mod unconstrained;
 #[cfg(test)]
 mod tests;
+mod unconstrained;
 
 #[cfg(any(test, feature = "testing"))]
 pub use components::constrained_dense;
@@ -82,7 +82,6 @@ fn refill<T: Clone>(v: &mut Vec<T>, n: usize, x: T) {
     v.resize(n, x);
 }
 
-
 /// Working buffers of [`near_pairs_into`], [`constrained_from_pairs_into`],
 /// [`unconstrained_into`] and [`gospa_from_pairs_with`], kept by the caller from tick to tick so
 /// that a tick allocates nothing once the buffers have grown to the
@@ -101,4 +100,3 @@ pub struct AssignScratch {
     rect: RectScratch,
     cost: Vec<i64>,
 }
-

@@ -168,4 +168,3 @@ pub(super) fn solve_rect_with(ws: &mut RectScratch, rows: usize, cols: usize, co
         reached.clear();
     }
 }
-

@@ -40,7 +40,8 @@ pub fn unconstrained_into(
     };
     s.cost.clear();
     for r in rows {
-        s.cost.extend(cols.iter().map(|c| micrometres(dist(*r, *c))));
+        s.cost
+            .extend(cols.iter().map(|c| micrometres(dist(*r, *c))));
     }
     solve_rect_with(&mut s.rect, rows.len(), cols.len(), &s.cost);
     for (r, &c) in s.rect.mate.iter().enumerate() {
