@@ -43,7 +43,7 @@ struct Args {
 }
 
 #[global_allocator]
-static ALLOC: stage_runtime::alloc::CountingAllocator = &stage_runtime::alloc::INSTRUMENTED_SYSTEM;
+static ALLOC: stage_runtime::alloc::CountingAllocator = stage_runtime::alloc::CountingAllocator;
 
 fn main() -> ExitCode {
     stage_runtime::stage::exit(run(Args::parse()))

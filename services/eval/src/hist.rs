@@ -143,6 +143,21 @@ pub struct Percentiles {
 }
 
 impl DistanceHistogram {
+    /// Makes room for values up to `max_m` metres and a full queue of
+    /// [`DistanceHistogram::record_all`], so that recording such values
+    /// allocates nothing (the eval process's steady state). Changes no
+    /// count.
+    pub fn reserve_up_to(&mut self, max_m: f64) {
+        let last = bucket_of(max_m);
+        if self.counts.len() <= last {
+            self.counts.resize(last + 1, 0);
+        }
+        // A burst is flushed once the queue reaches PENDING_MAX, after the
+        // tick that filled it: room for as much again.
+        self.pending
+            .reserve((2 * PENDING_MAX).saturating_sub(self.pending.len()));
+    }
+
     /// Records a distance in metres (negative as 0; NaN is ignored and
     /// returns false).
     pub fn record(&mut self, d_m: f64) -> bool {

@@ -52,7 +52,7 @@ pub struct EvalOutput {
 }
 
 #[global_allocator]
-static ALLOC: stage_runtime::alloc::CountingAllocator = &stage_runtime::alloc::INSTRUMENTED_SYSTEM;
+static ALLOC: stage_runtime::alloc::CountingAllocator = stage_runtime::alloc::CountingAllocator;
 
 fn main() -> ExitCode {
     stage_runtime::stage::exit(run(Args::parse()))
@@ -65,6 +65,10 @@ fn run(args: Args) -> Result<()> {
     let ecfg: eval::EvalConfig = rt.cfg.section("eval")?;
     let flags = ScenarioFlags::from_id(&rt.args.scenario)?;
     let mut stage = EvalStage::new(flags.uses_v2x);
+    // Room for localisation errors up to the road's length, the largest a
+    // labelled input can be off: recording them allocates nothing.
+    let road_m = rt.cfg.f64("world.road_length_m")?;
+    stage.scenario.reserve_loc_errors_up_to(road_m);
 
     let t = rt.topics.clone();
     let shards = rt.args.shards;

@@ -597,6 +597,13 @@ impl ScenarioAccumulator {
         self.nees_skipped += other.nees_skipped;
     }
 
+    /// Makes room for localisation errors up to `max_m` metres, so that
+    /// recording them allocates nothing (see
+    /// [`DistanceHistogram::reserve_up_to`]); changes no result.
+    pub fn reserve_loc_errors_up_to(&mut self, max_m: f64) {
+        self.loc.reserve_up_to(max_m);
+    }
+
     /// The metrics (denominators of 0 give 0, with the count alongside).
     pub fn finish(&self, cfg: &EvalConfig) -> ScenarioMetrics {
         let nb = cfg.n_bins();

@@ -76,10 +76,17 @@ pub struct StageStats {
     /// Per input topic.
     pub inputs: Vec<InputStats>,
     /// Heap allocations (and reallocations) of the whole process from the
-    /// end of tick [`ALLOC_WARMUP_TICKS`] to the end of its last tick: the
-    /// steady state, which allocates nothing (tested).
+    /// end of tick [`ALLOC_WARMUP_TICKS`] to the end of its last tick, the
+    /// steady state, outside iceoryx2's loan call: none (tested).
     #[serde(default)]
     pub steady_allocations: u64,
+    /// Allocations inside iceoryx2's loan call in the same window (its one
+    /// shared state per loaned sample, [`crate::alloc`]).
+    #[serde(default)]
+    pub steady_loan_allocations: u64,
+    /// Samples loaned in the same window (one per published message).
+    #[serde(default)]
+    pub steady_loans: u64,
     /// Ticks finished in that window.
     #[serde(default)]
     pub steady_ticks: u64,
@@ -129,7 +136,7 @@ pub struct StageRuntime {
     control: DoneInbox,
     done: Option<Publisher<TickDone>>,
     stop: bool,
-    alloc_base: Option<u64>,
+    alloc_base: Option<[u64; 3]>,
 }
 
 impl core::fmt::Debug for StageRuntime {
@@ -289,11 +296,17 @@ impl StageRuntime {
     /// Counts the process's allocations for the steady-state figure (see
     /// [`StageStats::steady_allocations`]); called at the end of every tick.
     pub fn count_allocations(&mut self, tick: u64) {
-        let now = crate::alloc::allocations();
+        let now = [
+            crate::alloc::allocations(),
+            crate::alloc::loan_allocations(),
+            transport::loans(),
+        ];
         match self.alloc_base {
             None if tick >= ALLOC_WARMUP_TICKS => self.alloc_base = Some(now),
             Some(base) => {
-                self.stats.steady_allocations = now - base;
+                self.stats.steady_allocations = now[0] - base[0];
+                self.stats.steady_loan_allocations = now[1] - base[1];
+                self.stats.steady_loans = now[2] - base[2];
                 self.stats.steady_ticks += 1;
             }
             None => {}

@@ -306,6 +306,15 @@ impl<T: Message> Service<T> {
         } else {
             None
         };
-        Ok(Subscriber::new(self.name.clone(), subscriber, listener))
+        // One sequence record per publisher the service admits (the
+        // service's own setting: the first creator's limits win).
+        let publishers = iceoryx2::service::port_factory::PortFactory::static_config(&self.pubsub)
+            .max_publishers();
+        Ok(Subscriber::new(
+            self.name.clone(),
+            subscriber,
+            listener,
+            publishers,
+        ))
     }
 }

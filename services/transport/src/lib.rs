@@ -51,7 +51,7 @@ pub use endpoint::{Endpoint, Service};
 pub use error::TransportError;
 pub use limits::{ServiceLimits, service_limits, topic_limits, wake_limits};
 pub use message::Message;
-pub use port::{Loan, Publisher, Received, Subscriber, SubscriberStats};
+pub use port::{Loan, Publisher, Received, Subscriber, SubscriberStats, in_iceoryx2_loan, loans};
 pub use run::{RunConfig, unique_prefix};
 pub use wait::{ReadySet, WaitOutcome, Waitable, Waiter};
 pub use wake::{WakeListener, WakeNotifier, WakeService};

@@ -9,7 +9,9 @@
 //! `assume_init` of a loan (see [`Publisher::publish_with`]).
 #![allow(unsafe_code)]
 
+use core::cell::Cell;
 use core::ops::Deref;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::listener::Listener;
@@ -24,6 +26,45 @@ use ipc_types::{Stage, ValidationError};
 use crate::clock::now_ns;
 use crate::error::TransportError;
 use crate::message::Message;
+
+thread_local! {
+    /// True while this thread is inside iceoryx2's loan call.
+    static IN_LOAN: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Samples loaned by every publisher of this process so far.
+static LOANS: AtomicU64 = AtomicU64::new(0);
+
+/// True while the calling thread is inside iceoryx2's `loan_uninit`: a
+/// counting allocator attributes what is allocated then to the transport
+/// library (iceoryx2 0.10 allocates one reference-counted shared state of a
+/// few words per loaned sample, `SampleMutUninit::new`, freed when the
+/// sample is sent; it offers no way to pool it). A plain thread-local read,
+/// so a global allocator may call it.
+pub fn in_iceoryx2_loan() -> bool {
+    IN_LOAN.get()
+}
+
+/// Samples loaned by every publisher of this process so far.
+pub fn loans() -> u64 {
+    LOANS.load(Ordering::Relaxed)
+}
+
+/// Marks the thread as inside the loan call until dropped (also on unwind).
+struct LoanScope;
+
+impl LoanScope {
+    fn enter() -> LoanScope {
+        IN_LOAN.set(true);
+        LoanScope
+    }
+}
+
+impl Drop for LoanScope {
+    fn drop(&mut self) {
+        IN_LOAN.set(false);
+    }
+}
 
 /// Sends messages `T` on one topic. Not `Send` (iceoryx2 ports).
 pub struct Publisher<T: Message> {
@@ -96,14 +137,15 @@ impl<T: Message> Publisher<T> {
     /// [`Loan::send`] later (e.g. a frame computed ahead of its scheduled
     /// time); dropping it unsent returns it. See [`Publisher::publish_with`].
     pub fn loan(&mut self) -> Result<Loan<'_, T>, TransportError> {
-        let uninit = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| TransportError::Publish {
-                service: self.service.clone(),
-                step: "loaning",
-                detail: e.to_string(),
-            })?;
+        let scope = LoanScope::enter();
+        let uninit = self.publisher.loan_uninit();
+        drop(scope);
+        let uninit = uninit.map_err(|e| TransportError::Publish {
+            service: self.service.clone(),
+            step: "loaning",
+            detail: e.to_string(),
+        })?;
+        LOANS.fetch_add(1, Ordering::Relaxed);
         // SAFETY: `T` is `bytemuck::Pod` (the `Message` bound): every bit
         // pattern is a valid `T`, it has no padding, no pointers and no
         // drop glue. The chunk lies in the publisher's data segment, a POSIX
@@ -269,13 +311,15 @@ impl<T: Message> Subscriber<T> {
         service: String,
         subscriber: IoxSubscriber<ipc::Service, T, ()>,
         listener: Option<Listener<ipc::Service>>,
+        max_publishers: usize,
     ) -> Self {
         Subscriber {
             service,
             subscriber,
             listener,
             stats: SubscriberStats::default(),
-            last_sequence: Vec::new(),
+            // Sized once: a publisher appearing later allocates nothing.
+            last_sequence: Vec::with_capacity(max_publishers),
         }
     }
 

@@ -47,10 +47,7 @@ impl Cluster {
     }
     #[inline]
     fn add(&mut self, idx: u32, it: &AssocItem, wide: bool) {
-        if self.items.len() == self.items.capacity() {
-            // a big cluster: headroom for the next one
-            self.items.reserve(self.items.len() + 16);
-        }
+        // Room for one item per source was made by `presize`.
         self.items.push(idx);
         if wide {
             let p = self.sources.partition_point(|&s| s < it.source);
@@ -457,7 +454,7 @@ impl Greedy {
     /// Sizes every buffer of a call on `m` items ahead of it (see
     /// [`room`]): no allocation in the steady state of a stage loop, where
     /// inputs vary around a stable size.
-    fn presize(&mut self, m: usize) {
+    fn presize(&mut self, m: usize, n_sources: usize) {
         room(&mut self.pairs, 4 * m);
         room(&mut self.keys64, 4 * m);
         room(&mut self.order, 4 * m);
@@ -481,12 +478,22 @@ impl Greedy {
         room(&mut self.clusters, m);
         while self.clusters.len() < m {
             self.clusters.push(Cluster {
-                items: Vec::with_capacity(16),
+                items: Vec::new(),
                 mask: 0,
                 sources: Vec::new(),
                 ego: false,
                 not_ego: false,
             });
+        }
+        // A cluster holds at most one track per source (merges too), so
+        // room for `n_sources` items (and source indices) is room for any
+        // cluster of the call.
+        let wide = n_sources > 128;
+        for cl in &mut self.clusters {
+            room(&mut cl.items, n_sources);
+            if wide {
+                room(&mut cl.sources, n_sources);
+            }
         }
         self.scratch.presize(m);
     }
@@ -503,7 +510,8 @@ impl Associator for Greedy {
         ctx: &AssocContext,
         labels: &mut Vec<u32>,
     ) -> usize {
-        self.presize(items.len());
+        let n_sources = items.iter().map(|it| it.source as usize + 1).max();
+        self.presize(items.len(), n_sources.unwrap_or(0));
         // Step 1: pairs under the gate, in groups that share no track.
         candidate_pairs_grouped(
             items,
