@@ -12,6 +12,11 @@ use serde::{Deserialize, Serialize};
 use stage_runtime::Clock;
 use stage_runtime::deploy::DeployRequest;
 
+/// Largest `health_timeout_ms` accepted (one hour).
+pub const MAX_HEALTH_TIMEOUT_MS: u64 = 3_600_000;
+/// Largest `timeout_ms` / `grace_ms` accepted (one day).
+pub const MAX_TIMEOUT_MS: u64 = 86_400_000;
+
 /// Stage names a fleet may configure, in start-up order reversed (the
 /// launcher starts them downstream first).
 pub const STAGES: [&str; 5] = ["world", "sensing", "channel", "fusion", "eval"];
@@ -47,9 +52,10 @@ pub struct StageSpec {
     pub max_restarts: u32,
     /// Delay before a restart, ms.
     pub backoff_ms: u64,
-    /// A stage that publishes nothing for this long after its first output
-    /// is considered hung, ms (0 = no check; not implemented yet).
-    pub health_timeout_ms: u64,
+    /// A stage whose inputs of its next tick have arrived and that
+    /// finishes no tick for this long is hung, ms (1..=3600000; default
+    /// the fleet's `health_timeout_ms`). Not for the world (no marker).
+    pub health_timeout_ms: Option<u64>,
     /// Deployment rehearsal: cores the process may run on (empty: any).
     /// Every sensing shard gets the same set.
     pub cpu_affinity: Vec<usize>,
@@ -107,8 +113,13 @@ pub struct Fleet {
     pub shards: u32,
     /// Grace period between a stop request and a kill, ms.
     pub grace_ms: u64,
-    /// Longest wait for a stage's readiness or for a tick, ms.
+    /// Longest wait for a stage's readiness or for a tick, ms
+    /// (1..=86400000).
     pub timeout_ms: u64,
+    /// Health timeout of every watched stage, ms (1..=3600000; default
+    /// 1000 in real time, 10000 in lockstep); see
+    /// [`StageSpec::health_timeout_ms`].
+    pub health_timeout_ms: Option<u64>,
     /// A configuration file (same schema as `v2xfuse study --config`),
     /// relative to the fleet file.
     pub config: Option<PathBuf>,
@@ -130,6 +141,7 @@ impl Default for Fleet {
             shards: 1,
             grace_ms: 2000,
             timeout_ms: 60_000,
+            health_timeout_ms: None,
             config: None,
             set: Vec::new(),
             stages: BTreeMap::new(),
@@ -187,6 +199,38 @@ impl Fleet {
             stage_runtime::deploy::validate(&s.deploy_request(), &format!("stages.{name}"), cpus)
                 .map_err(|e| anyhow::anyhow!("fleet: {e}"))?;
         }
+        let health = |key: String, v: Option<u64>| -> Result<()> {
+            match v {
+                Some(v) if !(1..=MAX_HEALTH_TIMEOUT_MS).contains(&v) => bail!(
+                    "fleet: {key} = {v}: expected 1..={MAX_HEALTH_TIMEOUT_MS} ms (a hung stage is reported after this long)"
+                ),
+                _ => Ok(()),
+            }
+        };
+        health("health_timeout_ms".into(), self.health_timeout_ms)?;
+        for (name, s) in &self.stages {
+            health(
+                format!("stages.{name}.health_timeout_ms"),
+                s.health_timeout_ms,
+            )?;
+            if name == "world" && s.health_timeout_ms.is_some() {
+                bail!(
+                    "fleet: stages.world.health_timeout_ms: the world publishes no completion marker; a stalled world is caught by timeout_ms"
+                );
+            }
+        }
+        if !(1..=MAX_TIMEOUT_MS).contains(&self.timeout_ms) {
+            bail!(
+                "fleet: timeout_ms = {}: expected 1..={MAX_TIMEOUT_MS} ms",
+                self.timeout_ms
+            );
+        }
+        if self.grace_ms > MAX_TIMEOUT_MS {
+            bail!(
+                "fleet: grace_ms = {}: expected 0..={MAX_TIMEOUT_MS} ms",
+                self.grace_ms
+            );
+        }
         if self.shards == 0 || self.shards > 8 {
             bail!("fleet: shards = {}: expected 1..=8", self.shards);
         }
@@ -194,6 +238,19 @@ impl Fleet {
             bail!("fleet: ticks = 0: at least one tick");
         }
         Ok(())
+    }
+
+    /// The health timeout of `stage`, ms: its own, else the fleet's, else
+    /// the clock's default.
+    pub fn health_timeout_ms(&self, stage: &str) -> u64 {
+        self.stages
+            .get(stage)
+            .and_then(|s| s.health_timeout_ms)
+            .or(self.health_timeout_ms)
+            .unwrap_or(match self.clock {
+                Clock::Realtime => crate::orchestrate::HEALTH_TIMEOUT_REALTIME_MS,
+                Clock::Lockstep => crate::orchestrate::HEALTH_TIMEOUT_LOCKSTEP_MS,
+            })
     }
 
     /// The spec of `stage` (default if absent).

@@ -67,6 +67,11 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
+            if let Some(i) = e.downcast_ref::<orchestrate::Interrupted>() {
+                // One line: what was stopped; 128 + the signal number.
+                eprintln!("v2xfuse: {i}");
+                return ExitCode::from(128 + i.signal.number() as u8);
+            }
             eprintln!("error: {e}");
             for cause in e.chain().skip(1) {
                 eprintln!("  caused by: {cause}");

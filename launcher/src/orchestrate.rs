@@ -100,9 +100,86 @@ pub fn run_processes(
     fleet: &Fleet,
     out: &Path,
 ) -> Result<ProcessRun> {
+    let stale = transport::cleanup_stale_runs(
+        Path::new(transport::run::DEFAULT_ROOT_BASE),
+        RUN_PREFIX_START,
+    );
+    if !stale.removed.is_empty() {
+        println!(
+            "removed the files of {} dead earlier run(s): {}",
+            stale.removed.len(),
+            stale.removed.join(", ")
+        );
+    }
     let run = RunConfig::unique("run");
     run_with(cfg, scenario, label, fleet, out, run.clone())
         .with_context(|| format!("pipeline run with iceoryx2 prefix {}", run.prefix))
+}
+
+/// How every prefix of a `v2xfuse run` starts ([`RunConfig::unique`] with
+/// the tag `run`): the runs whose leftovers a later run removes.
+pub const RUN_PREFIX_START: &str = "v2x_run_";
+
+/// The launcher stopped its fleet because of SIGINT or SIGTERM: the ordered
+/// stop ran (stop request, grace period, kill, reap) and the run's files
+/// were removed. `v2xfuse` prints it as one line and exits with 128 + the
+/// signal number (130, 143).
+#[derive(Debug)]
+pub struct Interrupted {
+    /// The signal.
+    pub signal: transport::Termination,
+    /// The processes that were running and were stopped.
+    pub stopped: Vec<String>,
+    /// The run's iceoryx2 prefix.
+    pub prefix: String,
+    /// Whether the run's files are all gone.
+    pub files_removed: bool,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let stopped = if self.stopped.is_empty() {
+            "no stage was running".to_string()
+        } else {
+            format!("stopped {}", self.stopped.join(", "))
+        };
+        let files = if self.files_removed {
+            "removed"
+        } else {
+            "NOT all removed"
+        };
+        write!(
+            f,
+            "{} received: {stopped}; files of run {} {files}",
+            self.signal.name(),
+            self.prefix
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// The ordered stop after a termination signal: stop request, grace,
+/// kill, reap, the run's files removed; the error to return.
+fn interrupt(g: &mut RunGuard, signal: transport::Termination, grace: Duration) -> anyhow::Error {
+    let mut stopped: Vec<String> = Vec::new();
+    for p in &mut g.procs {
+        if matches!(p.child.try_wait(), Ok(None)) {
+            stopped.push(p.name.clone());
+        }
+    }
+    let order = ["world", "sensing", "channel", "fusion", "eval"];
+    stopped.sort_by_key(|n| order.iter().position(|o| n.starts_with(o)));
+    let _ = stop_all(g, grace);
+    g.close_transport();
+    let _ = transport::remove_run(&g.run);
+    let files_removed = transport::remaining_files(&g.run).is_ok_and(|f| f.is_empty());
+    anyhow::Error::new(Interrupted {
+        signal,
+        stopped,
+        prefix: g.run.prefix.clone(),
+        files_removed,
+    })
 }
 
 fn run_with(
@@ -133,7 +210,8 @@ fn run_with(
     let shards = fleet.shards;
     let noise = NoiseLevel::for_scenario(scenario, label).name();
 
-    let ep = Endpoint::new(&run, "launcher")?;
+    // SIGINT/SIGTERM become a flag read by `poll` (ordered stop).
+    let ep = Endpoint::new_handling_termination(&run, "launcher")?;
     let topology = Topology::create(&ep, shards)?;
     let t = Topics::new(&run.prefix);
     let mut watch: Vec<(String, Stage, u32)> = (0..shards)
@@ -195,6 +273,11 @@ fn run_with(
             .args(extra)
             .args(&spec.args)
             .envs(run.env())
+            // The stage ties itself to this process (PR_SET_PDEATHSIG).
+            .env(
+                stage_runtime::stage::ENV_LAUNCHER_PID,
+                std::process::id().to_string(),
+            )
             .stdin(Stdio::null())
             .stdout(file)
             .stderr(err);
@@ -223,12 +306,20 @@ fn run_with(
         )?;
     }
     let waiter = Waiter::new(false)?;
+    let grace = Duration::from_millis(fleet.grace_ms);
     let mut ready = vec![false; watch.len()];
     let mut last: Vec<Option<u64>> = vec![None; watch.len()];
     let mut last_eval: Option<u64> = None;
     let started = Instant::now();
     while !ready.iter().all(|r| *r) {
-        poll(&mut g, &waiter, &mut ready, &mut last, &mut last_eval)?;
+        poll(
+            &mut g,
+            &waiter,
+            grace,
+            &mut ready,
+            &mut last,
+            &mut last_eval,
+        )?;
         if started.elapsed() > timeout {
             let missing: Vec<&str> = watch
                 .iter()
@@ -244,8 +335,23 @@ fn run_with(
     let run_started = Instant::now();
     let mut last_progress = Instant::now();
     let mut seen = None;
+    let mut health = Health::new(&watch, fleet);
     while last_eval.map(|k| k + 1) != Some(total) {
-        poll(&mut g, &waiter, &mut ready, &mut last, &mut last_eval)?;
+        poll(
+            &mut g,
+            &waiter,
+            grace,
+            &mut ready,
+            &mut last,
+            &mut last_eval,
+        )?;
+        if let Some(hung) = health.check(&watch, &last, total, Instant::now()) {
+            bail!(
+                "{hung}; last tick finished per stage: {}; see the logs in {}",
+                per_stage(&watch, &last),
+                out.join("logs").display()
+            );
+        }
         if last_eval != seen {
             seen = last_eval;
             last_progress = Instant::now();
@@ -254,23 +360,17 @@ fn run_with(
             // Which stage stalled: the last tick each one finished (a hung
             // stage and everything downstream of it stop at the same tick;
             // the logs say which one stopped first).
-            let per_stage: Vec<String> = watch
-                .iter()
-                .zip(&last)
-                .map(|(w, t)| match t {
-                    Some(t) => format!("{} {t}", w.0),
-                    None => format!("{} none", w.0),
-                })
-                .collect();
+            let eval_done = last_eval.map_or("none".to_string(), |t| format!("tick {t}"));
             bail!(
-                "no progress for {timeout:?}: eval finished tick {last_eval:?} of {total}; last tick finished per stage: {}; see the logs in {}",
-                per_stage.join(", "),
+                "no progress for {} ms: eval finished {eval_done} of {total} ticks; last tick finished per stage: {}; see the logs in {}",
+                timeout.as_millis(),
+                per_stage(&watch, &last),
                 out.join("logs").display()
             );
         }
     }
     let elapsed = run_started.elapsed();
-    stop_all(&mut g, Duration::from_millis(fleet.grace_ms))?;
+    stop_all(&mut g, grace)?;
 
     let acc_path = out.join("eval-accumulators.json");
     let text = std::fs::read_to_string(&acc_path)
@@ -301,6 +401,118 @@ fn run_with(
     })
 }
 
+/// "sensing-0 41, channel 29, ...": the last tick each watched stage
+/// finished.
+fn per_stage(watch: &[(String, Stage, u32)], last: &[Option<u64>]) -> String {
+    let v: Vec<String> = watch
+        .iter()
+        .zip(last)
+        .map(|(w, t)| match t {
+            Some(t) => format!("{} {t}", w.0),
+            None => format!("{} none", w.0),
+        })
+        .collect();
+    v.join(", ")
+}
+
+/// Default health timeout in real time: ten ticks.
+pub const HEALTH_TIMEOUT_REALTIME_MS: u64 = 1000;
+/// Default health timeout in lockstep (a tick has no wall-clock length;
+/// long enough for the slowest step of a dense road on a loaded machine).
+pub const HEALTH_TIMEOUT_LOCKSTEP_MS: u64 = 10_000;
+
+/// Hang detection (docs/pipeline.md, "supervision"): a watched stage whose
+/// inputs of its next tick have arrived and that publishes no marker for
+/// its health timeout is hung, in every clock. In real time the stages
+/// downstream of a hung one go on with incomplete ticks, so progress of the
+/// run as a whole says nothing; the check is per stage.
+#[derive(Debug)]
+pub(crate) struct Health {
+    /// Per watched stage: its timeout.
+    timeout: Vec<Duration>,
+    /// Per watched stage: since when the inputs of its next tick are
+    /// known to have arrived (reset by each of its markers).
+    waiting_since: Vec<Option<(u64, Instant)>>,
+}
+
+impl Health {
+    pub(crate) fn new(watch: &[(String, Stage, u32)], fleet: &Fleet) -> Health {
+        let timeout = watch
+            .iter()
+            .map(|(_, s, _)| Duration::from_millis(fleet.health_timeout_ms(s.name())))
+            .collect();
+        Health {
+            timeout,
+            waiting_since: vec![None; watch.len()],
+        }
+    }
+
+    /// Whether the inputs of tick `k` of watched stage `i` are known to
+    /// have arrived, from the markers of the others: a sensing shard's
+    /// input is the world's frame (out once another stage finished tick
+    /// `k`, or in lockstep once eval finished `k - 1`); the channel's are
+    /// the shards' outputs; fusion's the channel's; eval's fusion's. A
+    /// stage downstream that finished `k` (real time: it went on without)
+    /// is evidence too.
+    fn inputs_arrived(
+        watch: &[(String, Stage, u32)],
+        last: &[Option<u64>],
+        i: usize,
+        k: u64,
+    ) -> bool {
+        let done = |j: usize| last[j].is_some_and(|t| t >= k);
+        let of = |stage: Stage| (0..watch.len()).filter(move |j| watch[*j].1 == stage);
+        let later = |j: usize| watch[j].1 as u32 > watch[i].1 as u32;
+        let downstream = (0..watch.len()).any(|j| later(j) && done(j));
+        match watch[i].1 {
+            Stage::Sensing => {
+                (0..watch.len()).any(|j| j != i && done(j))
+                    || (k > 0 && of(Stage::Eval).any(|j| last[j].is_some_and(|t| t + 1 >= k)))
+            }
+            Stage::Channel => downstream || of(Stage::Sensing).all(done),
+            Stage::Fusion => downstream || of(Stage::Channel).all(done),
+            Stage::Eval => of(Stage::Fusion).all(done),
+            Stage::World => false,
+        }
+    }
+
+    /// The first hung stage (pipeline order) at `now`, as a message naming
+    /// it and its tick.
+    pub(crate) fn check(
+        &mut self,
+        watch: &[(String, Stage, u32)],
+        last: &[Option<u64>],
+        total: u64,
+        now: Instant,
+    ) -> Option<String> {
+        for i in 0..watch.len() {
+            let k = last[i].map_or(0, |t| t + 1);
+            if k >= total || !Self::inputs_arrived(watch, last, i, k) {
+                self.waiting_since[i] = None;
+                continue;
+            }
+            let since = match self.waiting_since[i] {
+                Some((tick, at)) if tick == k => at,
+                _ => {
+                    self.waiting_since[i] = Some((k, now));
+                    now
+                }
+            };
+            if now.duration_since(since) >= self.timeout[i] {
+                let after = last[i].map_or("before its first tick".to_string(), |t| {
+                    format!("after tick {t}")
+                });
+                return Some(format!(
+                    "stage {} hung at tick {k}: no tick finished for {} ms (health_timeout_ms) {after} while the inputs of tick {k} had arrived",
+                    watch[i].0,
+                    self.timeout[i].as_millis()
+                ));
+            }
+        }
+        None
+    }
+}
+
 /// The eval process's output file (see `services/eval/src/main.rs`).
 #[derive(serde::Deserialize)]
 struct EvalOutput {
@@ -318,13 +530,19 @@ struct EvalOutput {
 fn poll(
     g: &mut RunGuard,
     waiter: &Waiter,
+    grace: Duration,
     ready: &mut [bool],
     last: &mut [Option<u64>],
     last_eval: &mut Option<u64>,
 ) -> Result<()> {
     {
         let w: Vec<&dyn Waitable> = g.subs.iter().map(|s| s as &dyn Waitable).collect();
-        waiter.wait(&w, Duration::from_millis(200))?;
+        waiter.wait(&w, Duration::from_millis(100))?;
+    }
+    // A termination signal first: stages that got it too (Ctrl-C to the
+    // process group) may already have exited, which is not a failure.
+    if let Some(signal) = Endpoint::take_termination() {
+        return Err(interrupt(g, signal, grace));
     }
     let n = g.subs.len();
     for (i, sub) in g.subs.iter_mut().enumerate() {

@@ -118,7 +118,7 @@ fn hung_stage_is_detected_killed_and_named() {
     );
     let t0 = Instant::now();
     let err = run_failing(&d.path().join("hang"), &f);
-    assert!(err.contains("no progress for 3s"), "{err}");
+    assert!(err.contains("no progress for 3000 ms"), "{err}");
     // The channel finished tick 29 and never 30; what waits on it (fusion,
     // eval) stops at 29 too, while sensing got to 30.
     assert!(err.contains("channel 29"), "{err}");

@@ -4,9 +4,10 @@
 //! `summary.json`, `latency.json` and the HdrHistogram logs into `--out`.
 //! See docs/pipeline.md.
 
-use std::path::PathBuf;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use stage_runtime::Clock;
 
 use crate::config::Config;
@@ -40,10 +41,107 @@ pub struct Args {
     /// Configuration override KEY=VALUE (after the fleet's), repeatable.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
+    /// Write into a non-empty --out that holds no earlier run (its files of
+    /// the names a run writes are replaced).
+    #[arg(long)]
+    pub force: bool,
 }
 
-/// Runs the command.
+/// The lock and marker file of a run directory: held (an exclusive file
+/// lock) while a run writes into the directory, holding its pid.
+pub const RUN_LOCK: &str = ".v2xfuse-run.lock";
+/// Written instead of `summary.json` when a run fails: the error.
+pub const FAILED: &str = "FAILED";
+/// Everything a run writes into `--out` (removed before a new run starts, so
+/// that no result of an older run stands beside the new run's files).
+pub const RUN_OUTPUTS: [&str; 8] = [
+    "summary.json",
+    "latency.json",
+    "config.toml",
+    "eval-accumulators.json",
+    FAILED,
+    "logs",
+    "stats",
+    "latency",
+];
+
+/// Claims `out` for this run: creates it, refuses a non-empty directory
+/// that holds no earlier run unless `force`, takes the exclusive lock
+/// (another run writing there is refused, naming its pid), and removes the
+/// earlier run's outputs. The returned file holds the lock until dropped.
+pub fn claim_out(out: &Path, force: bool) -> Result<std::fs::File> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let lock = out.join(RUN_LOCK);
+    let earlier_run = lock.exists();
+    let entries = std::fs::read_dir(out).with_context(|| format!("reading {}", out.display()))?;
+    let foreign: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n != RUN_LOCK)
+        .collect();
+    if !foreign.is_empty() && !earlier_run && !force {
+        bail!(
+            "--out {}: the directory is not empty ({} entries, e.g. {}) and holds no earlier v2xfuse run; choose a new directory or pass --force",
+            out.display(),
+            foreign.len(),
+            foreign[0]
+        );
+    }
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .read(true)
+        .write(true)
+        .open(&lock)
+        .with_context(|| format!("opening {}", lock.display()))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let holder = std::fs::read_to_string(&lock).unwrap_or_default();
+            bail!(
+                "--out {}: another v2xfuse run (pid {}) is writing into this directory; wait for it or choose another --out",
+                out.display(),
+                holder.trim()
+            );
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(e).with_context(|| format!("locking {}", lock.display()));
+        }
+    }
+    file.set_len(0)?;
+    writeln!(file, "{}", std::process::id())?;
+    for name in RUN_OUTPUTS {
+        let p = out.join(name);
+        let removed = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        match removed {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                return Err(e).with_context(|| format!("removing the earlier {}", p.display()));
+            }
+        }
+    }
+    Ok(file)
+}
+
+/// Runs the command. A failed run leaves `FAILED` (the error) in `--out`
+/// and none of an earlier run's results.
 pub fn run(args: Args) -> Result<()> {
+    let out = args.out.clone();
+    let _lock = claim_out(&out, args.force)?;
+    let result = run_claimed(args);
+    if let Err(e) = &result {
+        let text = format!("{e:#}\n");
+        let _ = v2x_common::atomic::write_atomic(&out.join(FAILED), text.as_bytes());
+    }
+    result
+}
+
+fn run_claimed(args: Args) -> Result<()> {
     let mut fleet = match &args.fleet {
         Some(p) => Fleet::read(p)?,
         None => Fleet::default(),

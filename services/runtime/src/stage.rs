@@ -148,6 +148,7 @@ impl StageRuntime {
     /// notifier per consuming process, the stop topic and (except for the
     /// world) the stage's completion topic.
     pub fn start(stage: Stage, args: StageArgs) -> Result<StageRuntime> {
+        tie_to_launcher()?;
         let deployment = crate::deploy::apply_args(&args);
         if args.fault.is_some_and(|f| f.kind == FaultKind::Lag) && stage != Stage::Channel {
             bail!(
@@ -319,9 +320,16 @@ impl StageRuntime {
                 std::process::abort();
             }
             FaultKind::Hang => {
+                // Deaf to the launcher's stop request (a hung stage), but
+                // a termination signal (the launcher's death, see
+                // `tie_to_launcher`) ends it through the normal exit path,
+                // which drops its node.
                 eprintln!("{name}: injected fault: hang at tick {tick}");
                 loop {
-                    std::thread::sleep(std::time::Duration::from_secs(3600));
+                    std::thread::sleep(std::time::Duration::from_millis(50));
+                    if Endpoint::termination_requested() {
+                        bail!("{name}: injected hang at tick {tick} ended by a termination signal");
+                    }
                 }
             }
             FaultKind::Garbage => {
@@ -500,9 +508,57 @@ pub fn publish_used<T: Message>(
     Ok(())
 }
 
+/// Environment variable carrying the launcher's process id to its stages
+/// (see [`tie_to_launcher`]).
+pub const ENV_LAUNCHER_PID: &str = "V2XFUSE_LAUNCHER_PID";
+
+/// The launcher's pid if this process was started by one
+/// ([`ENV_LAUNCHER_PID`]).
+fn launcher_pid() -> Option<i32> {
+    std::env::var(ENV_LAUNCHER_PID).ok()?.parse().ok()
+}
+
+/// True if this process was started by a launcher that is gone (its
+/// parent is no longer the launcher).
+fn orphaned() -> bool {
+    launcher_pid().is_some_and(|pid| {
+        rustix::process::getppid().map(|p| p.as_raw_nonzero().get()) != Some(pid)
+    })
+}
+
+/// Ties a stage process started by the launcher ([`ENV_LAUNCHER_PID`]
+/// set) to it: the kernel sends SIGTERM to the stage when the launcher
+/// dies, even of SIGKILL (`PR_SET_PDEATHSIG`), which the stage treats as a
+/// stop request; the launcher's death before this call is detected by the
+/// parent check. A stage started by hand is not tied to anything.
+pub fn tie_to_launcher() -> Result<()> {
+    let Some(pid) = launcher_pid() else {
+        return Ok(());
+    };
+    rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM))
+        .context("setting the parent-death signal (PR_SET_PDEATHSIG)")?;
+    if orphaned() {
+        bail!("the launcher (pid {pid}) that started this stage is gone");
+    }
+    Ok(())
+}
+
 /// The exit code of a stage process: success, or the error chain on stderr
-/// (the launcher redirects it to the stage's log file) and failure.
+/// (the launcher redirects it to the stage's log file) and failure. A stage
+/// whose launcher is gone (killed, see [`tie_to_launcher`]) then removes the
+/// run's files if it is the last process of the run: nobody else will.
 pub fn exit(result: Result<()>) -> std::process::ExitCode {
+    if orphaned()
+        && let Ok(run) = transport::RunConfig::from_env()
+    {
+        match transport::remove_run(&run) {
+            Ok(_) => eprintln!(
+                "launcher gone: this was the run's last process; removed the run's files ({})",
+                run.prefix
+            ),
+            Err(_) => eprintln!("launcher gone: other processes of the run remain"),
+        }
+    }
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -161,3 +161,90 @@ pub fn remove_run(run: &RunConfig) -> Result<CleanupReport, TransportError> {
     }
     Ok(report)
 }
+
+/// What [`cleanup_stale_runs`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct StaleReport {
+    /// Prefixes of dead earlier runs whose files were removed.
+    pub removed: Vec<String>,
+    /// Runs left alone because a node of theirs is alive (or could not be
+    /// examined).
+    pub skipped: u64,
+}
+
+/// Files of runs younger than this with no node yet are left alone: they
+/// may be starting (the root directory exists before the first node).
+const STALE_MIN_AGE: Duration = Duration::from_secs(30);
+
+/// Removes the files of dead earlier runs whose prefix starts with
+/// `prefix_start` (e.g. `v2x_run_`, the launcher's runs): every root
+/// directory under `base` of such a run whose nodes are all dead (killed
+/// with -9, or a launcher killed with -9 whose stages then stopped) is
+/// removed with [`remove_run`], and so are `/dev/shm` entries of such runs
+/// whose root directory is gone (older than 30 s). A run with a live node
+/// is never touched; a run without any node is removed only when its root
+/// directory is older than 30 s.
+pub fn cleanup_stale_runs(base: &std::path::Path, prefix_start: &str) -> StaleReport {
+    let mut report = StaleReport::default();
+    let old = |p: &std::path::Path| {
+        std::fs::metadata(p)
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|age| age >= STALE_MIN_AGE)
+    };
+    let mut roots = std::collections::BTreeSet::new();
+    if let Ok(entries) = std::fs::read_dir(base) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if !name.starts_with(prefix_start) || !e.path().is_dir() {
+                continue;
+            }
+            roots.insert(name.clone());
+            // Unique prefixes end in `_`, their root directory does not.
+            let run = RunConfig {
+                prefix: format!("{name}_"),
+                root: e.path(),
+            };
+            if run.validate().is_err() {
+                report.skipped += 1;
+                continue;
+            }
+            match cleanup_dead_nodes(&run) {
+                Ok(r) if r.alive_nodes == 0 && r.other_nodes == 0 && r.dead_nodes_failed == 0 => {
+                    if (r.dead_nodes_removed == 0 && !old(&run.root)) || remove_run(&run).is_err() {
+                        report.skipped += 1;
+                    } else {
+                        report.removed.push(run.prefix);
+                    }
+                }
+                _ => report.skipped += 1,
+            }
+        }
+    }
+    // Shared memory of runs whose root directory is already gone.
+    if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let Some(rest) = name.strip_prefix(prefix_start) else {
+                continue;
+            };
+            // `<prefix_start><unique>_<iceoryx2 name>`: the run's root is
+            // `<prefix_start><unique>`.
+            let Some((unique, _)) = rest.split_once('_') else {
+                continue;
+            };
+            let root_name = format!("{prefix_start}{unique}");
+            if roots.contains(&root_name) || base.join(&root_name).exists() || !old(&e.path()) {
+                continue;
+            }
+            if std::fs::remove_file(e.path()).is_ok() {
+                let p = format!("{root_name}_");
+                if !report.removed.contains(&p) {
+                    report.removed.push(p);
+                }
+            }
+        }
+    }
+    report
+}

@@ -59,6 +59,20 @@ impl Endpoint {
         iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
     }
 
+    /// The termination signal that arrived since the last call, if any
+    /// (SIGINT or SIGTERM, in a process whose endpoint was made with
+    /// [`Endpoint::new_handling_termination`]); like
+    /// [`Endpoint::termination_requested`] it takes the flag. The launcher
+    /// uses it to stop its fleet and exit with 128 + the signal number.
+    pub fn take_termination() -> Option<Termination> {
+        use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
+        match SignalHandler::last_signal() {
+            Some(NonFatalFetchableSignal::Interrupt) => Some(Termination::Interrupt),
+            Some(NonFatalFetchableSignal::Terminate) => Some(Termination::Terminate),
+            _ => None,
+        }
+    }
+
     fn with_signals(
         run: &RunConfig,
         name: &str,
@@ -307,5 +321,32 @@ impl<T: Message> Service<T> {
             None
         };
         Ok(Subscriber::new(self.name.clone(), subscriber, listener))
+    }
+}
+
+/// A termination request by signal (see [`Endpoint::take_termination`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Termination {
+    /// SIGINT (Ctrl-C).
+    Interrupt,
+    /// SIGTERM.
+    Terminate,
+}
+
+impl Termination {
+    /// The signal's number (2 or 15).
+    pub fn number(self) -> i32 {
+        match self {
+            Termination::Interrupt => 2,
+            Termination::Terminate => 15,
+        }
+    }
+
+    /// The signal's name (`SIGINT`, `SIGTERM`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Termination::Interrupt => "SIGINT",
+            Termination::Terminate => "SIGTERM",
+        }
     }
 }

@@ -45,9 +45,11 @@ pub mod run;
 pub mod wait;
 pub mod wake;
 
-pub use cleanup::{CleanupReport, cleanup_dead_nodes, remaining_files, remove_run};
+pub use cleanup::{
+    CleanupReport, StaleReport, cleanup_dead_nodes, cleanup_stale_runs, remaining_files, remove_run,
+};
 pub use clock::now_ns;
-pub use endpoint::{Endpoint, Service};
+pub use endpoint::{Endpoint, Service, Termination};
 pub use error::TransportError;
 pub use limits::{ServiceLimits, service_limits, topic_limits, wake_limits};
 pub use message::Message;

@@ -96,7 +96,8 @@ impl core::fmt::Debug for WakeListener {
 impl WakeListener {
     /// Returns `true` at once if a notification is queued (consuming every
     /// queued one), else sleeps in the kernel until one arrives (`true`)
-    /// or [`crate::now_ns`] reaches `deadline_ns` (`false`). Allocates
+    /// or [`crate::now_ns`] reaches `deadline_ns` or a signal interrupts
+    /// the sleep (`false`). Allocates
     /// nothing.
     pub fn wait_until(&self, deadline_ns: u64) -> Result<bool, TransportError> {
         let werr = |e: &dyn std::fmt::Display| TransportError::Wait {
@@ -109,11 +110,16 @@ impl WakeListener {
         if now >= deadline_ns {
             return Ok(false);
         }
-        let n = self
+        match self
             .listener
             .timed_wait(|_| {}, Duration::from_nanos(deadline_ns - now))
-            .map_err(|e| werr(&e))?;
-        Ok(n > 0)
+        {
+            Ok(n) => Ok(n > 0),
+            // A signal (SIGTERM/SIGINT: a stop request the caller reads
+            // next) interrupted the sleep: not a failure.
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(werr(&e)),
+        }
     }
 }
 

@@ -1,0 +1,338 @@
+//! The launcher owns its fleet (docs/pipeline.md, "supervision" and "the
+//! launcher's signals"): SIGTERM and SIGINT to the launcher stop the stages
+//! in order and remove the run's files, with a one-line message and exit
+//! code 130/143; SIGKILL of the launcher leaves no stage running (each
+//! stage has a parent-death signal) and no file (the last stage removes
+//! them); a later run removes the files of a dead earlier one; a stage that
+//! stops finishing ticks in real time is reported by name and tick within
+//! its health timeout; an output directory belongs to one run. Every run
+//! has its own iceoryx2 prefix, so these tests run in parallel.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use e2e_tests::{ChildGuard, bin, read_json, v2xfuse, v2xfuse_ok};
+
+/// Pids of live processes whose command line mentions `prefix` (the stage
+/// processes get `--prefix <prefix>`).
+fn processes_with(prefix: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return pids;
+    };
+    for e in dir.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        if String::from_utf8_lossy(&cmd).contains(prefix) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// Waits up to `within` for no process and no file of the run to remain,
+/// then asserts it.
+fn assert_nothing_left_within(prefix: &str, within: Duration) {
+    let run = transport::RunConfig::new(prefix.to_string()).unwrap();
+    let t0 = Instant::now();
+    loop {
+        let procs = processes_with(prefix);
+        let files = transport::remaining_files(&run).unwrap();
+        if procs.is_empty() && files.is_empty() {
+            return;
+        }
+        assert!(
+            t0.elapsed() < within,
+            "after {within:?}: processes of {prefix} still running: {procs:?}; files remain: {files:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The pid of a live child of `parent` whose executable name is `name`
+/// (`/proc/<pid>/stat`: "pid (comm) state ppid ...").
+fn child_named(parent: u32, name: &str) -> Option<u32> {
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
+        let comm = &stat[open + 1..close];
+        let mut rest = stat[close + 1..].split_whitespace();
+        let (_state, ppid) = (rest.next(), rest.next().and_then(|p| p.parse::<u32>().ok()));
+        if ppid == Some(parent) && comm == &name[..name.len().min(15)] {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+/// The `--prefix` argument of process `pid`.
+fn prefix_of(pid: u32) -> String {
+    let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap();
+    let args: Vec<String> = cmd
+        .split(|b| *b == 0)
+        .map(|a| String::from_utf8_lossy(a).into_owned())
+        .collect();
+    let i = args.iter().position(|a| a == "--prefix").unwrap();
+    args[i + 1].clone()
+}
+
+/// Sends `signal` (a `kill` name: TERM, INT, KILL, STOP) to `pid` with the
+/// shell's built-in kill.
+fn signal(pid: u32, signal: &str) {
+    let status = Command::new("sh")
+        .args(["-c", &format!("kill -{signal} {pid}")])
+        .status()
+        .unwrap();
+    assert!(status.success(), "kill -{signal} {pid}");
+}
+
+/// Starts `v2xfuse run` in real time for 300 ticks (30 s) into `out` with
+/// `extra` arguments, and waits until the world runs (every stage started
+/// and ready) plus `settle`. Returns the guard, the launcher's pid and the
+/// run's prefix.
+fn start_realtime(out: &Path, extra: &[&str], settle: Duration) -> (ChildGuard, u32, String) {
+    let child = Command::new(bin("v2xfuse"))
+        .args([
+            "run", "--clock", "realtime", "--ticks", "300", "--seed", "3",
+        ])
+        .args(["--out", out.to_str().unwrap()])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let launcher = child.id();
+    let guard = ChildGuard::new(child);
+    let t0 = Instant::now();
+    let world = loop {
+        if let Some(p) = child_named(launcher, "v2xfuse-world") {
+            break p;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "world never started"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let prefix = prefix_of(world);
+    std::thread::sleep(settle);
+    (guard, launcher, prefix)
+}
+
+#[test]
+fn sigterm_and_sigint_to_the_launcher_stop_the_fleet_in_order() {
+    let d = tempfile::tempdir().unwrap();
+    for (sig, name, code) in [("TERM", "SIGTERM", 143), ("INT", "SIGINT", 130)] {
+        let out = d.path().join(name);
+        let (mut guard, launcher, prefix) = start_realtime(&out, &[], Duration::from_secs(1));
+        assert_eq!(processes_with(&prefix).len(), 5, "five stages running");
+        signal(launcher, sig);
+        let res = guard.0.take().unwrap().wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&res.stderr).into_owned();
+        assert_eq!(res.status.code(), Some(code), "{name}: {err}");
+        // One line naming the signal and every stage it stopped.
+        let last: Vec<&str> = err.lines().filter(|l| l.starts_with("v2xfuse:")).collect();
+        assert_eq!(last.len(), 1, "{err}");
+        assert!(
+            last[0].contains(&format!(
+                "{name} received: stopped world, sensing-0, channel, fusion, eval; files of run {prefix} removed"
+            )),
+            "{err}"
+        );
+        assert!(!err.contains("error:"), "{err}");
+        // Nothing left right away: the launcher removed it before exiting.
+        assert_nothing_left_within(&prefix, Duration::ZERO);
+        // The stopped run left no result, only the failure.
+        assert!(!out.join("summary.json").exists());
+        let failed = std::fs::read_to_string(out.join("FAILED")).unwrap();
+        assert!(failed.contains(name), "{failed}");
+    }
+}
+
+#[test]
+fn sigkill_of_the_launcher_leaves_no_stage_and_no_file() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("killed");
+    let (mut guard, launcher, prefix) = start_realtime(&out, &[], Duration::from_secs(1));
+    assert_eq!(processes_with(&prefix).len(), 5);
+    signal(launcher, "KILL");
+    let _ = guard.0.take().unwrap().wait();
+    // Each stage gets SIGTERM from the kernel (parent-death signal), stops
+    // within its wait (at most half a second), and the last one removes
+    // the run's files.
+    assert_nothing_left_within(&prefix, Duration::from_secs(10));
+    let log = std::fs::read_to_string(out.join("logs/world.log")).unwrap_or_default()
+        + &std::fs::read_to_string(out.join("logs/eval.log")).unwrap_or_default();
+    assert!(log.contains("launcher gone"), "{log}");
+}
+
+#[test]
+fn a_later_run_removes_the_files_of_a_dead_earlier_run() {
+    let d = tempfile::tempdir().unwrap();
+    // A stage process of a "run" whose launcher is gone, killed with -9:
+    // its node, services and shared memory stay behind.
+    let cfg = d.path().join("config.toml");
+    let text = v2xfuse_ok(&["config"]).stdout;
+    std::fs::write(&cfg, text).unwrap();
+    let stale = transport::RunConfig::unique("run");
+    let child = Command::new(bin("v2xfuse-eval"))
+        .args(["--prefix", &stale.prefix, "--config", cfg.to_str().unwrap()])
+        .args(["--out", d.path().join("stale").to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut guard = ChildGuard::new(child);
+    let t0 = Instant::now();
+    while transport::remaining_files(&stale).unwrap().len() < 10 {
+        assert!(t0.elapsed() < Duration::from_secs(30), "no files appeared");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    signal(guard.0.as_ref().unwrap().id(), "KILL");
+    let _ = guard.0.take().unwrap().wait();
+    assert!(!transport::remaining_files(&stale).unwrap().is_empty());
+    let res = v2xfuse_ok(&[
+        "run",
+        "--ticks",
+        "2",
+        "--out",
+        d.path().join("next").to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    assert!(stdout.contains("removed the files of"), "{stdout}");
+    assert!(stdout.contains(&stale.prefix), "{stdout}");
+    let left = transport::remaining_files(&stale).unwrap();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+/// Runs a real-time fleet that hangs somewhere and returns (stderr, time
+/// from `t_hang` to the launcher's exit).
+fn hung_realtime(fleet: &str, sigstop: Option<&str>) -> (String, Duration, String) {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("fleet.toml");
+    std::fs::write(&f, fleet).unwrap();
+    let out = d.path().join("out");
+    let (mut guard, launcher, prefix) = start_realtime(
+        &out,
+        &["--fleet", f.to_str().unwrap()],
+        Duration::from_millis(1500),
+    );
+    let t_hang = Instant::now();
+    if let Some(stage) = sigstop {
+        let pid = child_named(launcher, stage).unwrap();
+        signal(pid, "STOP");
+    }
+    let res = guard.0.take().unwrap().wait_with_output().unwrap();
+    let took = t_hang.elapsed();
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(!res.status.success(), "the run should fail: {err}");
+    assert_nothing_left_within(&prefix, Duration::from_secs(5));
+    (err, took, prefix)
+}
+
+#[test]
+fn sigstop_of_a_middle_stage_in_real_time_is_reported_within_its_health_timeout() {
+    // The channel stops; sensing goes on with the clock, fusion and eval go
+    // on with incomplete ticks. Reported by name within the health
+    // timeout (1 s) plus the tick and the launcher's poll, not when the
+    // 30 s run would end.
+    let (err, took, _) = hung_realtime("health_timeout_ms = 1000\n", Some("v2xfuse-channel"));
+    assert!(err.contains("stage channel hung at tick"), "{err}");
+    assert!(
+        err.contains("no tick finished for 1000 ms (health_timeout_ms)"),
+        "{err}"
+    );
+    assert!(took < Duration::from_millis(1000 + 1500), "{took:?}: {err}");
+}
+
+#[test]
+fn injected_hang_in_real_time_is_reported_naming_stage_and_tick() {
+    let (err, took, _) = hung_realtime(
+        "[stages.fusion]\nhealth_timeout_ms = 800\nargs = [\"--fault\", \"hang@40\"]\n",
+        None,
+    );
+    assert!(
+        err.contains("stage fusion hung at tick 40: no tick finished for 800 ms"),
+        "{err}"
+    );
+    assert!(err.contains("fusion 39"), "{err}");
+    // Tick 40 is 4 s into the run; the run would last 30 s.
+    assert!(took < Duration::from_secs(10), "{took:?}");
+}
+
+#[test]
+fn an_output_directory_belongs_to_one_run() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("shared");
+    let o = out.to_str().unwrap();
+    // A first run into `out` with its results.
+    v2xfuse_ok(&["run", "--ticks", "5", "--seed", "11", "--out", o]);
+    assert!(out.join("summary.json").exists() && out.join("latency.json").exists());
+    // A second run while a third one writes there is refused, naming the
+    // holder; the writing run is not disturbed.
+    let (mut guard, launcher, _) = start_realtime(&out, &[], Duration::from_millis(200));
+    let res = v2xfuse(&["run", "--ticks", "5", "--seed", "12", "--out", o]);
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(!res.status.success());
+    assert!(
+        err.contains(&format!("another v2xfuse run (pid {launcher})")),
+        "{err}"
+    );
+    let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(cfg.contains("seed = 3"), "the writer's config: {cfg}");
+    signal(launcher, "TERM");
+    let res = guard.0.take().unwrap().wait_with_output().unwrap();
+    assert_eq!(res.status.code(), Some(143));
+    // A failed run leaves no result of an earlier run beside its config.
+    v2xfuse_ok(&["run", "--ticks", "5", "--seed", "13", "--out", o]);
+    assert!(!out.join("FAILED").exists());
+    let f = d.path().join("crash.toml");
+    std::fs::write(&f, "[stages.eval]\nargs = [\"--fault\", \"crash@12\"]\n").unwrap();
+    let res = v2xfuse(&[
+        "run",
+        "--ticks",
+        "5",
+        "--seed",
+        "14",
+        "--fleet",
+        f.to_str().unwrap(),
+        "--out",
+        o,
+    ]);
+    assert!(!res.status.success());
+    assert!(!out.join("summary.json").exists());
+    assert!(!out.join("latency.json").exists());
+    let failed = std::fs::read_to_string(out.join("FAILED")).unwrap();
+    assert!(failed.contains("stage eval exited early"), "{failed}");
+    let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(cfg.contains("seed = 14"), "{cfg}");
+    // A directory that holds something else is not taken without --force.
+    let other = d.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("notes.txt"), "mine").unwrap();
+    let p = other.to_str().unwrap();
+    let res = v2xfuse(&["run", "--ticks", "2", "--out", p]);
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(!res.status.success());
+    assert!(
+        err.contains("is not empty") && err.contains("--force"),
+        "{err}"
+    );
+    v2xfuse_ok(&["run", "--ticks", "2", "--force", "--out", p]);
+    assert!(other.join("summary.json").exists() && other.join("notes.txt").exists());
+    let summary = read_json(&other.join("summary.json"));
+    assert!(summary.get("results").is_some());
+}
