@@ -12,6 +12,11 @@ use serde::{Deserialize, Serialize};
 use stage_runtime::Clock;
 use stage_runtime::deploy::DeployRequest;
 
+/// Largest `max_restarts` accepted.
+pub const MAX_RESTARTS: u32 = 100;
+/// Largest `backoff_ms` accepted (one minute).
+pub const MAX_BACKOFF_MS: u64 = 60_000;
+
 /// Largest `health_timeout_ms` accepted (one hour).
 pub const MAX_HEALTH_TIMEOUT_MS: u64 = 3_600_000;
 /// Largest `timeout_ms` / `grace_ms` accepted (one day).
@@ -21,23 +26,38 @@ pub const MAX_TIMEOUT_MS: u64 = 86_400_000;
 /// launcher starts them downstream first).
 pub const STAGES: [&str; 5] = ["world", "sensing", "channel", "fusion", "eval"];
 
-/// Restart policy of a stage (dora's vocabulary). Only `never` is
-/// implemented; the others are parsed and rejected at start with a clear
-/// error, so that fleet files can already name them.
+/// Restart policy of a stage (dora's vocabulary; docs/pipeline.md,
+/// "restart policies"). A restarted process starts with fresh state (its
+/// filters re-initialise, as a rebooted ECU's would) and rejoins at the
+/// next tick whose inputs reach it; needs the real-time clock (in lockstep
+/// the pipeline would wait for the lost tick forever). Not for the world
+/// (the clock) nor eval (it holds the run's results).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Restart {
     /// A failing stage fails the run (default).
     #[default]
     Never,
-    /// Restart after a non-zero exit (not implemented yet).
+    /// Restart after a failure: a non-zero exit, a signal, or a hang
+    /// (no tick for `health_timeout_ms`).
     OnFailure,
-    /// Restart after any exit (not implemented yet).
+    /// Restart after any exit or hang before the run ends.
     Always,
 }
 
+impl Restart {
+    /// The fleet file's word for it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Restart::Never => "never",
+            Restart::OnFailure => "on-failure",
+            Restart::Always => "always",
+        }
+    }
+}
+
 /// One stage of the fleet.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StageSpec {
     /// Executable; default `v2xfuse-<stage>` next to the `v2xfuse`
@@ -48,9 +68,9 @@ pub struct StageSpec {
     pub args: Vec<String>,
     /// Restart policy.
     pub restart: Restart,
-    /// Restarts at most (for `on-failure` / `always`).
+    /// Restarts at most (for `on-failure` / `always`; 0..=100, default 3).
     pub max_restarts: u32,
-    /// Delay before a restart, ms.
+    /// Delay before a restart, ms (0..=60000, default 200).
     pub backoff_ms: u64,
     /// A stage whose inputs of its next tick have arrived and that
     /// finishes no tick for this long is hung, ms (1..=3600000; default
@@ -63,6 +83,22 @@ pub struct StageSpec {
     pub sched_fifo_priority: Option<u32>,
     /// Deployment rehearsal: `mlockall(MCL_CURRENT | MCL_FUTURE)`.
     pub mlockall: bool,
+}
+
+impl Default for StageSpec {
+    fn default() -> Self {
+        StageSpec {
+            exe: None,
+            args: Vec::new(),
+            restart: Restart::Never,
+            max_restarts: 3,
+            backoff_ms: 200,
+            health_timeout_ms: None,
+            cpu_affinity: Vec::new(),
+            sched_fifo_priority: None,
+            mlockall: false,
+        }
+    }
 }
 
 impl StageSpec {
@@ -190,10 +226,27 @@ impl Fleet {
                     STAGES.join(", ")
                 );
             }
-            if s.restart != Restart::Never {
+            if s.restart != Restart::Never && (name == "world" || name == "eval") {
+                let why = if name == "world" {
+                    "the world is the clock of the run"
+                } else {
+                    "eval holds the run's results, a restart would lose them"
+                };
                 bail!(
-                    "fleet: stages.{name}.restart = {:?}: only `never` is implemented so far",
-                    s.restart
+                    "fleet: stages.{name}.restart = \"{}\": only never for {name} ({why})",
+                    s.restart.name()
+                );
+            }
+            if s.max_restarts > MAX_RESTARTS {
+                bail!(
+                    "fleet: stages.{name}.max_restarts = {}: expected 0..={MAX_RESTARTS}",
+                    s.max_restarts
+                );
+            }
+            if s.backoff_ms > MAX_BACKOFF_MS {
+                bail!(
+                    "fleet: stages.{name}.backoff_ms = {}: expected 0..={MAX_BACKOFF_MS} ms",
+                    s.backoff_ms
                 );
             }
             stage_runtime::deploy::validate(&s.deploy_request(), &format!("stages.{name}"), cpus)
@@ -281,7 +334,29 @@ mod tests {
         std::fs::write(&p, "[stages.fuse]\n").unwrap();
         assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("fuse"));
         std::fs::write(&p, "[stages.eval]\nrestart = \"always\"\n").unwrap();
-        assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("never"));
+        let e = format!("{:#}", Fleet::read(&p).unwrap_err());
+        assert!(
+            e.contains("stages.eval.restart = \"always\": only never"),
+            "{e}"
+        );
+        std::fs::write(&p, "[stages.world]\nrestart = \"on-failure\"\n").unwrap();
+        assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("clock"));
+        std::fs::write(
+            &p,
+            "[stages.fusion]\nrestart = \"on-failure\"\nmax_restarts = 2\nbackoff_ms = 100\n",
+        )
+        .unwrap();
+        assert_eq!(Fleet::read(&p).unwrap().stage("fusion").max_restarts, 2);
+        std::fs::write(&p, "[stages.fusion]\nmax_restarts = 101\n").unwrap();
+        assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("max_restarts = 101"));
+        for (key, v) in [("timeout_ms", "0"), ("health_timeout_ms", "0")] {
+            std::fs::write(&p, format!("{key} = {v}\n")).unwrap();
+            let e = format!("{:#}", Fleet::read(&p).unwrap_err());
+            assert!(e.contains(&format!("{key} = 0: expected 1..=")), "{e}");
+        }
+        std::fs::write(&p, "[stages.sensing]\nhealth_timeout_ms = 0\n").unwrap();
+        let e = format!("{:#}", Fleet::read(&p).unwrap_err());
+        assert!(e.contains("stages.sensing.health_timeout_ms = 0"), "{e}");
         std::fs::write(&p, "bogus = 1\n").unwrap();
         assert!(Fleet::read(&p).is_err());
     }

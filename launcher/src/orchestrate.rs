@@ -16,7 +16,7 @@ use transport::{Endpoint, RunConfig, Subscriber, Waitable, Waiter};
 
 use crate::campaign::{Plan, RunResult};
 use crate::config::Config;
-use crate::fleet::Fleet;
+use crate::fleet::{Fleet, Restart, StageSpec};
 use crate::pipeline::single_scenario_config;
 use crate::scenario::{NoiseLevel, Scenario};
 use crate::summary::{Provenance, Summary};
@@ -24,8 +24,54 @@ use crate::summary::{Provenance, Summary};
 /// One started stage process.
 struct Proc {
     name: String,
+    /// The stage (`sensing` for every shard): its fleet spec.
+    stage: String,
     child: Child,
     log: PathBuf,
+    /// Executable and arguments, to start it again (restart policy).
+    exe: PathBuf,
+    args: Vec<String>,
+    /// Restarts so far.
+    restarts: u32,
+}
+
+/// Starts a stage process with its log (appended to: a restarted stage's
+/// log follows the one of the process it replaces).
+fn start_child(exe: &Path, args: &[String], run: &RunConfig, log: &Path) -> Result<Child> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("creating {}", log.display()))?;
+    let err = file.try_clone()?;
+    Command::new(exe)
+        .args(args)
+        .envs(run.env())
+        // The stage ties itself to this process (PR_SET_PDEATHSIG).
+        .env(
+            stage_runtime::stage::ENV_LAUNCHER_PID,
+            std::process::id().to_string(),
+        )
+        .stdin(Stdio::null())
+        .stdout(file)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting {}", exe.display()))
+}
+
+/// Restarts and lost ticks of a run (`summary.json` provenance,
+/// `stats/<name>.json`).
+#[derive(Debug, Default)]
+struct Restarts {
+    /// Per process: restarts.
+    count: std::collections::BTreeMap<String, u32>,
+    /// Per process: ticks it finished none of because of its restarts.
+    lost: std::collections::BTreeMap<String, u64>,
+    /// Per process restarted and not yet heard from: the last tick it
+    /// finished before (None: none).
+    pending: std::collections::BTreeMap<String, Option<u64>>,
+    /// Per process restarted since the supervisor last looked: when.
+    started: std::collections::BTreeMap<String, Instant>,
 }
 
 /// Owns a run's children and transport resources; dropping it kills and
@@ -38,6 +84,11 @@ struct RunGuard {
     topology: Option<Topology>,
     subs: Vec<Subscriber<TickDone>>,
     control: Option<transport::Publisher<TickDone>>,
+    /// The process name behind each of `subs` (the watched stages).
+    watch_names: Vec<String>,
+    /// Restart policies by stage.
+    policies: std::collections::BTreeMap<String, StageSpec>,
+    restarts: Restarts,
 }
 
 impl RunGuard {
@@ -192,6 +243,17 @@ fn run_with(
 ) -> Result<ProcessRun> {
     let cfg = single_scenario_config(cfg, scenario, label);
     let plan = Plan::new(&cfg)?;
+    if fleet.clock == stage_runtime::Clock::Lockstep
+        && let Some((name, s)) = fleet
+            .stages
+            .iter()
+            .find(|(_, s)| s.restart != Restart::Never)
+    {
+        bail!(
+            "fleet: stages.{name}.restart = \"{}\" needs clock = \"realtime\": in lockstep every stage waits for the tick the restarted one lost",
+            s.restart.name()
+        );
+    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     for sub in ["logs", "latency", "stats"] {
         let d = out.join(sub);
@@ -234,6 +296,12 @@ fn run_with(
         topology: Some(topology),
         subs,
         control: Some(control),
+        watch_names: watch.iter().map(|w| w.0.clone()).collect(),
+        policies: crate::fleet::STAGES
+            .iter()
+            .map(|st| (st.to_string(), fleet.stage(st)))
+            .collect(),
+        restarts: Restarts::default(),
     };
 
     let common = |stage: &str| -> Vec<String> {
@@ -263,31 +331,21 @@ fn run_with(
     let spawn = |g: &mut RunGuard, stage: &str, name: &str, extra: &[String]| -> Result<()> {
         let exe = stage_exe(fleet, stage)?;
         let log = out.join("logs").join(format!("{name}.log"));
-        let file =
-            std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
-        let err = file.try_clone()?;
-        let mut cmd = Command::new(&exe);
         let spec = fleet.stage(stage);
-        cmd.args(common(stage))
-            .args(spec.deploy_args())
-            .args(extra)
-            .args(&spec.args)
-            .envs(run.env())
-            // The stage ties itself to this process (PR_SET_PDEATHSIG).
-            .env(
-                stage_runtime::stage::ENV_LAUNCHER_PID,
-                std::process::id().to_string(),
-            )
-            .stdin(Stdio::null())
-            .stdout(file)
-            .stderr(err);
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("starting stage {name}: {}", exe.display()))?;
+        let mut args = common(stage);
+        args.extend(spec.deploy_args());
+        args.extend(extra.iter().cloned());
+        args.extend(spec.args.iter().cloned());
+        let child = start_child(&exe, &args, &run, &log)
+            .with_context(|| format!("starting stage {name}"))?;
         g.procs.push(Proc {
             name: name.to_string(),
+            stage: stage.to_string(),
             child,
             log,
+            exe,
+            args,
+            restarts: 0,
         });
         Ok(())
     };
@@ -345,12 +403,28 @@ fn run_with(
             &mut last,
             &mut last_eval,
         )?;
-        if let Some(hung) = health.check(&watch, &last, total, Instant::now()) {
-            bail!(
-                "{hung}; last tick finished per stage: {}; see the logs in {}",
-                per_stage(&watch, &last),
-                out.join("logs").display()
-            );
+        for (i, w) in watch.iter().enumerate() {
+            if let Some(at) = g.restarts.started.remove(&w.0) {
+                health.restarted(i, at);
+            }
+        }
+        if let Some((i, hung)) = health.check(&watch, &last, total, Instant::now()) {
+            let j = g.procs.iter().position(|p| p.name == watch[i].0);
+            let spec = fleet.stage(watch[i].1.name());
+            let done = j.map_or(0, |j| g.procs[j].restarts);
+            match (j, may_restart(&spec, false, done)) {
+                (Some(j), Ok(())) => {
+                    restart(&mut g, j, &hung, &last)?;
+                    g.restarts.started.remove(&watch[i].0);
+                    health.restarted(i, Instant::now());
+                }
+                (_, Err(why)) => bail!(
+                    "{hung}; {why}; last tick finished per stage: {}; see the logs in {}",
+                    per_stage(&watch, &last),
+                    out.join("logs").display()
+                ),
+                (None, Ok(())) => bail!("{hung}"),
+            }
         }
         if last_eval != seen {
             seen = last_eval;
@@ -371,6 +445,7 @@ fn run_with(
     }
     let elapsed = run_started.elapsed();
     stop_all(&mut g, grace)?;
+    let supervision = supervision_report(&g.restarts, out)?;
 
     let acc_path = out.join("eval-accumulators.json");
     let text = std::fs::read_to_string(&acc_path)
@@ -389,6 +464,7 @@ fn run_with(
         jobs: 4 + shards,
         elapsed_s: elapsed.as_secs_f64(),
         mode: "processes".into(),
+        supervision,
     };
     drop(g);
     Ok(ProcessRun {
@@ -399,6 +475,36 @@ fn run_with(
             length: elapsed,
         },
     })
+}
+
+/// The restarts and lost ticks of a run, if any stage was restarted: also
+/// added to each restarted process's `stats/<name>.json` (`restarts`,
+/// `lost_ticks`).
+fn supervision_report(r: &Restarts, out: &Path) -> Result<Option<crate::summary::Supervision>> {
+    if r.count.is_empty() {
+        return Ok(None);
+    }
+    for (name, n) in &r.count {
+        let p = out.join("stats").join(format!("{name}.json"));
+        let Ok(text) = std::fs::read_to_string(&p) else {
+            continue;
+        };
+        let mut v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+        if let Some(o) = v.as_object_mut() {
+            o.insert("restarts".into(), (*n).into());
+            o.insert(
+                "lost_ticks".into(),
+                r.lost.get(name).copied().unwrap_or(0).into(),
+            );
+        }
+        std::fs::write(&p, serde_json::to_string_pretty(&v)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(Some(crate::summary::Supervision {
+        restarts: r.count.clone(),
+        lost_ticks: r.lost.clone(),
+    }))
 }
 
 /// "sensing-0 41, channel 29, ...": the last tick each watched stage
@@ -451,9 +557,10 @@ impl Health {
     /// have arrived, from the markers of the others: a sensing shard's
     /// input is the world's frame (out once another stage finished tick
     /// `k`, or in lockstep once eval finished `k - 1`); the channel's are
-    /// the shards' outputs; fusion's the channel's; eval's fusion's. A
-    /// stage downstream that finished `k` (real time: it went on without)
-    /// is evidence too.
+    /// every shard's outputs; fusion's the channel's and the shards';
+    /// eval's fusion's. A stage whose producer is missing (hung,
+    /// restarting) is not blamed: in real time it may skip ticks without
+    /// output.
     fn inputs_arrived(
         watch: &[(String, Stage, u32)],
         last: &[Option<u64>],
@@ -462,17 +569,23 @@ impl Health {
     ) -> bool {
         let done = |j: usize| last[j].is_some_and(|t| t >= k);
         let of = |stage: Stage| (0..watch.len()).filter(move |j| watch[*j].1 == stage);
-        let later = |j: usize| watch[j].1 as u32 > watch[i].1 as u32;
-        let downstream = (0..watch.len()).any(|j| later(j) && done(j));
         match watch[i].1 {
             Stage::Sensing => {
                 (0..watch.len()).any(|j| j != i && done(j))
                     || (k > 0 && of(Stage::Eval).any(|j| last[j].is_some_and(|t| t + 1 >= k)))
             }
-            Stage::Channel => downstream || of(Stage::Sensing).all(done),
-            Stage::Fusion => downstream || of(Stage::Channel).all(done),
+            Stage::Channel => of(Stage::Sensing).all(done),
+            Stage::Fusion => of(Stage::Channel).all(done) && of(Stage::Sensing).all(done),
             Stage::Eval => of(Stage::Fusion).all(done),
             Stage::World => false,
+        }
+    }
+
+    /// Watched stage `i` was restarted at `now`: it has a whole timeout
+    /// from then to finish a tick.
+    pub(crate) fn restarted(&mut self, i: usize, now: Instant) {
+        if let Some((_, at)) = &mut self.waiting_since[i] {
+            *at = now;
         }
     }
 
@@ -484,7 +597,7 @@ impl Health {
         last: &[Option<u64>],
         total: u64,
         now: Instant,
-    ) -> Option<String> {
+    ) -> Option<(usize, String)> {
         for i in 0..watch.len() {
             let k = last[i].map_or(0, |t| t + 1);
             if k >= total || !Self::inputs_arrived(watch, last, i, k) {
@@ -502,10 +615,13 @@ impl Health {
                 let after = last[i].map_or("before its first tick".to_string(), |t| {
                     format!("after tick {t}")
                 });
-                return Some(format!(
-                    "stage {} hung at tick {k}: no tick finished for {} ms (health_timeout_ms) {after} while the inputs of tick {k} had arrived",
-                    watch[i].0,
-                    self.timeout[i].as_millis()
+                return Some((
+                    i,
+                    format!(
+                        "stage {} hung at tick {k}: no tick finished for {} ms (health_timeout_ms) {after} while the inputs of tick {k} had arrived",
+                        watch[i].0,
+                        self.timeout[i].as_millis()
+                    ),
                 ));
             }
         }
@@ -545,28 +661,97 @@ fn poll(
         return Err(interrupt(g, signal, grace));
     }
     let n = g.subs.len();
-    for (i, sub) in g.subs.iter_mut().enumerate() {
+    let RunGuard {
+        subs,
+        watch_names,
+        restarts,
+        ..
+    } = g;
+    for (i, sub) in subs.iter_mut().enumerate() {
         while let Some(m) = sub.receive()? {
             if m.flags & DONE_READY != 0 {
                 ready[i] = true;
             } else {
-                last[i] = Some(m.header.tick);
+                let tick = m.header.tick;
+                last[i] = Some(tick);
                 if i == n - 1 {
-                    *last_eval = Some(m.header.tick);
+                    *last_eval = Some(tick);
+                }
+                // The first tick of a restarted process: the ones between
+                // are lost.
+                if let Some(before) = restarts.pending.remove(&watch_names[i]) {
+                    let from = before.map_or(0, |t| t + 1);
+                    *restarts.lost.entry(watch_names[i].clone()).or_default() +=
+                        tick.saturating_sub(from);
                 }
             }
         }
     }
-    for p in &mut g.procs {
+    let mut exited = Vec::new();
+    for (j, p) in g.procs.iter_mut().enumerate() {
         if let Some(status) = p.child.try_wait()? {
-            let tail = log_tail(&p.log);
-            bail!(
-                "stage {} exited early ({status}); log {}:\n{tail}",
-                p.name,
-                p.log.display()
-            );
+            let spec = g.policies.get(&p.stage).cloned().unwrap_or_default();
+            if let Err(why) = may_restart(&spec, status.success(), p.restarts) {
+                let tail = log_tail(&p.log);
+                bail!(
+                    "stage {} exited early ({status}); {why}; log {}:\n{tail}",
+                    p.name,
+                    p.log.display()
+                );
+            }
+            exited.push((j, format!("stage {} exited ({status})", p.name)));
         }
     }
+    for (j, why) in exited {
+        restart(g, j, &why, last)?;
+    }
+    Ok(())
+}
+
+/// Whether a stage's policy restarts it after it failed (`failed`) or
+/// ended, with `done` restarts so far; else why not, in words.
+fn may_restart(spec: &StageSpec, success: bool, done: u32) -> std::result::Result<(), String> {
+    match spec.restart {
+        Restart::Never => Err("restart policy never".into()),
+        Restart::OnFailure if success => {
+            Err("restart policy on-failure, and it ended successfully".into())
+        }
+        _ if done >= spec.max_restarts => Err(format!(
+            "not restarted again: {done} restart(s) already (max_restarts = {})",
+            spec.max_restarts
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Restarts process `j` (killing it first if it still runs, e.g. hung)
+/// after its backoff; it rejoins at the next tick with fresh state.
+fn restart(g: &mut RunGuard, j: usize, why: &str, last: &[Option<u64>]) -> Result<()> {
+    let run = g.run.clone();
+    let p = &mut g.procs[j];
+    if matches!(p.child.try_wait(), Ok(None)) {
+        let _ = p.child.kill();
+    }
+    let _ = p.child.wait();
+    let spec = g.policies.get(&p.stage).cloned().unwrap_or_default();
+    p.restarts += 1;
+    eprintln!(
+        "{why}: restart {} of at most {} in {} ms",
+        p.restarts, spec.max_restarts, spec.backoff_ms
+    );
+    std::thread::sleep(Duration::from_millis(spec.backoff_ms));
+    p.child = start_child(&p.exe, &p.args, &run, &p.log)
+        .with_context(|| format!("restarting stage {}", p.name))?;
+    let name = p.name.clone();
+    *g.restarts.count.entry(name.clone()).or_default() += 1;
+    let before = g
+        .watch_names
+        .iter()
+        .position(|w| *w == name)
+        .and_then(|i| last[i]);
+    // A second restart before any tick keeps the first one's start.
+    g.restarts.pending.entry(name.clone()).or_insert(before);
+    g.restarts.started.insert(name, Instant::now());
     Ok(())
 }
 

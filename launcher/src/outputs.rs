@@ -359,6 +359,7 @@ pub(crate) mod tests {
                 jobs: 1,
                 elapsed_s: 0.5,
                 mode: "campaign".into(),
+                supervision: None,
             },
         }
     }

@@ -64,6 +64,7 @@ pub fn run_in_process(
         jobs: if threaded { 5 } else { 1 },
         elapsed_s: started.elapsed().as_secs_f64(),
         mode: if threaded { "threads" } else { "in-process" }.into(),
+        supervision: None,
     };
     Ok(s)
 }

@@ -340,6 +340,7 @@ pub fn run_study_rows(
         jobs,
         elapsed_s: started.elapsed().as_secs_f64(),
         mode: "campaign".into(),
+        supervision: None,
     };
     Ok((summary, rows, total))
 }

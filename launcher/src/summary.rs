@@ -40,6 +40,19 @@ pub struct Provenance {
     pub elapsed_s: f64,
     /// How the stages ran: "campaign", "in-process", "threads" or "processes".
     pub mode: String,
+    /// Stage restarts of a multi-process run (absent if none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub supervision: Option<Supervision>,
+}
+
+/// Restarts of a multi-process run (restart policies, docs/pipeline.md).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Supervision {
+    /// Per process: restarts.
+    pub restarts: std::collections::BTreeMap<String, u32>,
+    /// Per process: ticks it finished none of because of its restarts
+    /// (the run's results lack its outputs of those ticks).
+    pub lost_ticks: std::collections::BTreeMap<String, u64>,
 }
 
 /// OAR of one distance bin (MODEL.md §7).

@@ -336,3 +336,112 @@ fn an_output_directory_belongs_to_one_run() {
     let summary = read_json(&other.join("summary.json"));
     assert!(summary.get("results").is_some());
 }
+
+/// Runs a real-time fleet of 60 ticks (6 s) to its end; returns the output
+/// of `v2xfuse` and the output directory (in `d`).
+fn realtime_run(d: &Path, name: &str, fleet: &str) -> (std::process::Output, std::path::PathBuf) {
+    let f = d.join(format!("{name}.toml"));
+    std::fs::write(&f, fleet).unwrap();
+    let out = d.join(name);
+    let res = v2xfuse(&[
+        "run",
+        "--clock",
+        "realtime",
+        "--ticks",
+        "60",
+        "--seed",
+        "8",
+        "--fleet",
+        f.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    (res, out)
+}
+
+#[test]
+fn on_failure_restarts_a_crashed_stage_and_the_run_completes_with_it_counted() {
+    let d = tempfile::tempdir().unwrap();
+    let (res, out) = realtime_run(
+        d.path(),
+        "crash",
+        "[stages.fusion]\nrestart = \"on-failure\"\nmax_restarts = 1\nbackoff_ms = 100\n\
+         args = [\"--fault\", \"crash@30\"]\n",
+    );
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(res.status.success(), "{err}");
+    assert!(
+        err.contains("stage fusion exited (signal: 6") && err.contains("restart 1 of at most 1"),
+        "{err}"
+    );
+    let s = read_json(&out.join("summary.json"));
+    let sup = &s["provenance"]["supervision"];
+    assert_eq!(sup["restarts"]["fusion"], 1, "{sup}");
+    // Tick 30 at least is lost (it crashed finishing it), and the restart
+    // takes more than a tick.
+    let lost = sup["lost_ticks"]["fusion"].as_u64().unwrap();
+    assert!((1..30).contains(&lost), "{sup}");
+    let stats = read_json(&out.join("stats/fusion.json"));
+    assert_eq!(stats["restarts"], 1);
+    assert_eq!(stats["lost_ticks"], lost);
+    // The restarted fusion finished the rest of the run (fresh process).
+    let ticks = stats["ticks"].as_u64().unwrap();
+    assert!(ticks + lost + 30 >= 70 && ticks < 70 - 30, "{stats}");
+    // Both processes' output is in the one log.
+    let log = std::fs::read_to_string(out.join("logs/fusion.log")).unwrap();
+    assert!(log.contains("injected fault: crash at tick 30"), "{log}");
+}
+
+#[test]
+fn on_failure_restarts_a_hung_stage() {
+    let d = tempfile::tempdir().unwrap();
+    let (res, out) = realtime_run(
+        d.path(),
+        "hang",
+        "[stages.channel]\nrestart = \"on-failure\"\nhealth_timeout_ms = 800\n\
+         args = [\"--fault\", \"hang@30\"]\n",
+    );
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(res.status.success(), "{err}");
+    assert!(
+        err.contains("stage channel hung at tick 30") && err.contains("restart 1 of at most 3"),
+        "{err}"
+    );
+    let s = read_json(&out.join("summary.json"));
+    assert_eq!(s["provenance"]["supervision"]["restarts"]["channel"], 1);
+}
+
+#[test]
+fn never_fails_the_run_naming_the_stage_and_the_policy() {
+    let d = tempfile::tempdir().unwrap();
+    let (res, out) = realtime_run(
+        d.path(),
+        "never",
+        "[stages.sensing]\nargs = [\"--fault\", \"crash@30\"]\n",
+    );
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(!res.status.success());
+    assert!(
+        err.contains("stage sensing-0 exited early") && err.contains("restart policy never"),
+        "{err}"
+    );
+    assert!(!out.join("summary.json").exists());
+    // And a policy that needs the real-time clock is refused in lockstep.
+    let f = d.path().join("lockstep.toml");
+    std::fs::write(&f, "[stages.fusion]\nrestart = \"always\"\n").unwrap();
+    let res = v2xfuse(&[
+        "run",
+        "--ticks",
+        "2",
+        "--fleet",
+        f.to_str().unwrap(),
+        "--out",
+        d.path().join("ls").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(!res.status.success());
+    assert!(
+        err.contains("stages.fusion.restart = \"always\" needs clock = \"realtime\""),
+        "{err}"
+    );
+}
