@@ -45,6 +45,9 @@ pub struct StudyConfig {
     /// Number of independent runs (MODEL.md §1: the study used more than 1000).
     pub runs: u64,
     /// Campaign seed; run r uses `v2x_common::rng::run_seed(seed, r)`.
+    /// Any u64: above 2^63 - 1 (TOML's largest integer) it is written and
+    /// read as a decimal string.
+    #[serde(with = "u64_seed")]
     pub seed: u64,
     /// Scenarios to evaluate (MODEL.md §6): any of O1, O2, V1, V2, V3, V4.
     pub scenarios: Vec<String>,
@@ -245,6 +248,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn seeds_cover_all_of_u64_through_toml() {
+        for seed in [0, 1, i64::MAX as u64, i64::MAX as u64 + 1, u64::MAX] {
+            let c = Config::load(None, &[format!("study.seed={seed}")]).unwrap();
+            assert_eq!(c.study.seed, seed);
+            // The file the stages read back (runtime `FullConfig::u64`).
+            let text = toml::to_string(&c).unwrap();
+            let back: Config = toml::from_str(&text).unwrap();
+            assert_eq!(back.study.seed, seed, "{text}");
+        }
+        let e = format!(
+            "{:#}",
+            Config::load(None, &["study.seed=-1".to_string()]).unwrap_err()
+        );
+        assert!(e.contains("study.seed") && e.contains("seed -1"), "{e}");
+        let e = format!(
+            "{:#}",
+            Config::load(None, &["study.seed=18446744073709551616".to_string()]).unwrap_err()
+        );
+        assert!(e.contains("study.seed"), "{e}");
+    }
+
+    #[test]
     fn defaults_validate_and_round_trip() {
         let c = Config::load(None, &[]).unwrap();
         assert_eq!(c, Config::default());
@@ -291,5 +316,40 @@ mod tests {
         std::fs::write(&p, "[fusion]\nbogus = 1\n").unwrap();
         let e = Config::load(Some(&p), &[]).unwrap_err();
         assert!(format!("{e:#}").contains("bogus"), "{e:#}");
+    }
+}
+
+/// A u64 in TOML: an integer up to 2^63 - 1 (TOML's range), a decimal
+/// string above; both read back (`study.seed`).
+pub mod u64_seed {
+    use serde::{Deserialize, Deserializer, Serializer, de::Error};
+
+    /// Integer if it fits TOML's, else a decimal string.
+    pub fn serialize<S: Serializer>(v: &u64, s: S) -> Result<S::Ok, S::Error> {
+        match i64::try_from(*v) {
+            Ok(i) => s.serialize_i64(i),
+            Err(_) => s.serialize_str(&v.to_string()),
+        }
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Repr {
+        Int(i64),
+        Text(String),
+    }
+
+    /// An integer >= 0 or a decimal string of a u64.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<u64, D::Error> {
+        match Repr::deserialize(d)? {
+            Repr::Int(i) => u64::try_from(i).map_err(|_| {
+                D::Error::custom(format!("seed {i}: expected 0..=18446744073709551615"))
+            }),
+            Repr::Text(t) => t.trim().parse::<u64>().map_err(|_| {
+                D::Error::custom(format!(
+                    "seed {t:?}: expected a whole number 0..=18446744073709551615"
+                ))
+            }),
+        }
     }
 }

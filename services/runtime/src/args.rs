@@ -98,6 +98,18 @@ pub enum FaultKind {
     Lag,
 }
 
+impl FaultKind {
+    /// The `--fault` word.
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultKind::Crash => "crash",
+            FaultKind::Hang => "hang",
+            FaultKind::Garbage => "garbage",
+            FaultKind::Lag => "lag",
+        }
+    }
+}
+
 /// An injected fault: what, and at which tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Fault {

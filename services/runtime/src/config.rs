@@ -54,7 +54,10 @@ impl FullConfig {
     pub fn u64(&self, path: &str) -> Result<u64> {
         match self.get(path) {
             Some(toml::Value::Integer(i)) if *i >= 0 => Ok(*i as u64),
-            Some(v) => bail!("config key `{path}` = {v}: expected an integer >= 0"),
+            // TOML integers stop at 2^63 - 1; larger u64 values (seeds) are
+            // written as decimal strings (launcher `config::u64_seed`).
+            Some(toml::Value::String(t)) if t.parse::<u64>().is_ok() => Ok(t.parse::<u64>()?),
+            Some(v) => bail!("config key `{path}` = {v}: expected an integer 0..=2^64-1"),
             None => bail!("config key `{path}` missing"),
         }
     }

@@ -150,6 +150,15 @@ impl StageRuntime {
     pub fn start(stage: Stage, args: StageArgs) -> Result<StageRuntime> {
         tie_to_launcher()?;
         let deployment = crate::deploy::apply_args(&args);
+        if let Some(f) = args.fault
+            && stage == Stage::World
+        {
+            bail!(
+                "--fault {}@{}: the world stage cannot inject faults (it publishes no completion marker and is the run's clock); put the fault on sensing, channel, fusion or eval",
+                f.kind.name(),
+                f.tick
+            );
+        }
         if args.fault.is_some_and(|f| f.kind == FaultKind::Lag) && stage != Stage::Channel {
             bail!(
                 "--fault lag@T: only the channel stage delays its output (CPMs), not {}",
