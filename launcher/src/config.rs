@@ -38,6 +38,9 @@ pub struct Config {
     pub eval: eval::EvalConfig,
 }
 
+/// Longest checkpoint interval accepted, s (one day).
+pub const MAX_CHECKPOINT_S: f64 = 86_400.0;
+
 /// The `[study]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -135,8 +138,8 @@ impl Config {
             bail!("study.perceiver_radius_m = {r}: expected a finite value >= 0");
         }
         let c = self.study.checkpoint_s;
-        if !(c.is_finite() && c >= 0.0) {
-            bail!("study.checkpoint_s = {c}: expected a finite number of seconds >= 0");
+        if !(c.is_finite() && (0.0..=MAX_CHECKPOINT_S).contains(&c)) {
+            bail!("study.checkpoint_s = {c}: expected 0..={MAX_CHECKPOINT_S} seconds");
         }
         Ok(())
     }
@@ -257,6 +260,15 @@ mod tests {
             let back: Config = toml::from_str(&text).unwrap();
             assert_eq!(back.study.seed, seed, "{text}");
         }
+        // Issue 17: 1e20 s panicked in Duration::from_secs_f64.
+        let e = format!(
+            "{:#}",
+            Config::load(None, &["study.checkpoint_s=1e20".to_string()]).unwrap_err()
+        );
+        assert!(
+            e.contains("study.checkpoint_s = 100000000000000000000"),
+            "{e}"
+        );
         let e = format!(
             "{:#}",
             Config::load(None, &["study.seed=-1".to_string()]).unwrap_err()

@@ -468,6 +468,28 @@ fn inputs_the_fleet_cannot_honour_are_refused_in_plain_words() {
         err.contains("--fault hang@12: the world stage cannot inject faults"),
         "{err}"
     );
+    // `fuse`: a gate option of the other gate kind is refused, not ignored.
+    let res = v2xfuse(&["fuse", "--gate-kind", "mahalanobis", "--gate", "3"]);
+    let err = String::from_utf8_lossy(&res.stderr).into_owned();
+    assert!(!res.status.success());
+    assert!(err.contains("--gate 3: the Euclidean gate"), "{err}");
+    // Config values that panicked, aborted or ran without end are refused
+    // naming the key.
+    for (set, key) in [
+        ("study.checkpoint_s=1e20", "study.checkpoint_s"),
+        ("world.road_length_m=1e12", "road_length_m"),
+        ("world.sensing_warmup_s=1e12", "sensing_warmup_s"),
+        ("world.record_s=1e12", "record_s"),
+    ] {
+        let o = d.path().join("bad");
+        let res = v2xfuse(&["run", "--set", set, "--force", "--out", o.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&res.stderr).into_owned();
+        assert!(!res.status.success(), "{set}");
+        assert!(
+            err.contains(key) && (err.contains("at most") || err.contains("expected 0..=")),
+            "{set}: {err}"
+        );
+    }
     // A seed above 2^63 - 1 runs end to end (the stages read it back).
     let o = d.path().join("seed");
     v2xfuse_ok(&[

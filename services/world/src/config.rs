@@ -346,6 +346,24 @@ fn positive(key: &str, v: f64) -> Result<(), WorldError> {
     }
 }
 
+/// Longest road accepted, m (100 km; the study's is 5 km).
+pub const MAX_ROAD_LENGTH_M: f64 = 100_000.0;
+/// Longest mobility warm-up accepted, s (one hour of simulated traffic).
+pub const MAX_MOBILITY_WARMUP_S: f64 = 3600.0;
+/// Longest sensing warm-up accepted, s (the study's is 1 s).
+pub const MAX_SENSING_WARMUP_S: f64 = 600.0;
+/// Longest recorded window accepted, s (one day: 864000 ticks).
+pub const MAX_RECORD_S: f64 = 86_400.0;
+
+/// `v <= max` (bounds that keep a run finite and its buffers allocatable).
+fn at_most(key: &str, v: f64, max: f64) -> Result<(), WorldError> {
+    if v <= max {
+        Ok(())
+    } else {
+        Err(err(key, v, &format!("at most {max}")))
+    }
+}
+
 fn non_negative(key: &str, v: f64) -> Result<(), WorldError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
@@ -373,6 +391,7 @@ impl WorldConfig {
     /// Checks every key; the error names the key, the value and the limit.
     pub fn validate(&self) -> Result<(), WorldError> {
         positive("road_length_m", self.road_length_m)?;
+        at_most("road_length_m", self.road_length_m, MAX_ROAD_LENGTH_M)?;
         if self.lanes != 2 && self.lanes != 4 {
             return Err(err("lanes", self.lanes, "2 or 4 (lanes are numbered 0..3)"));
         }
@@ -423,8 +442,19 @@ impl WorldConfig {
             return Err(err("substeps", self.substeps, "1..=100"));
         }
         non_negative("mobility_warmup_s", self.mobility_warmup_s)?;
+        at_most(
+            "mobility_warmup_s",
+            self.mobility_warmup_s,
+            MAX_MOBILITY_WARMUP_S,
+        )?;
         non_negative("sensing_warmup_s", self.sensing_warmup_s)?;
+        at_most(
+            "sensing_warmup_s",
+            self.sensing_warmup_s,
+            MAX_SENSING_WARMUP_S,
+        )?;
         positive("record_s", self.record_s)?;
+        at_most("record_s", self.record_s, MAX_RECORD_S)?;
         if self.record_s * TICKS_PER_S < 0.5 {
             return Err(err("record_s", self.record_s, "at least one tick (0.1 s)"));
         }
@@ -578,6 +608,14 @@ mod tests {
             ),
             ("substeps", Box::new(|c| c.substeps = 0)),
             ("truck_size.width", Box::new(|c| c.truck_size.width = 4.0)),
+            // Issue 17: values that aborted (allocation) or ran forever.
+            ("road_length_m", Box::new(|c| c.road_length_m = 1e12)),
+            ("sensing_warmup_s", Box::new(|c| c.sensing_warmup_s = 1e12)),
+            (
+                "mobility_warmup_s",
+                Box::new(|c| c.mobility_warmup_s = 1e12),
+            ),
+            ("record_s", Box::new(|c| c.record_s = 1e12)),
         ];
         for (key, f) in cases {
             let mut c = WorldConfig::default();
