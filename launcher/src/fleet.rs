@@ -12,27 +12,52 @@ use serde::{Deserialize, Serialize};
 use stage_runtime::Clock;
 use stage_runtime::deploy::DeployRequest;
 
+/// Largest `max_restarts` accepted.
+pub const MAX_RESTARTS: u32 = 100;
+/// Largest `backoff_ms` accepted (one minute).
+pub const MAX_BACKOFF_MS: u64 = 60_000;
+
+/// Largest `health_timeout_ms` accepted (one hour).
+pub const MAX_HEALTH_TIMEOUT_MS: u64 = 3_600_000;
+/// Largest `timeout_ms` / `grace_ms` accepted (one day).
+pub const MAX_TIMEOUT_MS: u64 = 86_400_000;
+
 /// Stage names a fleet may configure, in start-up order reversed (the
 /// launcher starts them downstream first).
 pub const STAGES: [&str; 5] = ["world", "sensing", "channel", "fusion", "eval"];
 
-/// Restart policy of a stage (dora's vocabulary). Only `never` is
-/// implemented; the others are parsed and rejected at start with a clear
-/// error, so that fleet files can already name them.
+/// Restart policy of a stage (dora's vocabulary; docs/pipeline.md,
+/// "restart policies"). A restarted process starts with fresh state (its
+/// filters re-initialise, as a rebooted ECU's would) and rejoins at the
+/// next tick whose inputs reach it; needs the real-time clock (in lockstep
+/// the pipeline would wait for the lost tick forever). Not for the world
+/// (the clock) nor eval (it holds the run's results).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Restart {
     /// A failing stage fails the run (default).
     #[default]
     Never,
-    /// Restart after a non-zero exit (not implemented yet).
+    /// Restart after a failure: a non-zero exit, a signal, or a hang
+    /// (no tick for `health_timeout_ms`).
     OnFailure,
-    /// Restart after any exit (not implemented yet).
+    /// Restart after any exit or hang before the run ends.
     Always,
 }
 
+impl Restart {
+    /// The fleet file's word for it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Restart::Never => "never",
+            Restart::OnFailure => "on-failure",
+            Restart::Always => "always",
+        }
+    }
+}
+
 /// One stage of the fleet.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StageSpec {
     /// Executable; default `v2xfuse-<stage>` next to the `v2xfuse`
@@ -43,13 +68,14 @@ pub struct StageSpec {
     pub args: Vec<String>,
     /// Restart policy.
     pub restart: Restart,
-    /// Restarts at most (for `on-failure` / `always`).
+    /// Restarts at most (for `on-failure` / `always`; 0..=100, default 3).
     pub max_restarts: u32,
-    /// Delay before a restart, ms.
+    /// Delay before a restart, ms (0..=60000, default 200).
     pub backoff_ms: u64,
-    /// A stage that publishes nothing for this long after its first output
-    /// is considered hung, ms (0 = no check; not implemented yet).
-    pub health_timeout_ms: u64,
+    /// A stage whose inputs of its next tick have arrived and that
+    /// finishes no tick for this long is hung, ms (1..=3600000; default
+    /// the fleet's `health_timeout_ms`). Not for the world (no marker).
+    pub health_timeout_ms: Option<u64>,
     /// Deployment rehearsal: cores the process may run on (empty: any).
     /// Every sensing shard gets the same set.
     pub cpu_affinity: Vec<usize>,
@@ -57,6 +83,22 @@ pub struct StageSpec {
     pub sched_fifo_priority: Option<u32>,
     /// Deployment rehearsal: `mlockall(MCL_CURRENT | MCL_FUTURE)`.
     pub mlockall: bool,
+}
+
+impl Default for StageSpec {
+    fn default() -> Self {
+        StageSpec {
+            exe: None,
+            args: Vec::new(),
+            restart: Restart::Never,
+            max_restarts: 3,
+            backoff_ms: 200,
+            health_timeout_ms: None,
+            cpu_affinity: Vec::new(),
+            sched_fifo_priority: None,
+            mlockall: false,
+        }
+    }
 }
 
 impl StageSpec {
@@ -107,8 +149,13 @@ pub struct Fleet {
     pub shards: u32,
     /// Grace period between a stop request and a kill, ms.
     pub grace_ms: u64,
-    /// Longest wait for a stage's readiness or for a tick, ms.
+    /// Longest wait for a stage's readiness or for a tick, ms
+    /// (1..=86400000).
     pub timeout_ms: u64,
+    /// Health timeout of every watched stage, ms (1..=3600000; default
+    /// 1000 in real time, 10000 in lockstep); see
+    /// [`StageSpec::health_timeout_ms`].
+    pub health_timeout_ms: Option<u64>,
     /// A configuration file (same schema as `v2xfuse study --config`),
     /// relative to the fleet file.
     pub config: Option<PathBuf>,
@@ -130,6 +177,7 @@ impl Default for Fleet {
             shards: 1,
             grace_ms: 2000,
             timeout_ms: 60_000,
+            health_timeout_ms: None,
             config: None,
             set: Vec::new(),
             stages: BTreeMap::new(),
@@ -178,14 +226,63 @@ impl Fleet {
                     STAGES.join(", ")
                 );
             }
-            if s.restart != Restart::Never {
+            if s.restart != Restart::Never && (name == "world" || name == "eval") {
+                let why = if name == "world" {
+                    "the world is the clock of the run"
+                } else {
+                    "eval holds the run's results, a restart would lose them"
+                };
                 bail!(
-                    "fleet: stages.{name}.restart = {:?}: only `never` is implemented so far",
-                    s.restart
+                    "fleet: stages.{name}.restart = \"{}\": only never for {name} ({why})",
+                    s.restart.name()
+                );
+            }
+            if s.max_restarts > MAX_RESTARTS {
+                bail!(
+                    "fleet: stages.{name}.max_restarts = {}: expected 0..={MAX_RESTARTS}",
+                    s.max_restarts
+                );
+            }
+            if s.backoff_ms > MAX_BACKOFF_MS {
+                bail!(
+                    "fleet: stages.{name}.backoff_ms = {}: expected 0..={MAX_BACKOFF_MS} ms",
+                    s.backoff_ms
                 );
             }
             stage_runtime::deploy::validate(&s.deploy_request(), &format!("stages.{name}"), cpus)
                 .map_err(|e| anyhow::anyhow!("fleet: {e}"))?;
+        }
+        let health = |key: String, v: Option<u64>| -> Result<()> {
+            match v {
+                Some(v) if !(1..=MAX_HEALTH_TIMEOUT_MS).contains(&v) => bail!(
+                    "fleet: {key} = {v}: expected 1..={MAX_HEALTH_TIMEOUT_MS} ms (a hung stage is reported after this long)"
+                ),
+                _ => Ok(()),
+            }
+        };
+        health("health_timeout_ms".into(), self.health_timeout_ms)?;
+        for (name, s) in &self.stages {
+            health(
+                format!("stages.{name}.health_timeout_ms"),
+                s.health_timeout_ms,
+            )?;
+            if name == "world" && s.health_timeout_ms.is_some() {
+                bail!(
+                    "fleet: stages.world.health_timeout_ms: the world publishes no completion marker; a stalled world is caught by timeout_ms"
+                );
+            }
+        }
+        if !(1..=MAX_TIMEOUT_MS).contains(&self.timeout_ms) {
+            bail!(
+                "fleet: timeout_ms = {}: expected 1..={MAX_TIMEOUT_MS} ms",
+                self.timeout_ms
+            );
+        }
+        if self.grace_ms > MAX_TIMEOUT_MS {
+            bail!(
+                "fleet: grace_ms = {}: expected 0..={MAX_TIMEOUT_MS} ms",
+                self.grace_ms
+            );
         }
         if self.shards == 0 || self.shards > 8 {
             bail!("fleet: shards = {}: expected 1..=8", self.shards);
@@ -194,6 +291,19 @@ impl Fleet {
             bail!("fleet: ticks = 0: at least one tick");
         }
         Ok(())
+    }
+
+    /// The health timeout of `stage`, ms: its own, else the fleet's, else
+    /// the clock's default.
+    pub fn health_timeout_ms(&self, stage: &str) -> u64 {
+        self.stages
+            .get(stage)
+            .and_then(|s| s.health_timeout_ms)
+            .or(self.health_timeout_ms)
+            .unwrap_or(match self.clock {
+                Clock::Realtime => crate::orchestrate::HEALTH_TIMEOUT_REALTIME_MS,
+                Clock::Lockstep => crate::orchestrate::HEALTH_TIMEOUT_LOCKSTEP_MS,
+            })
     }
 
     /// The spec of `stage` (default if absent).
@@ -224,7 +334,29 @@ mod tests {
         std::fs::write(&p, "[stages.fuse]\n").unwrap();
         assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("fuse"));
         std::fs::write(&p, "[stages.eval]\nrestart = \"always\"\n").unwrap();
-        assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("never"));
+        let e = format!("{:#}", Fleet::read(&p).unwrap_err());
+        assert!(
+            e.contains("stages.eval.restart = \"always\": only never"),
+            "{e}"
+        );
+        std::fs::write(&p, "[stages.world]\nrestart = \"on-failure\"\n").unwrap();
+        assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("clock"));
+        std::fs::write(
+            &p,
+            "[stages.fusion]\nrestart = \"on-failure\"\nmax_restarts = 2\nbackoff_ms = 100\n",
+        )
+        .unwrap();
+        assert_eq!(Fleet::read(&p).unwrap().stage("fusion").max_restarts, 2);
+        std::fs::write(&p, "[stages.fusion]\nmax_restarts = 101\n").unwrap();
+        assert!(format!("{:#}", Fleet::read(&p).unwrap_err()).contains("max_restarts = 101"));
+        for (key, v) in [("timeout_ms", "0"), ("health_timeout_ms", "0")] {
+            std::fs::write(&p, format!("{key} = {v}\n")).unwrap();
+            let e = format!("{:#}", Fleet::read(&p).unwrap_err());
+            assert!(e.contains(&format!("{key} = 0: expected 1..=")), "{e}");
+        }
+        std::fs::write(&p, "[stages.sensing]\nhealth_timeout_ms = 0\n").unwrap();
+        let e = format!("{:#}", Fleet::read(&p).unwrap_err());
+        assert!(e.contains("stages.sensing.health_timeout_ms = 0"), "{e}");
         std::fs::write(&p, "bogus = 1\n").unwrap();
         assert!(Fleet::read(&p).is_err());
     }

@@ -16,7 +16,7 @@ use transport::{Endpoint, RunConfig, Subscriber, Waitable, Waiter};
 
 use crate::campaign::{Plan, RunResult};
 use crate::config::Config;
-use crate::fleet::Fleet;
+use crate::fleet::{Fleet, Restart, StageSpec};
 use crate::pipeline::single_scenario_config;
 use crate::scenario::{NoiseLevel, Scenario};
 use crate::summary::{Provenance, Summary};
@@ -24,8 +24,54 @@ use crate::summary::{Provenance, Summary};
 /// One started stage process.
 struct Proc {
     name: String,
+    /// The stage (`sensing` for every shard): its fleet spec.
+    stage: String,
     child: Child,
     log: PathBuf,
+    /// Executable and arguments, to start it again (restart policy).
+    exe: PathBuf,
+    args: Vec<String>,
+    /// Restarts so far.
+    restarts: u32,
+}
+
+/// Starts a stage process with its log (appended to: a restarted stage's
+/// log follows the one of the process it replaces).
+fn start_child(exe: &Path, args: &[String], run: &RunConfig, log: &Path) -> Result<Child> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("creating {}", log.display()))?;
+    let err = file.try_clone()?;
+    Command::new(exe)
+        .args(args)
+        .envs(run.env())
+        // The stage ties itself to this process (PR_SET_PDEATHSIG).
+        .env(
+            stage_runtime::stage::ENV_LAUNCHER_PID,
+            std::process::id().to_string(),
+        )
+        .stdin(Stdio::null())
+        .stdout(file)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting {}", exe.display()))
+}
+
+/// Restarts and lost ticks of a run (`summary.json` provenance,
+/// `stats/<name>.json`).
+#[derive(Debug, Default)]
+struct Restarts {
+    /// Per process: restarts.
+    count: std::collections::BTreeMap<String, u32>,
+    /// Per process: ticks it finished none of because of its restarts.
+    lost: std::collections::BTreeMap<String, u64>,
+    /// Per process restarted and not yet heard from: the last tick it
+    /// finished before (None: none).
+    pending: std::collections::BTreeMap<String, Option<u64>>,
+    /// Per process restarted since the supervisor last looked: when.
+    started: std::collections::BTreeMap<String, Instant>,
 }
 
 /// Owns a run's children and transport resources; dropping it kills and
@@ -38,6 +84,11 @@ struct RunGuard {
     topology: Option<Topology>,
     subs: Vec<Subscriber<TickDone>>,
     control: Option<transport::Publisher<TickDone>>,
+    /// The process name behind each of `subs` (the watched stages).
+    watch_names: Vec<String>,
+    /// Restart policies by stage.
+    policies: std::collections::BTreeMap<String, StageSpec>,
+    restarts: Restarts,
 }
 
 impl RunGuard {
@@ -100,9 +151,86 @@ pub fn run_processes(
     fleet: &Fleet,
     out: &Path,
 ) -> Result<ProcessRun> {
+    let stale = transport::cleanup_stale_runs(
+        Path::new(transport::run::DEFAULT_ROOT_BASE),
+        RUN_PREFIX_START,
+    );
+    if !stale.removed.is_empty() {
+        println!(
+            "removed the files of {} dead earlier run(s): {}",
+            stale.removed.len(),
+            stale.removed.join(", ")
+        );
+    }
     let run = RunConfig::unique("run");
     run_with(cfg, scenario, label, fleet, out, run.clone())
         .with_context(|| format!("pipeline run with iceoryx2 prefix {}", run.prefix))
+}
+
+/// How every prefix of a `v2xfuse run` starts ([`RunConfig::unique`] with
+/// the tag `run`): the runs whose leftovers a later run removes.
+pub const RUN_PREFIX_START: &str = "v2x_run_";
+
+/// The launcher stopped its fleet because of SIGINT or SIGTERM: the ordered
+/// stop ran (stop request, grace period, kill, reap) and the run's files
+/// were removed. `v2xfuse` prints it as one line and exits with 128 + the
+/// signal number (130, 143).
+#[derive(Debug)]
+pub struct Interrupted {
+    /// The signal.
+    pub signal: transport::Termination,
+    /// The processes that were running and were stopped.
+    pub stopped: Vec<String>,
+    /// The run's iceoryx2 prefix.
+    pub prefix: String,
+    /// Whether the run's files are all gone.
+    pub files_removed: bool,
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let stopped = if self.stopped.is_empty() {
+            "no stage was running".to_string()
+        } else {
+            format!("stopped {}", self.stopped.join(", "))
+        };
+        let files = if self.files_removed {
+            "removed"
+        } else {
+            "NOT all removed"
+        };
+        write!(
+            f,
+            "{} received: {stopped}; files of run {} {files}",
+            self.signal.name(),
+            self.prefix
+        )
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// The ordered stop after a termination signal: stop request, grace,
+/// kill, reap, the run's files removed; the error to return.
+fn interrupt(g: &mut RunGuard, signal: transport::Termination, grace: Duration) -> anyhow::Error {
+    let mut stopped: Vec<String> = Vec::new();
+    for p in &mut g.procs {
+        if matches!(p.child.try_wait(), Ok(None)) {
+            stopped.push(p.name.clone());
+        }
+    }
+    let order = ["world", "sensing", "channel", "fusion", "eval"];
+    stopped.sort_by_key(|n| order.iter().position(|o| n.starts_with(o)));
+    let _ = stop_all(g, grace);
+    g.close_transport();
+    let _ = transport::remove_run(&g.run);
+    let files_removed = transport::remaining_files(&g.run).is_ok_and(|f| f.is_empty());
+    anyhow::Error::new(Interrupted {
+        signal,
+        stopped,
+        prefix: g.run.prefix.clone(),
+        files_removed,
+    })
 }
 
 fn run_with(
@@ -115,6 +243,17 @@ fn run_with(
 ) -> Result<ProcessRun> {
     let cfg = single_scenario_config(cfg, scenario, label);
     let plan = Plan::new(&cfg)?;
+    if fleet.clock == stage_runtime::Clock::Lockstep
+        && let Some((name, s)) = fleet
+            .stages
+            .iter()
+            .find(|(_, s)| s.restart != Restart::Never)
+    {
+        bail!(
+            "fleet: stages.{name}.restart = \"{}\" needs clock = \"realtime\": in lockstep every stage waits for the tick the restarted one lost",
+            s.restart.name()
+        );
+    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     for sub in ["logs", "latency", "stats"] {
         let d = out.join(sub);
@@ -133,7 +272,8 @@ fn run_with(
     let shards = fleet.shards;
     let noise = NoiseLevel::for_scenario(scenario, label).name();
 
-    let ep = Endpoint::new(&run, "launcher")?;
+    // SIGINT/SIGTERM become a flag read by `poll` (ordered stop).
+    let ep = Endpoint::new_handling_termination(&run, "launcher")?;
     let topology = Topology::create(&ep, shards)?;
     let t = Topics::new(&run.prefix);
     let mut watch: Vec<(String, Stage, u32)> = (0..shards)
@@ -156,6 +296,12 @@ fn run_with(
         topology: Some(topology),
         subs,
         control: Some(control),
+        watch_names: watch.iter().map(|w| w.0.clone()).collect(),
+        policies: crate::fleet::STAGES
+            .iter()
+            .map(|st| (st.to_string(), fleet.stage(st)))
+            .collect(),
+        restarts: Restarts::default(),
     };
 
     let common = |stage: &str| -> Vec<String> {
@@ -185,26 +331,21 @@ fn run_with(
     let spawn = |g: &mut RunGuard, stage: &str, name: &str, extra: &[String]| -> Result<()> {
         let exe = stage_exe(fleet, stage)?;
         let log = out.join("logs").join(format!("{name}.log"));
-        let file =
-            std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
-        let err = file.try_clone()?;
-        let mut cmd = Command::new(&exe);
         let spec = fleet.stage(stage);
-        cmd.args(common(stage))
-            .args(spec.deploy_args())
-            .args(extra)
-            .args(&spec.args)
-            .envs(run.env())
-            .stdin(Stdio::null())
-            .stdout(file)
-            .stderr(err);
-        let child = cmd
-            .spawn()
-            .with_context(|| format!("starting stage {name}: {}", exe.display()))?;
+        let mut args = common(stage);
+        args.extend(spec.deploy_args());
+        args.extend(extra.iter().cloned());
+        args.extend(spec.args.iter().cloned());
+        let child = start_child(&exe, &args, &run, &log)
+            .with_context(|| format!("starting stage {name}"))?;
         g.procs.push(Proc {
             name: name.to_string(),
+            stage: stage.to_string(),
             child,
             log,
+            exe,
+            args,
+            restarts: 0,
         });
         Ok(())
     };
@@ -223,12 +364,20 @@ fn run_with(
         )?;
     }
     let waiter = Waiter::new(false)?;
+    let grace = Duration::from_millis(fleet.grace_ms);
     let mut ready = vec![false; watch.len()];
     let mut last: Vec<Option<u64>> = vec![None; watch.len()];
     let mut last_eval: Option<u64> = None;
     let started = Instant::now();
     while !ready.iter().all(|r| *r) {
-        poll(&mut g, &waiter, &mut ready, &mut last, &mut last_eval)?;
+        poll(
+            &mut g,
+            &waiter,
+            grace,
+            &mut ready,
+            &mut last,
+            &mut last_eval,
+        )?;
         if started.elapsed() > timeout {
             let missing: Vec<&str> = watch
                 .iter()
@@ -244,8 +393,39 @@ fn run_with(
     let run_started = Instant::now();
     let mut last_progress = Instant::now();
     let mut seen = None;
+    let mut health = Health::new(&watch, fleet);
     while last_eval.map(|k| k + 1) != Some(total) {
-        poll(&mut g, &waiter, &mut ready, &mut last, &mut last_eval)?;
+        poll(
+            &mut g,
+            &waiter,
+            grace,
+            &mut ready,
+            &mut last,
+            &mut last_eval,
+        )?;
+        for (i, w) in watch.iter().enumerate() {
+            if let Some(at) = g.restarts.started.remove(&w.0) {
+                health.restarted(i, at);
+            }
+        }
+        if let Some((i, hung)) = health.check(&watch, &last, total, Instant::now()) {
+            let j = g.procs.iter().position(|p| p.name == watch[i].0);
+            let spec = fleet.stage(watch[i].1.name());
+            let done = j.map_or(0, |j| g.procs[j].restarts);
+            match (j, may_restart(&spec, false, done)) {
+                (Some(j), Ok(())) => {
+                    restart(&mut g, j, &hung, &last)?;
+                    g.restarts.started.remove(&watch[i].0);
+                    health.restarted(i, Instant::now());
+                }
+                (_, Err(why)) => bail!(
+                    "{hung}; {why}; last tick finished per stage: {}; see the logs in {}",
+                    per_stage(&watch, &last),
+                    out.join("logs").display()
+                ),
+                (None, Ok(())) => bail!("{hung}"),
+            }
+        }
         if last_eval != seen {
             seen = last_eval;
             last_progress = Instant::now();
@@ -254,23 +434,18 @@ fn run_with(
             // Which stage stalled: the last tick each one finished (a hung
             // stage and everything downstream of it stop at the same tick;
             // the logs say which one stopped first).
-            let per_stage: Vec<String> = watch
-                .iter()
-                .zip(&last)
-                .map(|(w, t)| match t {
-                    Some(t) => format!("{} {t}", w.0),
-                    None => format!("{} none", w.0),
-                })
-                .collect();
+            let eval_done = last_eval.map_or("none".to_string(), |t| format!("tick {t}"));
             bail!(
-                "no progress for {timeout:?}: eval finished tick {last_eval:?} of {total}; last tick finished per stage: {}; see the logs in {}",
-                per_stage.join(", "),
+                "no progress for {} ms: eval finished {eval_done} of {total} ticks; last tick finished per stage: {}; see the logs in {}",
+                timeout.as_millis(),
+                per_stage(&watch, &last),
                 out.join("logs").display()
             );
         }
     }
     let elapsed = run_started.elapsed();
-    stop_all(&mut g, Duration::from_millis(fleet.grace_ms))?;
+    stop_all(&mut g, grace)?;
+    let supervision = supervision_report(&g.restarts, out)?;
 
     let acc_path = out.join("eval-accumulators.json");
     let text = std::fs::read_to_string(&acc_path)
@@ -289,6 +464,7 @@ fn run_with(
         jobs: 4 + shards,
         elapsed_s: elapsed.as_secs_f64(),
         mode: "processes".into(),
+        supervision,
     };
     drop(g);
     Ok(ProcessRun {
@@ -299,6 +475,158 @@ fn run_with(
             length: elapsed,
         },
     })
+}
+
+/// The restarts and lost ticks of a run, if any stage was restarted: also
+/// added to each restarted process's `stats/<name>.json` (`restarts`,
+/// `lost_ticks`).
+fn supervision_report(r: &Restarts, out: &Path) -> Result<Option<crate::summary::Supervision>> {
+    if r.count.is_empty() {
+        return Ok(None);
+    }
+    for (name, n) in &r.count {
+        let p = out.join("stats").join(format!("{name}.json"));
+        let Ok(text) = std::fs::read_to_string(&p) else {
+            continue;
+        };
+        let mut v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+        if let Some(o) = v.as_object_mut() {
+            o.insert("restarts".into(), (*n).into());
+            o.insert(
+                "lost_ticks".into(),
+                r.lost.get(name).copied().unwrap_or(0).into(),
+            );
+        }
+        std::fs::write(&p, serde_json::to_string_pretty(&v)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(Some(crate::summary::Supervision {
+        restarts: r.count.clone(),
+        lost_ticks: r.lost.clone(),
+    }))
+}
+
+/// "sensing-0 41, channel 29, ...": the last tick each watched stage
+/// finished.
+fn per_stage(watch: &[(String, Stage, u32)], last: &[Option<u64>]) -> String {
+    let v: Vec<String> = watch
+        .iter()
+        .zip(last)
+        .map(|(w, t)| match t {
+            Some(t) => format!("{} {t}", w.0),
+            None => format!("{} none", w.0),
+        })
+        .collect();
+    v.join(", ")
+}
+
+/// Default health timeout in real time: ten ticks.
+pub const HEALTH_TIMEOUT_REALTIME_MS: u64 = 1000;
+/// Default health timeout in lockstep (a tick has no wall-clock length;
+/// long enough for the slowest step of a dense road on a loaded machine).
+pub const HEALTH_TIMEOUT_LOCKSTEP_MS: u64 = 10_000;
+
+/// Hang detection (docs/pipeline.md, "supervision"): a watched stage whose
+/// inputs of its next tick have arrived and that publishes no marker for
+/// its health timeout is hung, in every clock. In real time the stages
+/// downstream of a hung one go on with incomplete ticks, so progress of the
+/// run as a whole says nothing; the check is per stage.
+#[derive(Debug)]
+pub(crate) struct Health {
+    /// Per watched stage: its timeout.
+    timeout: Vec<Duration>,
+    /// Per watched stage: since when the inputs of its next tick are
+    /// known to have arrived (reset by each of its markers).
+    waiting_since: Vec<Option<(u64, Instant)>>,
+}
+
+impl Health {
+    pub(crate) fn new(watch: &[(String, Stage, u32)], fleet: &Fleet) -> Health {
+        let timeout = watch
+            .iter()
+            .map(|(_, s, _)| Duration::from_millis(fleet.health_timeout_ms(s.name())))
+            .collect();
+        Health {
+            timeout,
+            waiting_since: vec![None; watch.len()],
+        }
+    }
+
+    /// Whether the inputs of tick `k` of watched stage `i` are known to
+    /// have arrived, from the markers of the others: a sensing shard's
+    /// input is the world's frame (out once another stage finished tick
+    /// `k`, or in lockstep once eval finished `k - 1`); the channel's are
+    /// every shard's outputs; fusion's the channel's and the shards';
+    /// eval's fusion's. A stage whose producer is missing (hung,
+    /// restarting) is not blamed: in real time it may skip ticks without
+    /// output.
+    fn inputs_arrived(
+        watch: &[(String, Stage, u32)],
+        last: &[Option<u64>],
+        i: usize,
+        k: u64,
+    ) -> bool {
+        let done = |j: usize| last[j].is_some_and(|t| t >= k);
+        let of = |stage: Stage| (0..watch.len()).filter(move |j| watch[*j].1 == stage);
+        match watch[i].1 {
+            Stage::Sensing => {
+                (0..watch.len()).any(|j| j != i && done(j))
+                    || (k > 0 && of(Stage::Eval).any(|j| last[j].is_some_and(|t| t + 1 >= k)))
+            }
+            Stage::Channel => of(Stage::Sensing).all(done),
+            Stage::Fusion => of(Stage::Channel).all(done) && of(Stage::Sensing).all(done),
+            Stage::Eval => of(Stage::Fusion).all(done),
+            Stage::World => false,
+        }
+    }
+
+    /// Watched stage `i` was restarted at `now`: it has a whole timeout
+    /// from then to finish a tick.
+    pub(crate) fn restarted(&mut self, i: usize, now: Instant) {
+        if let Some((_, at)) = &mut self.waiting_since[i] {
+            *at = now;
+        }
+    }
+
+    /// The first hung stage (pipeline order) at `now`, as a message naming
+    /// it and its tick.
+    pub(crate) fn check(
+        &mut self,
+        watch: &[(String, Stage, u32)],
+        last: &[Option<u64>],
+        total: u64,
+        now: Instant,
+    ) -> Option<(usize, String)> {
+        for i in 0..watch.len() {
+            let k = last[i].map_or(0, |t| t + 1);
+            if k >= total || !Self::inputs_arrived(watch, last, i, k) {
+                self.waiting_since[i] = None;
+                continue;
+            }
+            let since = match self.waiting_since[i] {
+                Some((tick, at)) if tick == k => at,
+                _ => {
+                    self.waiting_since[i] = Some((k, now));
+                    now
+                }
+            };
+            if now.duration_since(since) >= self.timeout[i] {
+                let after = last[i].map_or("before its first tick".to_string(), |t| {
+                    format!("after tick {t}")
+                });
+                return Some((
+                    i,
+                    format!(
+                        "stage {} hung at tick {k}: no tick finished for {} ms (health_timeout_ms) {after} while the inputs of tick {k} had arrived",
+                        watch[i].0,
+                        self.timeout[i].as_millis()
+                    ),
+                ));
+            }
+        }
+        None
+    }
 }
 
 /// The eval process's output file (see `services/eval/src/main.rs`).
@@ -318,37 +646,112 @@ struct EvalOutput {
 fn poll(
     g: &mut RunGuard,
     waiter: &Waiter,
+    grace: Duration,
     ready: &mut [bool],
     last: &mut [Option<u64>],
     last_eval: &mut Option<u64>,
 ) -> Result<()> {
     {
         let w: Vec<&dyn Waitable> = g.subs.iter().map(|s| s as &dyn Waitable).collect();
-        waiter.wait(&w, Duration::from_millis(200))?;
+        waiter.wait(&w, Duration::from_millis(100))?;
+    }
+    // A termination signal first: stages that got it too (Ctrl-C to the
+    // process group) may already have exited, which is not a failure.
+    if let Some(signal) = Endpoint::take_termination() {
+        return Err(interrupt(g, signal, grace));
     }
     let n = g.subs.len();
-    for (i, sub) in g.subs.iter_mut().enumerate() {
+    let RunGuard {
+        subs,
+        watch_names,
+        restarts,
+        ..
+    } = g;
+    for (i, sub) in subs.iter_mut().enumerate() {
         while let Some(m) = sub.receive()? {
             if m.flags & DONE_READY != 0 {
                 ready[i] = true;
             } else {
-                last[i] = Some(m.header.tick);
+                let tick = m.header.tick;
+                last[i] = Some(tick);
                 if i == n - 1 {
-                    *last_eval = Some(m.header.tick);
+                    *last_eval = Some(tick);
+                }
+                // The first tick of a restarted process: the ones between
+                // are lost.
+                if let Some(before) = restarts.pending.remove(&watch_names[i]) {
+                    let from = before.map_or(0, |t| t + 1);
+                    *restarts.lost.entry(watch_names[i].clone()).or_default() +=
+                        tick.saturating_sub(from);
                 }
             }
         }
     }
-    for p in &mut g.procs {
+    let mut exited = Vec::new();
+    for (j, p) in g.procs.iter_mut().enumerate() {
         if let Some(status) = p.child.try_wait()? {
-            let tail = log_tail(&p.log);
-            bail!(
-                "stage {} exited early ({status}); log {}:\n{tail}",
-                p.name,
-                p.log.display()
-            );
+            let spec = g.policies.get(&p.stage).cloned().unwrap_or_default();
+            if let Err(why) = may_restart(&spec, status.success(), p.restarts) {
+                let tail = log_tail(&p.log);
+                bail!(
+                    "stage {} exited early ({status}); {why}; log {}:\n{tail}",
+                    p.name,
+                    p.log.display()
+                );
+            }
+            exited.push((j, format!("stage {} exited ({status})", p.name)));
         }
     }
+    for (j, why) in exited {
+        restart(g, j, &why, last)?;
+    }
+    Ok(())
+}
+
+/// Whether a stage's policy restarts it after it failed (`failed`) or
+/// ended, with `done` restarts so far; else why not, in words.
+fn may_restart(spec: &StageSpec, success: bool, done: u32) -> std::result::Result<(), String> {
+    match spec.restart {
+        Restart::Never => Err("restart policy never".into()),
+        Restart::OnFailure if success => {
+            Err("restart policy on-failure, and it ended successfully".into())
+        }
+        _ if done >= spec.max_restarts => Err(format!(
+            "not restarted again: {done} restart(s) already (max_restarts = {})",
+            spec.max_restarts
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Restarts process `j` (killing it first if it still runs, e.g. hung)
+/// after its backoff; it rejoins at the next tick with fresh state.
+fn restart(g: &mut RunGuard, j: usize, why: &str, last: &[Option<u64>]) -> Result<()> {
+    let run = g.run.clone();
+    let p = &mut g.procs[j];
+    if matches!(p.child.try_wait(), Ok(None)) {
+        let _ = p.child.kill();
+    }
+    let _ = p.child.wait();
+    let spec = g.policies.get(&p.stage).cloned().unwrap_or_default();
+    p.restarts += 1;
+    eprintln!(
+        "{why}: restart {} of at most {} in {} ms",
+        p.restarts, spec.max_restarts, spec.backoff_ms
+    );
+    std::thread::sleep(Duration::from_millis(spec.backoff_ms));
+    p.child = start_child(&p.exe, &p.args, &run, &p.log)
+        .with_context(|| format!("restarting stage {}", p.name))?;
+    let name = p.name.clone();
+    *g.restarts.count.entry(name.clone()).or_default() += 1;
+    let before = g
+        .watch_names
+        .iter()
+        .position(|w| *w == name)
+        .and_then(|i| last[i]);
+    // A second restart before any tick keeps the first one's start.
+    g.restarts.pending.entry(name.clone()).or_insert(before);
+    g.restarts.started.insert(name, Instant::now());
     Ok(())
 }
 
