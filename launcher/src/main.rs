@@ -13,11 +13,14 @@ mod config;
 mod figures;
 mod fleet;
 mod hlog;
+mod merge;
 mod orchestrate;
 mod outputs;
 mod paired;
 mod pipeline;
 mod scenario;
+mod shard;
+mod slurm;
 mod study;
 mod summary;
 
@@ -43,6 +46,10 @@ enum Command {
     Study(cmd::study::Args),
     /// Compare readings of the model: variants run as studies on the same seeds, paired differences.
     Sweep(cmd::sweep::Args),
+    /// Merge the parts of a sharded study or sweep (`--shard I/N`) into its outputs.
+    Merge(cmd::merge::Args),
+    /// Submit a study or sweep to Slurm as a job array of shards plus a merge job.
+    Slurm(cmd::slurm::Args),
     /// Print the effective configuration (all keys) as TOML.
     Config(cmd::config::Args),
     /// One run through the stage processes over iceoryx2 (or --in-process), with latency.
@@ -62,6 +69,8 @@ fn main() -> ExitCode {
         Command::Config(a) => cmd::config::run(a),
         Command::Study(a) => cmd::study::run(a),
         Command::Sweep(a) => cmd::sweep::run(a),
+        Command::Merge(a) => cmd::merge::run(a),
+        Command::Slurm(a) => cmd::slurm::run(a),
         Command::Run(a) => cmd::run::run(a),
     };
     match result {

@@ -45,6 +45,10 @@ pub struct Args {
     /// a study starts afresh and replaces an old checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Run only shard I of N (runs r with r mod N = I) and write the partial
+    /// result `<out>/part.json`, for `v2xfuse merge` (docs/cluster.md).
+    #[arg(long, value_name = "I/N", conflicts_with = "resume")]
+    pub shard: Option<crate::shard::Shard>,
 }
 
 impl Args {
@@ -101,6 +105,9 @@ pub fn run(args: Args) -> Result<()> {
     let mut all = args.sets.clone();
     all.extend(args.flag_sets());
     let cfg = Config::load(args.config.as_deref(), &all)?;
+    if let Some(shard) = args.shard {
+        return run_shard(&cfg, shard, args.quiet);
+    }
     let runs = cfg.study.runs;
     let bar = progress_bar(runs, args.quiet);
     let progress = |done: u64, _total: u64| bar.set_position(done);
@@ -165,6 +172,23 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// `v2xfuse study --shard I/N`: the shard's runs, written as a part.
+fn run_shard(cfg: &Config, shard: crate::shard::Shard, quiet: bool) -> Result<()> {
+    use crate::shard::{PartKind, ShardVariant, run_part, write_part};
+    let bar = progress_bar(shard.runs(cfg.study.runs).len() as u64, quiet);
+    let progress = |_: usize, done: u64, _: u64| bar.set_position(done);
+    let variant = ShardVariant {
+        name: String::new(),
+        sets: Vec::new(),
+        cfg,
+    };
+    let part = run_part(PartKind::Study, shard, &[variant], None, &progress)?;
+    bar.finish_and_clear();
+    let path = write_part(&part, &cfg.study.out)?;
+    crate::shard::report(&part, &path);
+    Ok(())
+}
+
 pub(crate) fn toml_str(s: &str) -> String {
     format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }
@@ -175,7 +199,7 @@ fn toml_list(items: &[String]) -> String {
 }
 
 /// A short table of the headline numbers.
-fn print_table(s: &crate::summary::Summary) {
+pub fn print_table(s: &crate::summary::Summary) {
     println!(
         "scenario noise   OAR@0-50 OAR@200-250 OAR@450-500  loc p50   ghosts/tick  clusters/bin  GOSPA"
     );

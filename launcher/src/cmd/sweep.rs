@@ -347,6 +347,32 @@ fn finished(cfg: &Config, plan: &Plan) -> Option<(Summary, Vec<Vec<f64>>)> {
     Some((s, rows))
 }
 
+/// Writes a finished variant into its directory (`study.out` of `cfg`):
+/// `runs.json` (per-run rows and merged accumulators) and the study's
+/// outputs. Used by the sweep and by `v2xfuse merge` of sweep parts.
+pub fn write_variant(
+    cfg: &Config,
+    summary: &Summary,
+    rows: &[Vec<f64>],
+    total: crate::campaign::RunResult,
+) -> Result<()> {
+    let dir = &cfg.study.out;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let runs_file = RunsFile {
+        config: crate::study::fingerprint(cfg)?,
+        rows: rows
+            .iter()
+            .map(|r| r.iter().map(|x| x.to_bits()).collect())
+            .collect(),
+        stages: total.stages,
+        v2x: total.v2x,
+    };
+    let json = serde_json::to_vec(&runs_file).context("serialising runs.json")?;
+    crate::outputs::write(dir, RUNS_FILE, &json)?;
+    crate::outputs::write_outputs(summary, dir)?;
+    Ok(())
+}
+
 /// Runs every variant (in order, each over all runs) and writes its
 /// outputs; `progress(variant index, runs done, runs per variant)`.
 pub fn run_variants(
@@ -386,18 +412,7 @@ pub fn run_variants(
         let each = |done: u64, total: u64| progress(vi, done, total);
         let (summary, rows, total) =
             run_study_rows(cfg, &each, opts).with_context(|| format!("variant `{}`", v.name))?;
-        let runs_file = RunsFile {
-            config: crate::study::fingerprint(cfg)?,
-            rows: rows
-                .iter()
-                .map(|r| r.iter().map(|x| x.to_bits()).collect())
-                .collect(),
-            stages: total.stages,
-            v2x: total.v2x,
-        };
-        let json = serde_json::to_vec(&runs_file).context("serialising runs.json")?;
-        crate::outputs::write(&dir, RUNS_FILE, &json)?;
-        crate::outputs::write_outputs(&summary, &dir)?;
+        write_variant(cfg, &summary, &rows, total)?;
         if let Err(e) = std::fs::remove_file(&checkpoint)
             && e.kind() != std::io::ErrorKind::NotFound
         {
@@ -583,7 +598,7 @@ const HEADLINE: [&str; 8] = [
     "cpms/object",
 ];
 
-fn print_table(results: &[VariantResult], rows: &[Compared]) {
+pub fn print_table(results: &[VariantResult], rows: &[Compared]) {
     let w = results
         .iter()
         .map(|r| r.variant.name.len())
@@ -677,6 +692,42 @@ pub fn write_comparison(
         .collect()
 }
 
+/// `v2xfuse sweep --shard I/N`: the shard's runs of every variant,
+/// written as one part into `out`.
+fn run_shard(
+    args: &Args,
+    out: &Path,
+    variants: &[Variant],
+    cfgs: &[Config],
+    shard: crate::shard::Shard,
+) -> Result<()> {
+    use crate::shard::{PartKind, ShardVariant, SweepPlot, run_part, write_part};
+    let each = shard.runs(cfgs[0].study.runs).len() as u64;
+    let bar = super::study::progress_bar(each * variants.len() as u64, args.study.quiet);
+    let progress = |vi: usize, done: u64, _: u64| {
+        bar.set_position(vi as u64 * each + done);
+        bar.set_message(format!("variant {}/{}", vi + 1, variants.len()));
+    };
+    let list: Vec<ShardVariant> = variants
+        .iter()
+        .zip(cfgs)
+        .map(|(v, cfg)| ShardVariant {
+            name: v.name.clone(),
+            sets: v.sets.clone(),
+            cfg,
+        })
+        .collect();
+    let plot = SweepPlot {
+        scenario: args.plot_scenario.clone(),
+        noise: args.plot_noise.clone(),
+    };
+    let part = run_part(PartKind::Sweep, shard, &list, Some(plot), &progress)?;
+    bar.finish_and_clear();
+    let path = write_part(&part, out)?;
+    crate::shard::report(&part, &path);
+    Ok(())
+}
+
 /// Runs `v2xfuse sweep`.
 pub fn run(args: Args) -> Result<()> {
     let variants = match &args.variants {
@@ -696,6 +747,9 @@ pub fn run(args: Args) -> Result<()> {
         resume: args.study.resume,
     };
     let cfgs = configs(&spec, &variants)?;
+    if let Some(shard) = args.study.shard {
+        return run_shard(&args, &out, &variants, &cfgs, shard);
+    }
     let runs = cfgs[0].study.runs;
     let bar = super::study::progress_bar(runs * variants.len() as u64, args.study.quiet);
     let progress = |vi: usize, done: u64, _total: u64| {
