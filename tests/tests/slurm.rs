@@ -1,0 +1,182 @@
+//! The Slurm end-to-end test (issue 20): `v2xfuse slurm study` submits a
+//! 4-shard job array of a small study and its merge job to a real Slurm
+//! controller; the merged `summary.json` equals the same study run
+//! locally, value for value. Then one shard's part is removed: the merge
+//! names the missing shard, the shard rerun alone through the array script
+//! restores it, and the merge again equals the local study.
+//!
+//! Needs a Slurm controller (`.ci/slurm-up` starts a one-node one). Where
+//! none answers the test says so and passes without running; with
+//! `CI=true` it fails instead.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use e2e_tests::{read_json, v2xfuse, v2xfuse_ok};
+
+/// Whether a Slurm controller answers (`sinfo` lists a node).
+fn controller() -> Result<(), String> {
+    match Command::new("sinfo").args(["-h", "-o", "%T"]).output() {
+        Err(e) => Err(format!("sinfo: {e}")),
+        Ok(o) if !o.status.success() => Err(format!(
+            "sinfo failed: {}",
+            String::from_utf8_lossy(&o.stderr).trim()
+        )),
+        Ok(o) if String::from_utf8_lossy(&o.stdout).trim().is_empty() => {
+            Err("sinfo lists no node".into())
+        }
+        Ok(_) => Ok(()),
+    }
+}
+
+/// Cancels the test's jobs when the test ends, even when it fails.
+struct Jobs(Vec<String>);
+
+impl Drop for Jobs {
+    fn drop(&mut self) {
+        if !self.0.is_empty() {
+            let _ = Command::new("scancel").args(&self.0).output();
+        }
+    }
+}
+
+/// Waits until none of `ids` is queued or running (at most `limit`).
+fn wait_for(ids: &[String], limit: Duration, logs: &Path) {
+    let started = Instant::now();
+    loop {
+        let o = Command::new("squeue")
+            .args(["-h", "-o", "%i %T", "-j", &ids.join(",")])
+            .output()
+            .expect("squeue");
+        let text = String::from_utf8_lossy(&o.stdout).to_string();
+        // squeue fails for ids it no longer knows: the jobs are gone.
+        if !o.status.success() || text.trim().is_empty() {
+            return;
+        }
+        if started.elapsed() > limit {
+            panic!(
+                "jobs {ids:?} still queued after {limit:?}:\n{text}\nlogs:\n{}",
+                read_logs(logs)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
+}
+
+fn read_logs(dir: &Path) -> String {
+    let mut s = String::new();
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            s.push_str(&format!(
+                "== {}\n{}\n",
+                e.path().display(),
+                std::fs::read_to_string(e.path()).unwrap_or_default()
+            ));
+        }
+    }
+    s
+}
+
+fn job_id(stdout: &str, key: &str) -> String {
+    stdout
+        .lines()
+        .find_map(|l| l.strip_prefix(&format!("{key}=")))
+        .unwrap_or_else(|| panic!("no {key}= in the output of v2xfuse slurm:\n{stdout}"))
+        .trim()
+        .to_string()
+}
+
+#[test]
+fn slurm_job_array_merges_to_the_local_study() {
+    if let Err(why) = controller() {
+        if std::env::var("CI").as_deref() == Ok("true") {
+            panic!("CI=true but no Slurm controller answers ({why}); .ci/slurm-up starts one");
+        }
+        eprintln!("skipped: no Slurm controller answers ({why}); run .ci/slurm-up to start one");
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let flags = [
+        "--runs",
+        "6",
+        "--seed",
+        "21",
+        "--scenarios",
+        "O2,V2,V4",
+        "--noise",
+        "high",
+        "--set",
+        "world.record_s=1.0",
+    ];
+    let out = d.path().join("cluster");
+    let out_s = out.to_str().unwrap();
+    let mut args = vec!["slurm", "study"];
+    args.extend(flags);
+    args.extend(["--out", out_s, "--shards", "4", "--time", "00:10:00"]);
+    let o = v2xfuse_ok(&args);
+    let stdout = String::from_utf8_lossy(&o.stdout).to_string();
+    let array = job_id(&stdout, "array_job_id");
+    let merge = job_id(&stdout, "merge_job_id");
+    let mut jobs = Jobs(vec![array.clone(), merge.clone()]);
+    let logs = out.join("slurm/logs");
+    wait_for(&jobs.0, Duration::from_secs(600), &logs);
+    let summary = out.join("summary.json");
+    assert!(
+        summary.exists(),
+        "the merge job wrote no summary.json; logs:\n{}",
+        read_logs(&logs)
+    );
+    // Every task wrote its part and log; the merge read all four.
+    for i in 0..4 {
+        assert!(out.join(format!("parts/shard-{i}/part.json")).exists());
+        assert!(logs.join(format!("shard-{i}.out")).exists());
+    }
+    let merged = read_json(&summary);
+
+    let local = d.path().join("local");
+    let mut args = vec!["study", "--quiet", "--out", local.to_str().unwrap()];
+    args.extend(flags);
+    v2xfuse_ok(&args);
+    let alone = read_json(&local.join("summary.json"));
+    assert_eq!(merged["runs"], 6);
+    assert_eq!(merged["results"], alone["results"]);
+    assert_eq!(merged["v2x"], alone["v2x"]);
+    for f in ["oar.csv", "oar_high.png", "loc_error.svg"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+
+    // A failed task: its part is missing, the merge names it.
+    std::fs::remove_file(out.join("parts/shard-2/part.json")).unwrap();
+    let again = d.path().join("again");
+    let again_s = again.to_str().unwrap();
+    let parts = out.join("parts");
+    let parts_s = parts.to_str().unwrap();
+    let o = v2xfuse(&["merge", parts_s, "--out", again_s]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("shard 2/4 is missing (runs 2)"), "{err}");
+    // Rerun shard 2 alone with the array script, then merge again.
+    let script = out.join("slurm/shards.sbatch");
+    let o = Command::new("sbatch")
+        .args(["--parsable", "--array=2", script.to_str().unwrap()])
+        .output()
+        .expect("sbatch");
+    assert!(
+        o.status.success(),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let rerun = String::from_utf8_lossy(&o.stdout)
+        .trim()
+        .split(';')
+        .next()
+        .unwrap()
+        .to_string();
+    jobs.0.push(rerun.clone());
+    wait_for(&[rerun], Duration::from_secs(300), &logs);
+    v2xfuse_ok(&["merge", parts_s, "--out", again_s, "--quiet"]);
+    let fixed = read_json(&again.join("summary.json"));
+    assert_eq!(fixed["results"], alone["results"]);
+    assert_eq!(fixed["v2x"], alone["v2x"]);
+}
