@@ -27,7 +27,7 @@ use crate::campaign::{Plan, RunResult};
 use crate::cmd::sweep::{Variant, VariantResult};
 use crate::config::Config;
 use crate::shard::{Part, PartKind, Shard, config_digest, describe_runs, read_part};
-use crate::study::{first_difference, fingerprint};
+use crate::study::{fingerprint, first_difference};
 use crate::summary::{Provenance, Summary};
 
 /// The part files named by `paths`: a directory holding `part.json`, a
@@ -96,12 +96,21 @@ fn configs_of(path: &Path, part: &Part) -> Result<(Vec<Config>, String)> {
 /// Where two parts' configurations differ (their digests differ).
 fn config_difference(a: &Part, b: &Part, ca: &[Config], cb: &[Config]) -> String {
     if a.kind != b.kind {
-        return format!("one is a {} part, the other a {} part", a.kind.name(), b.kind.name());
+        return format!(
+            "one is a {} part, the other a {} part",
+            a.kind.name(),
+            b.kind.name()
+        );
     }
     if a.runs != b.runs {
         return format!("study.runs: {} vs {}", a.runs, b.runs);
     }
-    let names = |p: &Part| p.variants.iter().map(|v| v.name.clone()).collect::<Vec<_>>();
+    let names = |p: &Part| {
+        p.variants
+            .iter()
+            .map(|v| v.name.clone())
+            .collect::<Vec<_>>()
+    };
     if names(a) != names(b) {
         return format!("variants {:?} vs {:?}", names(a), names(b));
     }
@@ -134,6 +143,9 @@ pub fn check(files: &[PathBuf]) -> Result<Checked> {
         bail!("no parts to merge");
     }
     let mut parts = Vec::new();
+    // Plan sizes per configuration digest (a plan builds the channel
+    // tables: once per configuration, not per part).
+    let mut sizes: BTreeMap<String, Vec<(usize, usize)>> = BTreeMap::new();
     for f in files {
         let part = read_part(f)?;
         let (cfgs, digest) = configs_of(f, &part)?;
@@ -157,13 +169,20 @@ pub fn check(files: &[PathBuf]) -> Result<Checked> {
                 describe_runs(&part.run_indices)
             );
         }
-        for (v, cfg) in part.variants.iter().zip(&cfgs) {
-            let plan = Plan::new(cfg)?;
+        if !sizes.contains_key(&digest) {
+            let mut list = Vec::new();
+            for cfg in &cfgs {
+                let plan = Plan::new(cfg)?;
+                list.push((plan.combos.len(), plan.v2x.len()));
+            }
+            sizes.insert(digest.clone(), list);
+        }
+        for (v, &(combos, v2x)) in part.variants.iter().zip(&sizes[&digest]) {
             let rows_ok = match part.kind {
                 PartKind::Study => v.rows.is_empty(),
                 PartKind::Sweep => v.rows.len() == part.run_indices.len(),
             };
-            if v.stages.len() != plan.combos.len() || v.v2x.len() != plan.v2x.len() || !rows_ok {
+            if v.stages.len() != combos || v.v2x.len() != v2x || !rows_ok {
                 bail!(
                     "{}: variant `{}` holds {} scenario, {} V2X and {} per-run rows; its plan \
                      has {} and {} for {} runs",
@@ -172,8 +191,8 @@ pub fn check(files: &[PathBuf]) -> Result<Checked> {
                     v.stages.len(),
                     v.v2x.len(),
                     v.rows.len(),
-                    plan.combos.len(),
-                    plan.v2x.len(),
+                    combos,
+                    v2x,
                     part.run_indices.len()
                 );
             }
@@ -220,7 +239,13 @@ pub fn check(files: &[PathBuf]) -> Result<Checked> {
             let list: Vec<String> = fs.iter().map(|f| f.display().to_string()).collect();
             problems.push(format!(
                 "shard {i}/{n} (runs {}) is given {} times: {}",
-                describe_runs(&Shard { index: *i, count: n }.runs(p0.runs)),
+                describe_runs(
+                    &Shard {
+                        index: *i,
+                        count: n
+                    }
+                    .runs(p0.runs)
+                ),
                 fs.len(),
                 list.join(", ")
             ));
@@ -458,25 +483,42 @@ mod tests {
         let empty = read_part(&d.path().join("p8/shard-6/part.json")).unwrap();
         assert!(empty.run_indices.is_empty());
         // A missing shard: named with its runs.
-        let p3: Vec<PathBuf> = (0..3).map(|i| d.path().join(format!("p3/shard-{i}"))).collect();
+        let p3: Vec<PathBuf> = (0..3)
+            .map(|i| d.path().join(format!("p3/shard-{i}")))
+            .collect();
         let e = err(&[p3[0].clone(), p3[2].clone()], &d.path().join("x"));
         assert!(e.contains("shard 1/3 is missing (runs 1, 4)"), "{e}");
         assert!(e.contains("--array=1"), "{e}");
         // A doubled shard: named with both files.
-        let e = err(&[p3[0].clone(), p3[1].clone(), p3[2].clone(), p3[1].clone()], &d.path().join("x"));
+        let e = err(
+            &[p3[0].clone(), p3[1].clone(), p3[2].clone(), p3[1].clone()],
+            &d.path().join("x"),
+        );
         assert!(e.contains("shard 1/3 (runs 1, 4) is given 2 times"), "{e}");
         // Parts of different splits.
-        let e = err(&[p3[0].clone(), d.path().join("p2/shard-1")], &d.path().join("x"));
+        let e = err(
+            &[p3[0].clone(), d.path().join("p2/shard-1")],
+            &d.path().join("x"),
+        );
         assert!(e.contains("different splits"), "{e}");
         // Parts of another configuration: the key is named.
         let other = cfg(&["fusion.gate_m=4.0"]);
         let po = study_parts(&other, 3, &d.path().join("other"));
-        let e = err(&[p3[0].clone(), p3[1].clone(), po[2].clone()], &d.path().join("x"));
-        assert!(e.contains("different campaigns") && e.contains("fusion.gate_m"), "{e}");
+        let e = err(
+            &[p3[0].clone(), p3[1].clone(), po[2].clone()],
+            &d.path().join("x"),
+        );
+        assert!(
+            e.contains("different campaigns") && e.contains("fusion.gate_m"),
+            "{e}"
+        );
         // Another run count.
         let more = cfg(&["study.runs=6"]);
         let pm = study_parts(&more, 3, &d.path().join("more"));
-        let e = err(&[p3[0].clone(), p3[1].clone(), pm[2].clone()], &d.path().join("x"));
+        let e = err(
+            &[p3[0].clone(), p3[1].clone(), pm[2].clone()],
+            &d.path().join("x"),
+        );
         assert!(e.contains("study.runs: 5 vs 6"), "{e}");
         // An altered part.
         let f = p3[1].join("part.json");
@@ -568,10 +610,13 @@ mod tests {
         let want = crate::cmd::sweep::compare(&whole).unwrap();
         for (a, b) in rows.iter().zip(&want) {
             assert_eq!(a.key, b.key);
-            let same = |x: &[f64], y: &[f64]| {
-                x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
-            };
-            assert!(same(&a.values, &b.values) && same(&a.ses, &b.ses), "{:?}", a.key);
+            let same =
+                |x: &[f64], y: &[f64]| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
+            assert!(
+                same(&a.values, &b.values) && same(&a.ses, &b.ses),
+                "{:?}",
+                a.key
+            );
         }
         assert!(out.join("sweep.csv").exists() && out.join("sweep.md").exists());
         // A study part among sweep parts is refused.
@@ -586,6 +631,9 @@ mod tests {
             ],
             &d.path().join("x"),
         );
-        assert!(e.contains("different campaigns") && e.contains("sweep part"), "{e}");
+        assert!(
+            e.contains("different campaigns") && e.contains("sweep part"),
+            "{e}"
+        );
     }
 }

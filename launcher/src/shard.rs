@@ -477,7 +477,10 @@ mod tests {
         };
         let a = load(&["study.runs=4"]);
         assert_eq!(a.len(), 64);
-        assert_eq!(a, load(&["study.runs=4", "study.jobs=3", "study.out=\"x\""]));
+        assert_eq!(
+            a,
+            load(&["study.runs=4", "study.jobs=3", "study.out=\"x\""])
+        );
         assert_ne!(a, load(&["study.runs=4", "fusion.gate_m=4.0"]));
         assert_ne!(a, load(&["study.runs=5"]));
     }
@@ -488,11 +491,18 @@ mod tests {
         let p = d.path().join(PART_FILE);
         std::fs::write(&p, "{\"a\": 1}").unwrap();
         let e = format!("{:#}", read_part(&p).unwrap_err());
-        assert!(e.contains("part.json") && e.contains("not a v2xfuse part"), "{e}");
+        assert!(
+            e.contains("part.json") && e.contains("not a v2xfuse part"),
+            "{e}"
+        );
         std::fs::write(&p, "{\"format\": \"v2xfuse-part\", \"version\": 9}").unwrap();
         let e = format!("{:#}", read_part(&p).unwrap_err());
         assert!(e.contains("version 9"), "{e}");
-        std::fs::write(&p, "{\"format\": \"v2xfuse-part\", \"version\": 1, \"kind\": 3}").unwrap();
+        std::fs::write(
+            &p,
+            "{\"format\": \"v2xfuse-part\", \"version\": 1, \"kind\": 3}",
+        )
+        .unwrap();
         let e = format!("{:#}", read_part(&p).unwrap_err());
         assert!(e.contains("kind"), "{e}");
     }

@@ -282,7 +282,10 @@ pub fn parse_job_id(stdout: &str) -> Result<String> {
     let line = stdout.lines().map(str::trim).rfind(|l| !l.is_empty());
     let id = line.and_then(|l| l.split(';').next()).unwrap_or("").trim();
     if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
-        bail!("sbatch --parsable printed `{}`, not a job id", stdout.trim());
+        bail!(
+            "sbatch --parsable printed `{}`, not a job id",
+            stdout.trim()
+        );
     }
     Ok(id.to_string())
 }
@@ -367,7 +370,10 @@ mod tests {
         assert!(s.contains("#SBATCH --array=0-3\n"), "{s}");
         assert!(s.contains("#SBATCH --partition=short\n#SBATCH --time=00:10:00\n"));
         assert!(s.contains("#SBATCH --mem=1G\n") && s.contains("#SBATCH --chdir=/w\n"));
-        assert!(s.contains(&format!("#SBATCH --output={}/slurm/logs/shard-%a.out", out.display())));
+        assert!(s.contains(&format!(
+            "#SBATCH --output={}/slurm/logs/shard-%a.out",
+            out.display()
+        )));
         assert!(
             s.contains(
                 "exec /opt/bin/v2xfuse study --runs 8 --set 'study.scenarios=[\"O2\", \"V2\"]' \
@@ -400,7 +406,13 @@ mod tests {
         let tail: Vec<&str> = argv.iter().map(String::as_str).collect();
         assert_eq!(
             &tail[..5],
-            ["study", "--runs", "8", "--set", "study.scenarios=[\"O2\", \"V2\"]"]
+            [
+                "study",
+                "--runs",
+                "8",
+                "--set",
+                "study.scenarios=[\"O2\", \"V2\"]"
+            ]
         );
         assert_eq!(&tail[5..10], ["--jobs", "1", "--quiet", "--shard", "2/4"]);
         assert_eq!(tail[11], format!("{}/parts/shard-2", out.display()));

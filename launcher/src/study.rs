@@ -100,7 +100,11 @@ pub(crate) fn fingerprint(cfg: &Config) -> Result<serde_json::Value> {
 }
 
 /// The first key path at which two JSON values differ, with both values.
-pub(crate) fn first_difference(a: &serde_json::Value, b: &serde_json::Value, path: &str) -> Option<String> {
+pub(crate) fn first_difference(
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    path: &str,
+) -> Option<String> {
     use serde_json::Value;
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {

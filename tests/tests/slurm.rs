@@ -162,11 +162,7 @@ fn slurm_job_array_merges_to_the_local_study() {
         .args(["--parsable", "--array=2", script.to_str().unwrap()])
         .output()
         .expect("sbatch");
-    assert!(
-        o.status.success(),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let rerun = String::from_utf8_lossy(&o.stdout)
         .trim()
         .split(';')
@@ -179,4 +175,72 @@ fn slurm_job_array_merges_to_the_local_study() {
     let fixed = read_json(&again.join("summary.json"));
     assert_eq!(fixed["results"], alone["results"]);
     assert_eq!(fixed["v2x"], alone["v2x"]);
+}
+
+/// `v2xfuse slurm sweep --dry-run` writes scripts that, run as the array
+/// tasks would be (here by bash, with `SLURM_ARRAY_TASK_ID` set; no Slurm
+/// needed), give parts whose merge equals the unsharded sweep.
+#[test]
+fn slurm_sweep_scripts_run_as_tasks_equal_the_sweep() {
+    let d = tempfile::tempdir().unwrap();
+    let flags = [
+        "--runs",
+        "3",
+        "--seed",
+        "4",
+        "--scenarios",
+        "O2,V2",
+        "--noise",
+        "high",
+        "--set",
+        "world.record_s=1.0",
+        "--vary",
+        "sensing.filter_motion=relative,ground-velocity",
+    ];
+    let out = d.path().join("cluster");
+    let mut args = vec!["slurm", "sweep"];
+    args.extend(flags);
+    args.extend(["--out", out.to_str().unwrap(), "--shards", "5", "--dry-run"]);
+    let o = v2xfuse_ok(&args);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("--dependency=afterok:<array job id>"),
+        "{stdout}"
+    );
+    assert!(
+        !out.join("slurm/jobs.json").exists(),
+        "a dry run submits nothing"
+    );
+    let script = out.join("slurm/shards.sbatch");
+    for i in 0..5 {
+        let o = Command::new("bash")
+            .arg(&script)
+            .env("SLURM_ARRAY_TASK_ID", i.to_string())
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "task {i}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let o = Command::new("bash")
+        .arg(out.join("slurm/merge.sbatch"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+
+    let local = d.path().join("local");
+    let mut args = vec!["sweep", "--quiet", "--out", local.to_str().unwrap()];
+    args.extend(flags);
+    v2xfuse_ok(&args);
+    for v in ["relative", "ground-velocity"] {
+        let a = read_json(&out.join(v).join("summary.json"));
+        let b = read_json(&local.join(v).join("summary.json"));
+        assert_eq!(a["runs"], 3);
+        assert_eq!(a["results"], b["results"], "{v}");
+        assert_eq!(a["v2x"], b["v2x"], "{v}");
+    }
+    let csv = |p: &Path| std::fs::read_to_string(p.join("sweep.csv")).unwrap();
+    assert_eq!(csv(&out), csv(&local));
 }

@@ -193,7 +193,11 @@ pub fn run(args: Args) -> Result<()> {
                 Some(p) => super::sweep::variants_file(p)?,
                 None => super::sweep::grid(&s.vary)?,
             };
-            let out = s.study.out.clone().unwrap_or_else(|| PathBuf::from("sweep"));
+            let out = s
+                .study
+                .out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("sweep"));
             let spec = super::sweep::SweepSpec {
                 config: s.study.config.clone(),
                 sets: s.study.sets.clone(),
