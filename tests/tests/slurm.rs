@@ -1,9 +1,9 @@
 //! The Slurm end-to-end test (issue 20): `v2xfuse slurm study` submits a
 //! 4-shard job array of a small study and its merge job to a real Slurm
 //! controller; the merged `summary.json` equals the same study run
-//! locally, value for value. Then one shard's part is removed: the merge
-//! names the missing shard, the shard rerun alone through the array script
-//! restores it, and the merge again equals the local study.
+//! locally, value for value. A task that fails cancels the merge job;
+//! `v2xfuse merge` names the missing shard, and the shard rerun alone
+//! through the array script completes the campaign with the same numbers.
 //!
 //! Needs a Slurm controller (`.ci/slurm-up` starts a one-node one). Where
 //! none answers the test says so and passes without running; with
@@ -27,6 +27,23 @@ fn controller() -> Result<(), String> {
             Err("sinfo lists no node".into())
         }
         Ok(_) => Ok(()),
+    }
+}
+
+/// Whether the Slurm tests can run: a controller answers. Without one the
+/// test says so and is skipped, unless `CI=true`, where it fails.
+fn slurm_or_skip() -> bool {
+    match controller() {
+        Ok(()) => true,
+        Err(why) if std::env::var("CI").as_deref() == Ok("true") => {
+            panic!("CI=true but no Slurm controller answers ({why}); .ci/slurm-up starts one")
+        }
+        Err(why) => {
+            eprintln!(
+                "skipped: no Slurm controller answers ({why}); run .ci/slurm-up to start one"
+            );
+            false
+        }
     }
 }
 
@@ -89,11 +106,7 @@ fn job_id(stdout: &str, key: &str) -> String {
 
 #[test]
 fn slurm_job_array_merges_to_the_local_study() {
-    if let Err(why) = controller() {
-        if std::env::var("CI").as_deref() == Ok("true") {
-            panic!("CI=true but no Slurm controller answers ({why}); .ci/slurm-up starts one");
-        }
-        eprintln!("skipped: no Slurm controller answers ({why}); run .ci/slurm-up to start one");
+    if !slurm_or_skip() {
         return;
     }
     let d = tempfile::tempdir().unwrap();
@@ -118,9 +131,9 @@ fn slurm_job_array_merges_to_the_local_study() {
     let stdout = String::from_utf8_lossy(&o.stdout).to_string();
     let array = job_id(&stdout, "array_job_id");
     let merge = job_id(&stdout, "merge_job_id");
-    let mut jobs = Jobs(vec![array.clone(), merge.clone()]);
+    let jobs = Jobs(vec![array, merge]);
     let logs = out.join("slurm/logs");
-    wait_for(&jobs.0, Duration::from_secs(600), &logs);
+    wait_for(&jobs.0, Duration::from_secs(300), &logs);
     let summary = out.join("summary.json");
     assert!(
         summary.exists(),
@@ -145,18 +158,65 @@ fn slurm_job_array_merges_to_the_local_study() {
     for f in ["oar.csv", "oar_high.png", "loc_error.svg"] {
         assert!(out.join(f).exists(), "{f} missing");
     }
+}
 
-    // A failed task: its part is missing, the merge names it.
-    std::fs::remove_file(out.join("parts/shard-2/part.json")).unwrap();
-    let again = d.path().join("again");
-    let again_s = again.to_str().unwrap();
+/// A task that fails (its output directory is taken by a file): the merge
+/// job is cancelled, `v2xfuse merge` names the missing shard, and the shard
+/// rerun alone with the array script completes the campaign.
+#[test]
+fn slurm_failed_task_rerun_alone_completes_the_campaign() {
+    if !slurm_or_skip() {
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let flags = [
+        "--runs",
+        "5",
+        "--seed",
+        "8",
+        "--scenarios",
+        "O2,V4",
+        "--noise",
+        "low",
+        "--set",
+        "world.record_s=1.0",
+    ];
+    let out = d.path().join("cluster");
     let parts = out.join("parts");
+    std::fs::create_dir_all(&parts).unwrap();
+    // Task 2 cannot create its output directory: it fails.
+    std::fs::write(parts.join("shard-2"), "in the way").unwrap();
+    let mut args = vec!["slurm", "study"];
+    args.extend(flags);
+    args.extend(["--out", out.to_str().unwrap(), "--shards", "3"]);
+    let o = v2xfuse_ok(&args);
+    let stdout = String::from_utf8_lossy(&o.stdout).to_string();
+    let array = job_id(&stdout, "array_job_id");
+    let merge = job_id(&stdout, "merge_job_id");
+    let mut jobs = Jobs(vec![array, merge.clone()]);
+    let logs = out.join("slurm/logs");
+    wait_for(&jobs.0, Duration::from_secs(300), &logs);
+    assert!(
+        !out.join("summary.json").exists(),
+        "merged despite a failed task"
+    );
+    let state = Command::new("scontrol")
+        .args(["show", "job", &merge])
+        .output()
+        .unwrap();
+    let state = String::from_utf8_lossy(&state.stdout);
+    assert!(state.contains("JobState=CANCELLED"), "{state}");
+    let log = std::fs::read_to_string(logs.join("shard-2.out")).unwrap();
+    assert!(log.contains("shard-2"), "{log}");
+    // The merge names the failed shard and its runs.
     let parts_s = parts.to_str().unwrap();
-    let o = v2xfuse(&["merge", parts_s, "--out", again_s]);
+    let out_s = out.to_str().unwrap();
+    let o = v2xfuse(&["merge", parts_s, "--out", out_s]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
-    assert!(err.contains("shard 2/4 is missing (runs 2)"), "{err}");
+    assert!(err.contains("shard 2/3 is missing (runs 2)"), "{err}");
     // Rerun shard 2 alone with the array script, then merge again.
+    std::fs::remove_file(parts.join("shard-2")).unwrap();
     let script = out.join("slurm/shards.sbatch");
     let o = Command::new("sbatch")
         .args(["--parsable", "--array=2", script.to_str().unwrap()])
@@ -171,10 +231,16 @@ fn slurm_job_array_merges_to_the_local_study() {
         .to_string();
     jobs.0.push(rerun.clone());
     wait_for(&[rerun], Duration::from_secs(300), &logs);
-    v2xfuse_ok(&["merge", parts_s, "--out", again_s, "--quiet"]);
-    let fixed = read_json(&again.join("summary.json"));
-    assert_eq!(fixed["results"], alone["results"]);
-    assert_eq!(fixed["v2x"], alone["v2x"]);
+    v2xfuse_ok(&["merge", parts_s, "--out", out_s, "--quiet"]);
+    let merged = read_json(&out.join("summary.json"));
+    let local = d.path().join("local");
+    let mut args = vec!["study", "--quiet", "--out", local.to_str().unwrap()];
+    args.extend(flags);
+    v2xfuse_ok(&args);
+    let alone = read_json(&local.join("summary.json"));
+    assert_eq!(merged["runs"], 5);
+    assert_eq!(merged["results"], alone["results"]);
+    assert_eq!(merged["v2x"], alone["v2x"]);
 }
 
 /// `v2xfuse slurm sweep --dry-run` writes scripts that, run as the array
