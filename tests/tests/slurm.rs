@@ -15,19 +15,44 @@ use std::time::{Duration, Instant};
 
 use e2e_tests::{read_json, v2xfuse, v2xfuse_ok};
 
-/// Whether a Slurm controller answers (`sinfo` lists a node).
+/// Whether a Slurm controller answers (`sinfo` lists a node within 20 s;
+/// sinfo itself retries for a minute when it finds no configuration).
 fn controller() -> Result<(), String> {
-    match Command::new("sinfo").args(["-h", "-o", "%T"]).output() {
-        Err(e) => Err(format!("sinfo: {e}")),
-        Ok(o) if !o.status.success() => Err(format!(
+    use std::process::Stdio;
+    let child = Command::new("sinfo")
+        .args(["-h", "-o", "%T"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("sinfo: {e}"))?;
+    let mut child = e2e_tests::ChildGuard::new(child);
+    let started = Instant::now();
+    loop {
+        let c = child.0.as_mut().expect("child");
+        if c.try_wait().map_err(|e| format!("sinfo: {e}"))?.is_some() {
+            break;
+        }
+        if started.elapsed() > Duration::from_secs(20) {
+            return Err("sinfo did not answer within 20 s".into());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let o = child
+        .0
+        .take()
+        .expect("child")
+        .wait_with_output()
+        .map_err(|e| format!("sinfo: {e}"))?;
+    if !o.status.success() {
+        return Err(format!(
             "sinfo failed: {}",
             String::from_utf8_lossy(&o.stderr).trim()
-        )),
-        Ok(o) if String::from_utf8_lossy(&o.stdout).trim().is_empty() => {
-            Err("sinfo lists no node".into())
-        }
-        Ok(_) => Ok(()),
+        ));
     }
+    if String::from_utf8_lossy(&o.stdout).trim().is_empty() {
+        return Err("sinfo lists no node".into());
+    }
+    Ok(())
 }
 
 /// Whether the Slurm tests can run: a controller answers. Without one the
