@@ -476,7 +476,18 @@ mod tests {
             // The files: the same set as the study writes.
             let on_disk = crate::outputs::read_summary(&out.join("summary.json")).unwrap();
             assert_eq!(on_disk.runs, 5);
-            assert!(out.join("oar.csv").exists() && out.join("oar_high.png").exists());
+            // The tables and figures: byte for byte the study's.
+            let whole = d.path().join("whole");
+            let files = crate::outputs::write_outputs(&alone, &whole).unwrap();
+            for f in files {
+                let name = f.file_name().unwrap();
+                if name == "summary.json" {
+                    continue; // config.study.out and provenance differ
+                }
+                let a = std::fs::read(&f).unwrap();
+                let b = std::fs::read(out.join(name)).unwrap();
+                assert!(a == b, "N = {n}: {name:?} differs");
+            }
             assert_eq!(parts.len() as u64, n);
         }
         // N = 8 > 5 runs: shards 5..8 are empty parts.
