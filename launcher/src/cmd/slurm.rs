@@ -206,6 +206,18 @@ pub fn run(args: Args) -> Result<()> {
                 resume: false,
             };
             let cfgs = super::sweep::configs(&spec, &variants)?;
+            // The merge writes `<out>/<variant>/` beside `<out>/parts` and
+            // `<out>/slurm`.
+            if let Some(v) = variants
+                .iter()
+                .find(|v| v.name == "parts" || v.name == "slurm")
+            {
+                bail!(
+                    "variant `{}`: under Slurm `<out>/{}` holds the job files; rename the variant",
+                    v.name,
+                    v.name
+                );
+            }
             let j = job(
                 PartKind::Sweep,
                 &a.slurm,
