@@ -207,12 +207,7 @@ fn assoc_items(f: &Frame) -> Vec<AssocItem> {
     let mut v = Vec::new();
     for (s, l) in f.onboard.iter().enumerate() {
         for t in l.tracks() {
-            v.push(AssocItem {
-                pos: [t.state[0] + f.ego_fix[0], t.state[1] + f.ego_fix[1]],
-                pos_cov: [t.cov[0], t.cov[1], t.cov[5]],
-                source: s as u32,
-                class: TrackClass::Onboard,
-            });
+            v.push(AssocItem::planar([t.state[0] + f.ego_fix[0], t.state[1] + f.ego_fix[1]], [t.cov[0], t.cov[1], t.cov[5]], s as u32, TrackClass::Onboard));
         }
     }
     for (s, c) in f.cpms.iter().enumerate() {
@@ -223,6 +218,9 @@ fn assoc_items(f: &Frame) -> Vec<AssocItem> {
                     t.state[1] + c.reference_position[1],
                 ],
                 pos_cov: [t.cov[0], t.cov[1], t.cov[5]],
+                vel: [0.0; 2],
+                cov: [0.0; 16],
+                reference: 0,
                 source: 5 + s as u32,
                 class: TrackClass::Cpm,
             });
@@ -738,6 +736,7 @@ fn main() {
                 kind: GateKind::Mahalanobis,
                 gate_m: 5.0,
                 threshold: fusion::config::CHI2_2DF_P99,
+                m4: Default::default(),
             },
         ),
     ] {

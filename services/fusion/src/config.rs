@@ -8,6 +8,10 @@ use crate::error::FusionError;
 /// at probability 0.99: -2 ln(1 - 0.99).
 pub const CHI2_2DF_P99: f64 = 9.210_340_371_976_184;
 
+/// Chi-square quantile for 4 degrees of freedom (the full-state difference)
+/// at upper-tail probability 1e-4: the x with exp(-x/2) (1 + x/2) = 1e-4.
+pub const CHI2_4DF_P1EM4: f64 = 23.512_742_444_990_838;
+
 /// Fusion configuration; defaults are MODEL.md §5's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -18,16 +22,38 @@ pub struct FusionConfig {
     /// Association algorithm (MODEL.md §5.2): `greedy` (default),
     /// `hungarian`, `auction`.
     pub association: String,
-    /// Gate kind: `euclidean` (distance under `gate_m`, default) or
+    /// Gate kind: `euclidean` (distance under `gate_m`, default),
     /// `mahalanobis` (squared Mahalanobis distance of the position
     /// difference under the pair's summed position covariance below
-    /// `mahalanobis_threshold`).
+    /// `mahalanobis_threshold`) or `mahalanobis4` (the full-state
+    /// difference, position and velocity, under the summed covariances plus
+    /// the GNSS term of `gate_gnss`, below `mahalanobis4_threshold`; see
+    /// docs/fusion.md, "The 4-D gate").
     pub gate: String,
     /// Euclidean gate G, metres (MODEL.md §5.2: 5 m).
     pub gate_m: f64,
     /// Mahalanobis gate threshold on d^2: chi-square with 2 degrees of
     /// freedom; default 9.2103 = probability 0.99.
     pub mahalanobis_threshold: f64,
+    /// `mahalanobis4` gate threshold on d^2: chi-square with 4 degrees of
+    /// freedom; default 23.51 = upper-tail probability 1e-4.
+    pub mahalanobis4_threshold: f64,
+    /// `mahalanobis4`: GNSS variance added to the position block of a
+    /// pair's covariance sum, 2 sigma^2 (one GNSS variance per fix):
+    /// `none`, `cross-reference` (default: only when the two tracks were
+    /// placed with different reference positions) or `all` (every pair).
+    pub gate_gnss: String,
+    /// `mahalanobis4`: only pairs closer than this (Euclidean, m) are
+    /// candidates.
+    pub candidate_radius_m: f64,
+    /// `mahalanobis4`: floor on each track's position variances inside the
+    /// gate, m^2 (the ego track enters with `covariance_floor`, raised to
+    /// this floor).
+    pub gate_position_variance_floor: f64,
+    /// `mahalanobis4`: Euclidean floor under the gate, m: a pair closer
+    /// than this passes whatever its covariances say (robustness against
+    /// overconfident covariances); 0 = off (default).
+    pub gate_floor_m: f64,
     /// Candidate-pair search: `sweep` (sort along x, default) or
     /// `all-pairs` (every pair; benchmark baseline and test oracle only).
     pub candidates: String,
@@ -35,7 +61,9 @@ pub struct FusionConfig {
     /// minimising the trace of the position block, default), `ci-full-trace`
     /// (minimising the full-state trace), `ci-det` (minimising the
     /// determinant), `fast-ci` (weights from inverse position traces),
-    /// `weighted-average` (information form, independent errors assumed).
+    /// `weighted-average` (information form, independent errors assumed),
+    /// `split-ci` (CI within each reference position, split CI across
+    /// them with the GNSS error independent; docs/fusion.md).
     pub fusion: String,
     /// Inflate aligned covariances by the GNSS variance of the fixes used to
     /// place them (MODEL.md §5.1: off by default).
@@ -95,6 +123,11 @@ impl Default for FusionConfig {
             gate: "euclidean".into(),
             gate_m: 5.0,
             mahalanobis_threshold: CHI2_2DF_P99,
+            mahalanobis4_threshold: CHI2_4DF_P1EM4,
+            gate_gnss: "cross-reference".into(),
+            candidate_radius_m: 30.0,
+            gate_position_variance_floor: 1.0,
+            gate_floor_m: 0.0,
             candidates: "sweep".into(),
             fusion: "ci".into(),
             gnss_inflation: false,
@@ -132,6 +165,34 @@ pub enum GateKind {
     Euclidean,
     /// Squared Mahalanobis distance (chi-square, 2 df).
     Mahalanobis,
+    /// Squared Mahalanobis distance of the full state (chi-square, 4 df).
+    Mahalanobis4,
+}
+
+/// GNSS term of the `mahalanobis4` gate (`fusion.gate_gnss`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GnssTerm {
+    /// No GNSS term.
+    None,
+    /// 2 sigma^2 when the tracks have different reference positions.
+    CrossReference,
+    /// 2 sigma^2 for every pair.
+    All,
+}
+
+impl GnssTerm {
+    /// Parses a `gate_gnss` name.
+    pub fn from_name(s: &str) -> Result<Self, FusionError> {
+        pick(
+            "fusion.gate_gnss",
+            s,
+            &[
+                ("none", GnssTerm::None),
+                ("cross-reference", GnssTerm::CrossReference),
+                ("all", GnssTerm::All),
+            ],
+        )
+    }
 }
 
 /// Candidate pair search.
@@ -208,6 +269,7 @@ impl GateKind {
             &[
                 ("euclidean", GateKind::Euclidean),
                 ("mahalanobis", GateKind::Mahalanobis),
+                ("mahalanobis4", GateKind::Mahalanobis4),
             ],
         )
     }
@@ -291,7 +353,15 @@ impl FusionConfig {
     pub fn validate(&self) -> Result<(), FusionError> {
         FrameKind::from_name(&self.frame)?;
         crate::assoc::from_name(&self.association)?;
-        GateKind::from_name(&self.gate)?;
+        let gate = GateKind::from_name(&self.gate)?;
+        GnssTerm::from_name(&self.gate_gnss)?;
+        if gate == GateKind::Mahalanobis4 && !crate::assoc::PAIR_NAMES.contains(&self.association.as_str()) {
+            return Err(FusionError::InvalidValue {
+                key: "fusion.association",
+                value: self.association.clone(),
+                expected: "greedy or greedy-consistent with gate = \"mahalanobis4\" (the sequential assignments compare tracks with cluster centroids, which have no velocity)",
+            });
+        }
         CandidateSearch::from_name(&self.candidates)?;
         crate::fuser::from_name(&self.fusion, self)?;
         Temporal::from_name(&self.temporal)?;
@@ -299,6 +369,13 @@ impl FusionConfig {
         NonPdPolicy::from_name(&self.non_pd)?;
         positive("fusion.gate_m", self.gate_m)?;
         positive("fusion.mahalanobis_threshold", self.mahalanobis_threshold)?;
+        positive("fusion.mahalanobis4_threshold", self.mahalanobis4_threshold)?;
+        positive("fusion.candidate_radius_m", self.candidate_radius_m)?;
+        non_negative(
+            "fusion.gate_position_variance_floor",
+            self.gate_position_variance_floor,
+        )?;
+        non_negative("fusion.gate_floor_m", self.gate_floor_m)?;
         positive("fusion.cam_velocity_variance", self.cam_velocity_variance)?;
         non_negative("fusion.late_tolerance_s", self.late_tolerance_s)?;
         non_negative("fusion.late_max_age_s", self.late_max_age_s)?;
@@ -371,5 +448,36 @@ mod tests {
     #[test]
     fn chi2_constant() {
         assert!((CHI2_2DF_P99 + 2.0 * (0.01f64).ln()).abs() < 1e-12);
+        // chi-square(4) survival function: exp(-x/2) (1 + x/2)
+        let x = CHI2_4DF_P1EM4;
+        assert!(((-x / 2.0).exp() * (1.0 + x / 2.0) - 1e-4).abs() < 1e-15);
+    }
+
+    #[test]
+    fn robust_keys_validate() {
+        let c = FusionConfig {
+            gate_gnss: "some".into(),
+            ..Default::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("fusion.gate_gnss") && e.contains("cross-reference") && e.contains("some"));
+        let c = FusionConfig {
+            gate: "mahalanobis4".into(),
+            association: "hungarian".into(),
+            ..Default::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("fusion.association"));
+        let c = FusionConfig {
+            gate: "mahalanobis4".into(),
+            association: "greedy-consistent".into(),
+            fusion: "split-ci".into(),
+            ..Default::default()
+        };
+        c.validate().unwrap();
+        let c = FusionConfig {
+            gate_floor_m: -1.0,
+            ..Default::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("fusion.gate_floor_m"));
     }
 }

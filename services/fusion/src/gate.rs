@@ -5,7 +5,7 @@
 //! tracks ahead of it inside the gate's reach along x. The all-pairs search is
 //! kept as the benchmark baseline and the test oracle.
 
-use crate::config::{CandidateSearch, GateKind};
+use crate::config::{CandidateSearch, GateKind, GnssTerm};
 
 /// What a track is, for the self-report rule of MODEL.md §5.1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -32,7 +32,8 @@ pub fn classes_compatible(a: TrackClass, b: TrackClass) -> bool {
 }
 
 /// One track as association sees it: position, position covariance, its
-/// source (dense index, canonical order) and class.
+/// source (dense index, canonical order) and class; for the `mahalanobis4`
+/// gate also its velocity, full covariance and reference position.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AssocItem {
     /// Position (x, y) in the fusion frame, m.
@@ -43,6 +44,130 @@ pub struct AssocItem {
     pub source: u32,
     /// Class (self-report rule).
     pub class: TrackClass,
+    /// Velocity (vx, vy), m/s.
+    pub vel: [f64; 2],
+    /// Covariance of [x, y, vx, vy] as the `mahalanobis4` gate uses it
+    /// (row-major; the ego track's with the covariance floor).
+    pub cov: [f64; 16],
+    /// Which GNSS fix placed the track (the ego's for its onboard tracks and
+    /// its own track, the transmitter's for CPM objects, one value for all
+    /// tracks of a vehicle's own fusion).
+    pub reference: u32,
+}
+
+impl AssocItem {
+    /// An item with position data only (velocity 0, covariance diagonal
+    /// from `pos_cov`'s variances and 1 on the velocity, reference 0): for
+    /// the position gates.
+    pub fn planar(pos: [f64; 2], pos_cov: [f64; 3], source: u32, class: TrackClass) -> AssocItem {
+        let mut cov = [0.0; 16];
+        cov[0] = pos_cov[0];
+        cov[1] = pos_cov[1];
+        cov[4] = pos_cov[1];
+        cov[5] = pos_cov[2];
+        cov[10] = 1.0;
+        cov[15] = 1.0;
+        AssocItem {
+            pos,
+            pos_cov,
+            source,
+            class,
+            vel: [0.0; 2],
+            cov,
+            reference: 0,
+        }
+    }
+}
+
+/// Parameters of the `mahalanobis4` gate (docs/fusion.md, "The 4-D gate").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mahalanobis4 {
+    /// Threshold on d^2 (chi-square, 4 df).
+    pub threshold: f64,
+    /// Candidates: only pairs closer than this, m.
+    pub radius_m: f64,
+    /// Floor on each track's position variances inside the gate, m^2.
+    pub pos_var_floor: f64,
+    /// When the GNSS term applies.
+    pub gnss: GnssTerm,
+    /// GNSS variance sigma^2 per axis of one fix, m^2 (set per call).
+    pub gnss_var: f64,
+    /// Euclidean floor: pairs closer than this pass, m (0 = off).
+    pub floor_m: f64,
+}
+
+impl Default for Mahalanobis4 {
+    fn default() -> Self {
+        Mahalanobis4 {
+            threshold: crate::config::CHI2_4DF_P1EM4,
+            radius_m: 30.0,
+            pos_var_floor: 1.0,
+            gnss: GnssTerm::CrossReference,
+            gnss_var: 0.0,
+            floor_m: 0.0,
+        }
+    }
+}
+
+/// The quadratic form [a b; b c]^-1 of (u, v), or `None` unless the matrix
+/// is positive definite.
+#[inline]
+fn quad2(a: f64, b: f64, c: f64, u: f64, v: f64) -> Option<f64> {
+    let det = a * c - b * b;
+    if !(det > 0.0 && a > 0.0) || !det.is_finite() {
+        return None;
+    }
+    Some((u * u * c - 2.0 * u * v * b + v * v * a) / det)
+}
+
+impl Mahalanobis4 {
+    /// The squared Mahalanobis distance of the full-state difference of `a`
+    /// and `b` under S = P_a' + P_b' + g (P' = P with each position
+    /// variance raised to the floor; g = 2 sigma^2 on the position
+    /// diagonal by the GNSS rule), and whether the pair passes: d^2 below
+    /// the threshold, or the positions closer than the Euclidean floor.
+    /// `None` outside the candidate radius or if S is not positive
+    /// definite.
+    #[inline]
+    pub fn distance(&self, a: &AssocItem, b: &AssocItem) -> Option<(f64, bool)> {
+        let dx = b.pos[0] - a.pos[0];
+        let dy = b.pos[1] - a.pos[1];
+        let e2 = dx * dx + dy * dy;
+        if !(e2 < self.radius_m * self.radius_m) {
+            return None;
+        }
+        let dvx = b.vel[0] - a.vel[0];
+        let dvy = b.vel[1] - a.vel[1];
+        let g = match self.gnss {
+            GnssTerm::None => 0.0,
+            GnssTerm::CrossReference if a.reference == b.reference => 0.0,
+            _ => 2.0 * self.gnss_var,
+        };
+        let (p, q) = (&a.cov, &b.cov);
+        let fl = self.pos_var_floor;
+        let mut s = [0.0; 16];
+        for k in 0..16 {
+            s[k] = p[k] + q[k];
+        }
+        s[0] = p[0].max(fl) + q[0].max(fl) + g;
+        s[5] = p[5].max(fl) + q[5].max(fl) + g;
+        // Block-diagonal by axis (x, vx) and (y, vy): two 2x2 forms.
+        let d2 = if s[1] == 0.0 && s[3] == 0.0 && s[6] == 0.0 && s[11] == 0.0 {
+            quad2(s[0], s[2], s[10], dx, dvx)? + quad2(s[5], s[7], s[15], dy, dvy)?
+        } else {
+            let s = crate::linalg::symmetrise(&s);
+            let inv = crate::linalg::spd_inverse(&s)?;
+            let d = [dx, dy, dvx, dvy];
+            let w = crate::linalg::mul_v(&inv, &d);
+            d.iter().zip(w).map(|(u, v)| u * v).sum::<f64>()
+        };
+        if !d2.is_finite() {
+            return None;
+        }
+        let d2 = d2.max(0.0);
+        let pass = d2 < self.threshold || e2 < self.floor_m * self.floor_m;
+        Some((d2, pass))
+    }
 }
 
 /// The gate of MODEL.md §5.2.
@@ -54,6 +179,8 @@ pub struct Gate {
     pub gate_m: f64,
     /// Mahalanobis threshold on d^2 (chi-square, 2 df).
     pub threshold: f64,
+    /// The `mahalanobis4` gate's parameters.
+    pub m4: Mahalanobis4,
 }
 
 impl Gate {
@@ -63,6 +190,22 @@ impl Gate {
             kind: GateKind::Euclidean,
             gate_m: g,
             threshold: crate::config::CHI2_2DF_P99,
+            m4: Mahalanobis4::default(),
+        }
+    }
+
+    /// The pair cost of two items if the pair passes the gate: [`Gate::cost`]
+    /// for the position gates, the squared full-state Mahalanobis distance
+    /// for `mahalanobis4` ([`Mahalanobis4::distance`]; a pair passing by the
+    /// Euclidean floor keeps its d^2, which may exceed the threshold).
+    #[inline]
+    pub fn cost_items(&self, a: &AssocItem, b: &AssocItem) -> Option<f64> {
+        match self.kind {
+            GateKind::Mahalanobis4 => match self.m4.distance(a, b) {
+                Some((d2, true)) => Some(d2),
+                _ => None,
+            },
+            _ => self.cost(a.pos, a.pos_cov, b.pos, b.pos_cov),
         }
     }
 
@@ -84,7 +227,9 @@ impl Gate {
                 let d2 = dx * dx + dy * dy;
                 (d2 < self.gate_m * self.gate_m).then_some(d2)
             }
-            GateKind::Mahalanobis => {
+            // Positions alone cannot decide the 4-D gate; the stage and the
+            // pair associators call `cost_items` for it. Here: the 2-D form.
+            GateKind::Mahalanobis | GateKind::Mahalanobis4 => {
                 let sxx = a_cov[0] + b_cov[0];
                 let sxy = a_cov[1] + b_cov[1];
                 let syy = a_cov[2] + b_cov[2];
@@ -104,6 +249,7 @@ impl Gate {
         match self.kind {
             GateKind::Euclidean => self.gate_m * self.gate_m,
             GateKind::Mahalanobis => self.threshold,
+            GateKind::Mahalanobis4 => self.m4.threshold,
         }
     }
 
@@ -115,6 +261,7 @@ impl Gate {
         match self.kind {
             GateKind::Euclidean => self.gate_m,
             GateKind::Mahalanobis => (self.threshold * (pxx + max_pxx)).sqrt(),
+            GateKind::Mahalanobis4 => self.m4.radius_m,
         }
     }
 }
@@ -308,7 +455,7 @@ fn push_if(items: &[AssocItem], gate: &Gate, i: usize, j: usize, out: &mut Vec<P
     if !admissible(a, b) {
         return;
     }
-    if let Some(cost) = gate.cost(a.pos, a.pos_cov, b.pos, b.pos_cov) {
+    if let Some(cost) = gate.cost_items(a, b) {
         let (lo, hi) = if i < j { (i, j) } else { (j, i) };
         out.push(Pair {
             cost,
@@ -394,7 +541,7 @@ fn sweep_pairs(
             if !admissible(a, b) {
                 continue;
             }
-            if let Some(cost) = gate.cost(a.pos, a.pos_cov, b.pos, b.pos_cov) {
+            if let Some(cost) = gate.cost_items(a, b) {
                 let (i, j) = (ids[p], ids[q]);
                 let (lo, hi) = if i < j { (i, j) } else { (j, i) };
                 out.push(Pair { cost, a: lo, b: hi });
@@ -525,12 +672,7 @@ mod tests {
     use super::*;
 
     fn item(x: f64, y: f64, source: u32) -> AssocItem {
-        AssocItem {
-            pos: [x, y],
-            pos_cov: [1.0, 0.0, 1.0],
-            source,
-            class: TrackClass::Onboard,
-        }
+        AssocItem::planar([x, y], [1.0, 0.0, 1.0], source, TrackClass::Onboard)
     }
 
     /// A uniform value in [0, 1) from a 64-bit LCG state.
@@ -543,6 +685,7 @@ mod tests {
                 kind: GateKind::Mahalanobis,
                 gate_m: 5.0,
                 threshold: 9.21,
+                m4: crate::gate::Mahalanobis4::default(),
             },
         ]
     }
@@ -682,12 +825,152 @@ mod tests {
         assert!(classes_compatible(TrackClass::Onboard, TrackClass::Cpm));
     }
 
+    /// A track for the 4-D gate: position, velocity, per-axis variances of
+    /// position and velocity, reference position.
+    fn track4(pos: [f64; 2], vel: [f64; 2], pv: f64, vv: f64, reference: u32) -> AssocItem {
+        let mut it = AssocItem::planar(pos, [pv, 0.0, pv], reference, TrackClass::Cpm);
+        it.vel = vel;
+        it.cov = crate::linalg::diag([pv, pv, vv, vv]);
+        it.reference = reference;
+        it
+    }
+
+    fn gate4(gnss: GnssTerm, gnss_var: f64) -> Gate {
+        Gate {
+            kind: GateKind::Mahalanobis4,
+            m4: Mahalanobis4 {
+                gnss,
+                gnss_var,
+                ..Mahalanobis4::default()
+            },
+            ..Gate::euclidean(5.0)
+        }
+    }
+
+    /// Two vehicles in adjacent lanes (3.5 m apart laterally, side by side)
+    /// at speeds 2 m/s apart, each seen by its own CAV: well-converged
+    /// tracks (position variance 0.5 m^2, velocity variance 0.01 (m/s)^2).
+    /// Positions alone would pass a chi-square(4) gate after the GNSS term
+    /// (3.5^2 / (2 + 8) = 1.2), the velocity difference separates them:
+    /// 2^2 / 0.02 = 200. The same two tracks at one speed pass.
+    #[test]
+    fn mahalanobis4_separates_adjacent_lanes_by_velocity() {
+        let g = gate4(GnssTerm::CrossReference, 4.0);
+        let a = track4([100.0, 0.0], [30.0, 0.0], 0.5, 0.01, 1);
+        let b = track4([100.0, 3.5], [32.0, 0.0], 0.5, 0.01, 2);
+        let (d2, pass) = g.m4.distance(&a, &b).unwrap();
+        // x: 0; y: 3.5^2 / (1 + 1 + 8) (floor 1 m^2 each, 2 sigma^2 = 8);
+        // vx: 2^2 / 0.02; vy: 0
+        let expect = 3.5 * 3.5 / 10.0 + 4.0 / 0.02;
+        assert!((d2 - expect).abs() < 1e-9 * expect, "{d2} vs {expect}");
+        assert!(!pass && g.cost_items(&a, &b).is_none());
+        let b_same_speed = track4([100.0, 3.5], [30.0, 0.0], 0.5, 0.01, 2);
+        assert!(g.cost_items(&a, &b_same_speed).is_some());
+        // and the 2-D Euclidean gate of today cannot tell them apart
+        assert!(Gate::euclidean(5.0).cost_items(&a, &b).is_some());
+    }
+
+    /// Two tracks of one vehicle from two CAVs, 6 m apart: the GNSS
+    /// variance (sigma = 2 m: 2 sigma^2 = 8 per axis) and the tracks'
+    /// own variances (4 m^2 each) explain the distance: d^2 = 36 / 16 +
+    /// velocity term; the same pair from one reference position (no GNSS
+    /// term) does not pass, nor does it with the term off.
+    #[test]
+    fn mahalanobis4_joins_one_vehicle_explained_by_gnss() {
+        let g = gate4(GnssTerm::CrossReference, 4.0);
+        let a = track4([200.0, 1.0], [30.0, 0.1], 4.0, 0.04, 1);
+        let b = track4([204.8, 4.6], [30.1, 0.0], 4.0, 0.04, 2);
+        let (dx, dy, dv) = (4.8f64, 3.6f64, 0.1f64);
+        assert!(((dx * dx + dy * dy).sqrt() - 6.0).abs() < 1e-12);
+        let expect = (dx * dx + dy * dy) / 16.0 + 2.0 * dv * dv / 0.08;
+        let (d2, pass) = g.m4.distance(&a, &b).unwrap();
+        assert!((d2 - expect).abs() < 1e-9 * expect, "{d2} vs {expect}");
+        assert!(pass && d2 < CHI2_4);
+        // Tighter tracks (1 m^2, the floor) with velocities 0.5 m/s apart
+        // per axis: from one reference position 36 / 2 + 2 * 0.25 / 0.08 =
+        // 24.25 fails; from two, 36 / 10 + 6.25 = 9.85 passes.
+        let a1 = track4([200.0, 1.0], [30.0, 0.1], 1.0, 0.04, 1);
+        let b1 = track4([204.8, 4.6], [30.5, -0.4], 1.0, 0.04, 1);
+        let (d2, pass) = g.m4.distance(&a1, &b1).unwrap();
+        assert!(!pass && (d2 - 24.25).abs() < 1e-9, "{d2}");
+        let b2 = track4([204.8, 4.6], [30.5, -0.4], 1.0, 0.04, 2);
+        let (d2, pass) = g.m4.distance(&a1, &b2).unwrap();
+        assert!(pass && (d2 - 9.85).abs() < 1e-9, "{d2}");
+        assert!(gate4(GnssTerm::None, 4.0).cost_items(&a1, &b2).is_none());
+        assert!(gate4(GnssTerm::All, 4.0).cost_items(&a1, &b1).is_some());
+    }
+
+    /// The floors: a position variance below 1 m^2 counts as 1 m^2; a
+    /// coupled covariance takes the 4x4 form, equal to the 2x2 forms when
+    /// the coupling is zero; beyond the candidate radius nothing passes;
+    /// the Euclidean floor passes a close pair whatever its d^2.
+    #[test]
+    fn mahalanobis4_floors_forms_and_radius() {
+        let g = gate4(GnssTerm::None, 0.0);
+        let a = track4([0.0, 0.0], [30.0, 0.0], 1e-4, 0.01, 1);
+        let b = track4([2.0, 0.0], [30.0, 0.0], 1e-4, 0.01, 1);
+        let (d2, _) = g.m4.distance(&a, &b).unwrap();
+        assert!((d2 - 2.0).abs() < 1e-12, "{d2}");
+        // the same through the dense form: a zero-size coupling entry
+        let mut bc = b;
+        bc.cov[1] = 1e-300;
+        bc.cov[4] = 1e-300;
+        let (d2c, _) = g.m4.distance(&a, &bc).unwrap();
+        assert!((d2c - d2).abs() < 1e-9);
+        // position-velocity correlation (x with vx): [[2, 0.1], [0.1, 0.02]]
+        let mut ac = a;
+        ac.cov[2] = 0.05;
+        ac.cov[8] = 0.05;
+        let mut bv = b;
+        bv.cov[2] = 0.05;
+        bv.cov[8] = 0.05;
+        bv.vel = [30.1, 0.0];
+        let (d2, _) = g.m4.distance(&ac, &bv).unwrap();
+        let (s_a, s_b, s_c, u, v) = (2.0, 0.1, 0.02, 2.0, 0.1);
+        let expect = (u * u * s_c - 2.0 * u * v * s_b + v * v * s_a) / (s_a * s_c - s_b * s_b);
+        assert!((d2 - expect).abs() < 1e-9, "{d2} vs {expect}");
+        let far = track4([30.0, 0.0], [30.0, 0.0], 1e6, 1e6, 2);
+        assert!(g.m4.distance(&a, &far).is_none());
+        // Euclidean floor of 2.5 m: b at 2 m with a velocity 3 m/s off
+        let fast = track4([2.0, 0.0], [33.0, 0.0], 1e-4, 0.01, 1);
+        assert!(g.cost_items(&a, &fast).is_none());
+        let mut gf = g;
+        gf.m4.floor_m = 2.5;
+        let c = gf.cost_items(&a, &fast).unwrap();
+        assert!(c > CHI2_4, "keeps its d^2: {c}");
+        let farther = track4([2.6, 0.0], [33.0, 0.0], 1e-4, 0.01, 1);
+        assert!(gf.cost_items(&a, &farther).is_none());
+    }
+
+    const CHI2_4: f64 = crate::config::CHI2_4DF_P1EM4;
+
+    #[test]
+    fn sweep_equals_all_pairs_4d() {
+        let mut s = 4321u64;
+        let items: Vec<AssocItem> = (0..300)
+            .map(|k| {
+                let x = unit(&mut s) * 400.0;
+                let y = (k % 4) as f64 * 3.5 + unit(&mut s) - 0.5;
+                let v = 25.0 + 5.0 * unit(&mut s);
+                track4([x, y], [v, 0.0], 0.5 + 4.0 * unit(&mut s), 0.5, k % 7)
+            })
+            .collect();
+        let g = gate4(GnssTerm::CrossReference, 4.0);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let mut sc = PairScratch::default();
+        candidate_pairs(&items, &g, CandidateSearch::Sweep, &mut sc, &mut a);
+        candidate_pairs(&items, &g, CandidateSearch::AllPairs, &mut sc, &mut b);
+        assert!(!a.is_empty());
+        assert_eq!(sorted(a), sorted(b));
+    }
+
     #[test]
     fn mahalanobis_hand_case() {
         let g = Gate {
             kind: GateKind::Mahalanobis,
             gate_m: 5.0,
             threshold: 9.21,
+            m4: crate::gate::Mahalanobis4::default(),
         };
         // S = diag(2, 8): d^2 = 4/2 + 16/8 = 4.
         let d2 = g

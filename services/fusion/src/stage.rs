@@ -9,11 +9,12 @@ use ipc_types::{
 
 use crate::assoc::{self, AssocContext, Associator};
 use crate::config::{
-    CandidateSearch, FrameKind, FusionConfig, GateKind, LatePolicy, NonPdPolicy, Temporal,
+    CandidateSearch, FrameKind, FusionConfig, GateKind, GnssTerm, LatePolicy, NonPdPolicy,
+    Temporal,
 };
 use crate::error::FusionError;
 use crate::fuser::{self, FuseInput, Fuser};
-use crate::gate::{AssocItem, Gate, Pair, PairScratch, TrackClass};
+use crate::gate::{AssocItem, Gate, Mahalanobis4, Pair, PairScratch, TrackClass};
 use crate::linalg::{self, M4, V4};
 
 /// `sub_source` of a CAM track (`cam` option): the transmitter's own reported
@@ -246,6 +247,8 @@ struct Item {
     track_id: u32,
     class: TrackClass,
     input: InputRef,
+    /// Which GNSS fix placed the track (`AssocItem::reference`).
+    reference: u32,
     /// The covariance as stored passed `linalg::is_pd` and is exactly
     /// symmetric (no repair, no late prediction): a fused covariance equal
     /// to it bit for bit passes the post-fusion checks unchanged.
@@ -314,6 +317,8 @@ struct Placement {
     offset: [f64; 2],
     extra_var: f64,
     origin_vel: [f64; 2],
+    /// Reference position id of the placed tracks (`AssocItem::reference`).
+    reference: u32,
 }
 
 /// The fusion stage, built once from its configuration; holds scratch
@@ -349,6 +354,9 @@ pub struct Fusion {
     pair_buf: Vec<Pair>,
     pair_scratch: PairScratch,
     rep_buf: Vec<u32>,
+    /// Reference position id per track (index of `fis`), for fusers that
+    /// use them ([`Fuser::uses_references`]).
+    refs: Vec<u32>,
     cov_memo: Vec<(M4, Option<CovOutcome>)>,
     /// Own fusion of identical lists without associating the copies
     /// ([`Fusion::identical_lists`]); off only to test it.
@@ -394,6 +402,14 @@ impl Fusion {
                     kind: GateKind::from_name(&cfg.gate)?,
                     gate_m: cfg.gate_m,
                     threshold: cfg.mahalanobis_threshold,
+                    m4: Mahalanobis4 {
+                        threshold: cfg.mahalanobis4_threshold,
+                        radius_m: cfg.candidate_radius_m,
+                        pos_var_floor: cfg.gate_position_variance_floor,
+                        gnss: GnssTerm::from_name(&cfg.gate_gnss)?,
+                        gnss_var: 0.0,
+                        floor_m: cfg.gate_floor_m,
+                    },
                 },
                 search: CandidateSearch::from_name(&cfg.candidates)?,
             },
@@ -432,6 +448,7 @@ impl Fusion {
             pair_buf: Vec::new(),
             pair_scratch: PairScratch::default(),
             rep_buf: Vec::new(),
+            refs: Vec::new(),
             cov_memo: Vec::new(),
             shortcuts: !reference,
             identical_calls: 0,
@@ -488,6 +505,7 @@ impl Fusion {
 
     fn begin(&mut self, sim_time_s: f64) {
         self.aligned = None;
+        self.ctx.gate.m4.gnss_var = 0.0;
         self.sim_time_s = sim_time_s;
         self.counters = FusionCounters::default();
         self.reasons = Reasons::default();
@@ -602,6 +620,7 @@ impl Fusion {
             track_id: t.track_id,
             class,
             input,
+            reference: place.reference,
             pd_ok,
         });
         self.fis.push(FuseInput { state, cov });
@@ -713,12 +732,22 @@ impl Fusion {
             track_id: t.track_id,
             class: TrackClass::Onboard,
             input,
+            reference: 0,
             pd_ok: !repaired,
         });
         self.fis.push(FuseInput { state, cov });
     }
 
-    fn push_synthetic(&mut self, src: u32, class: TrackClass, id: u32, state: V4, cov: M4) {
+    #[allow(clippy::too_many_arguments)]
+    fn push_synthetic(
+        &mut self,
+        src: u32,
+        class: TrackClass,
+        id: u32,
+        reference: u32,
+        state: V4,
+        cov: M4,
+    ) {
         if linalg::all_finite(&state)
             && linalg::all_finite(&cov)
             && linalg::cholesky(&cov).is_some()
@@ -731,6 +760,7 @@ impl Fusion {
                     list: u32::MAX,
                     index: 0,
                 },
+                reference,
                 pd_ok: false,
             });
             self.fis.push(FuseInput { state, cov });
@@ -794,6 +824,7 @@ impl Fusion {
             }
         }
         self.assoc_items.clear();
+        let floor = self.cfg.covariance_floor;
         for &(key, i) in &self.canon {
             let (it, fi) = (&self.items[i as usize], &self.fis[i as usize]);
             self.assoc_items.push(AssocItem {
@@ -801,6 +832,15 @@ impl Fusion {
                 pos_cov: [fi.cov[0], fi.cov[1], fi.cov[5]],
                 source: (key >> 32) as u32,
                 class: it.class,
+                vel: [fi.state[2], fi.state[3]],
+                // The ego track enters the 4-D gate with the covariance
+                // floor: the gate's GNSS term covers its fix.
+                cov: if it.class == TrackClass::Ego {
+                    linalg::diag([floor; 4])
+                } else {
+                    fi.cov
+                },
+                reference: it.reference,
             });
         }
         let aligned = self.aligned.take().and_then(|per| self.aligned_labels(per));
@@ -843,6 +883,12 @@ impl Fusion {
             self.fill[l as usize] += 1;
         }
         self.counters.clusters = nc as u32;
+        if self.fuser.uses_references() {
+            self.refs.clear();
+            self.refs.extend(self.items.iter().map(|it| it.reference));
+            self.fuser
+                .set_references(&self.refs, self.ctx.gate.m4.gnss_var);
+        }
         self.out.clear();
         for k in 0..nc {
             let (s, e) = (self.cl_offsets[k] as usize, self.cl_offsets[k + 1] as usize);
@@ -1045,6 +1091,7 @@ impl Fusion {
             offset,
             extra_var: extra,
             origin_vel,
+            reference: input.ego_id,
         }
     }
 
@@ -1054,6 +1101,7 @@ impl Fusion {
     /// are zeroed up to the old counts.
     pub fn fuse_ego(&mut self, input: &EgoInput, out: &mut FusedList) {
         self.begin(input.sim_time_s);
+        self.ctx.gate.m4.gnss_var = input.gnss_sigma_m * input.gnss_sigma_m;
         let temporal = self.temporal == Temporal::Timestamp;
         self.counters.input_sources = (input.onboard.len() + input.cpms.len()) as u32;
         let use_index = duplicate_sensor_indices(input.onboard);
@@ -1100,6 +1148,7 @@ impl Fusion {
                 offset,
                 extra_var: extra,
                 origin_vel: [0.0; 2],
+                reference: cpm.transmitter_id,
             };
             let raw = cpm.content == CpmContent::Raw as u32;
             self.raw_subs.clear();
@@ -1143,6 +1192,7 @@ impl Fusion {
                     src,
                     TrackClass::Cam,
                     cpm.transmitter_id,
+                    cpm.transmitter_id,
                     pos,
                     linalg::diag([pv, pv, vv, vv]),
                 );
@@ -1160,7 +1210,14 @@ impl Fusion {
                 self.cfg.covariance_floor,
             );
             let src = self.add_source(0, input.ego_id, 0);
-            self.push_synthetic(src, TrackClass::Ego, input.ego_id, ego.state, ego.cov);
+            self.push_synthetic(
+                src,
+                TrackClass::Ego,
+                input.ego_id,
+                input.ego_id,
+                ego.state,
+                ego.cov,
+            );
         }
         self.run();
         let (frame, origin, ego_pos) = match self.frame {
@@ -1347,6 +1404,7 @@ impl Fusion {
                 offset: [0.0; 2],
                 extra_var: 0.0,
                 origin_vel: [0.0; 2],
+                reference: 0,
             };
             if self.reference || !self.shortcuts {
                 for (ti, t) in tracks.iter().enumerate() {
@@ -1407,7 +1465,10 @@ impl Fusion {
     /// condition does not hold (the intake state is then partial: the caller
     /// starts over).
     fn identical_lists(&mut self, lists: &[&TrackList], use_index: bool) -> bool {
-        if lists.len() < 2 || self.associator.name() != "greedy" {
+        if lists.len() < 2
+            || self.associator.name() != "greedy"
+            || self.ctx.gate.kind == GateKind::Mahalanobis4
+        {
             return false;
         }
         let first = lists[0];
@@ -1426,6 +1487,7 @@ impl Fusion {
             offset: [0.0; 2],
             extra_var: 0.0,
             origin_vel: [0.0; 2],
+            reference: 0,
         };
         let sid = |li: usize, l: &TrackList| {
             if use_index {
@@ -1458,6 +1520,9 @@ impl Fusion {
             pos_cov: [f.cov[0], f.cov[1], f.cov[5]],
             source: 0,
             class: TrackClass::Cpm,
+            vel: [f.state[2], f.state[3]],
+            cov: f.cov,
+            reference: 0,
         }));
         // Distinct-source copies of the one list, so every pair is a
         // candidate (same positions and covariances as across the lists).
@@ -1581,6 +1646,7 @@ impl Fusion {
             offset: [0.0; 2],
             extra_var: 0.0,
             origin_vel: [0.0; 2],
+            reference: 0,
         };
         for (si, s) in sources.iter().enumerate() {
             self.counters.input_tracks += s.tracks.len() as u32;
@@ -1590,6 +1656,16 @@ impl Fusion {
                 _ => TrackClass::Onboard,
             };
             let src = self.add_source(s.kind as u32, s.id, s.sub_source);
+            // CPM objects are placed with their transmitter's fix, onboard
+            // tracks with the receiver's (the ego track's, u32::MAX).
+            let place = Placement {
+                reference: if s.kind == SourceKind::Cpm {
+                    s.id
+                } else {
+                    u32::MAX
+                },
+                ..place
+            };
             for (ti, t) in s.tracks.iter().enumerate() {
                 let tr = Track {
                     track_id: t.id,
@@ -1607,7 +1683,7 @@ impl Fusion {
         }
         if let Some(e) = ego {
             let src = self.add_source(0, u32::MAX, 0);
-            self.push_synthetic(src, TrackClass::Ego, 0, e.state, e.cov);
+            self.push_synthetic(src, TrackClass::Ego, 0, u32::MAX, e.state, e.cov);
         }
         self.run();
         let clusters = self

@@ -59,6 +59,12 @@ pub struct SensingConfig {
     /// `"brute-force"` (every vehicle per ray; the baseline of the
     /// benchmark and of the tests).
     pub occluder_index: String,
+    /// The measurement variance the per-sensor filters assume, relative to
+    /// the true one (R_filter = scale R, MODEL.md §3 uses 1): below 1 the
+    /// filters are overconfident, above 1 underconfident; the measurements
+    /// themselves keep the true noise. For measuring how fusion copes with
+    /// inconsistent covariances (ANEES shows the effect).
+    pub filter_noise_scale: f64,
 }
 
 impl Default for SensingConfig {
@@ -77,6 +83,7 @@ impl Default for SensingConfig {
             init_velocity_sigma: 40.0,
             mount_offsets: Vec::new(),
             occluder_index: "sorted-x".into(),
+            filter_noise_scale: 1.0,
         }
     }
 }
@@ -99,6 +106,7 @@ impl SensingConfig {
             ("q", self.q),
             ("cov_floor", self.cov_floor),
             ("init_velocity_sigma", self.init_velocity_sigma),
+            ("filter_noise_scale", self.filter_noise_scale),
         ];
         for (key, v) in positive {
             if !(v.is_finite() && v > 0.0) {

@@ -43,6 +43,9 @@ pub struct FilterParams {
     pub measure_velocity: bool,
     /// Initial velocity standard deviation for position-only measurement.
     pub init_velocity_sigma: f64,
+    /// Measurement variance the filter assumes relative to the true one
+    /// (`sensing.filter_noise_scale`; 1 = the true R, MODEL.md §3).
+    pub noise_scale: f64,
 }
 
 /// One axis of the filter: position p, velocity v and their covariance
@@ -150,11 +153,11 @@ impl CvFilter {
         track_id: u32,
     ) -> CvFilter {
         let (vx, vy, pv) = if prm.measure_velocity {
-            (z[2], z[3], sigma_vel * sigma_vel)
+            (z[2], z[3], sigma_vel * sigma_vel * prm.noise_scale)
         } else {
             (0.0, 0.0, prm.init_velocity_sigma * prm.init_velocity_sigma)
         };
-        let pp = sigma_pos * sigma_pos;
+        let pp = sigma_pos * sigma_pos * prm.noise_scale;
         let mut f = CvFilter {
             ax: Axis {
                 p: z[0],
@@ -193,9 +196,9 @@ impl CvFilter {
     /// a zero floor and zero noise) leaves the filter unchanged.
     #[inline]
     pub fn update(&mut self, z: [f64; 4], sigma_pos: f64, sigma_vel: f64, prm: &FilterParams) {
-        let rp = sigma_pos * sigma_pos;
+        let rp = sigma_pos * sigma_pos * prm.noise_scale;
         if prm.measure_velocity {
-            let rv = sigma_vel * sigma_vel;
+            let rv = sigma_vel * sigma_vel * prm.noise_scale;
             let (dx, dy) = (self.ax.det_s(rp, rv), self.ay.det_s(rp, rv));
             if !(dx != 0.0 && dx.is_finite() && dy != 0.0 && dy.is_finite()) {
                 return;
@@ -323,7 +326,7 @@ impl GroupFilter {
         track_id: u32,
     ) -> GroupFilter {
         let pv = if prm.measure_velocity {
-            sigma_vel * sigma_vel
+            sigma_vel * sigma_vel * prm.noise_scale
         } else {
             prm.init_velocity_sigma * prm.init_velocity_sigma
         };
@@ -334,7 +337,7 @@ impl GroupFilter {
                 [z[0], z[1], 0.0, 0.0]
             };
         }
-        let pp = sigma_pos * sigma_pos;
+        let pp = sigma_pos * sigma_pos * prm.noise_scale;
         let mut f = GroupFilter {
             x: [pp, 0.0, pv],
             y: [pp, 0.0, pv],
@@ -375,9 +378,9 @@ impl GroupFilter {
         sigma_vel: f64,
         prm: &FilterParams,
     ) {
-        let rp = sigma_pos * sigma_pos;
+        let rp = sigma_pos * sigma_pos * prm.noise_scale;
         if prm.measure_velocity {
-            let rv = sigma_vel * sigma_vel;
+            let rv = sigma_vel * sigma_vel * prm.noise_scale;
             let (dx, dy) = (det_s3(&self.x, rp, rv), det_s3(&self.y, rp, rv));
             if !(dx != 0.0 && dx.is_finite() && dy != 0.0 && dy.is_finite()) {
                 return;
@@ -474,14 +477,14 @@ pub mod reference {
             track_id: u32,
         ) -> CvFilter4 {
             let (x, pv) = if prm.measure_velocity {
-                (Vector4::from(z), sigma_vel * sigma_vel)
+                (Vector4::from(z), sigma_vel * sigma_vel * prm.noise_scale)
             } else {
                 (
                     Vector4::new(z[0], z[1], 0.0, 0.0),
                     prm.init_velocity_sigma * prm.init_velocity_sigma,
                 )
             };
-            let pp = sigma_pos * sigma_pos;
+            let pp = sigma_pos * sigma_pos * prm.noise_scale;
             let mut f = CvFilter4 {
                 x,
                 p: Matrix4::from_diagonal(&Vector4::new(pp, pp, pv, pv)),
@@ -518,14 +521,14 @@ pub mod reference {
         /// Updates with measurement `z` (its velocity ignored for position-only
         /// measurement).
         pub fn update(&mut self, z: [f64; 4], sigma_pos: f64, sigma_vel: f64, prm: &FilterParams) {
-            let rp = sigma_pos * sigma_pos;
+            let rp = sigma_pos * sigma_pos * prm.noise_scale;
             let i4 = Matrix4::<f64>::identity();
             if prm.measure_velocity {
                 let r = Matrix4::from_diagonal(&Vector4::new(
                     rp,
                     rp,
-                    sigma_vel * sigma_vel,
-                    sigma_vel * sigma_vel,
+                    sigma_vel * sigma_vel * prm.noise_scale,
+                    sigma_vel * sigma_vel * prm.noise_scale,
                 ));
                 let s = self.p + r;
                 // K = P S^-1 = (S^-1 P)^T since both are symmetric.
@@ -608,6 +611,7 @@ mod tests {
             cov_floor: 1e-4,
             measure_velocity: true,
             init_velocity_sigma: 40.0,
+            noise_scale: 1.0,
         }
     }
 
@@ -725,6 +729,66 @@ mod tests {
         );
     }
 
+    /// `noise_scale` is the variance the filter assumes relative to the
+    /// true one: init gives P = scale R, and an update at (sp, sv) with
+    /// scale 0.5 is the update at (sp, sv) / sqrt(2) with scale 1.
+    #[test]
+    fn noise_scale_scales_the_assumed_variance() {
+        let mut half = params(1.0);
+        half.noise_scale = 0.5;
+        let f = CvFilter::init([10.0, 2.0, 25.0, 0.0], 2.0, 0.4, &half, 0.0, 7);
+        let c = f.cov();
+        assert_eq!((c[0], c[5]), (2.0, 2.0));
+        assert!((c[10] - 0.08).abs() < 1e-15 && c[15] == c[10]);
+        let r2 = std::f64::consts::FRAC_1_SQRT_2;
+        let one = params(1.0);
+        let mut a = f;
+        let mut b = CvFilter::init([10.0, 2.0, 25.0, 0.0], 2.0 * r2, 0.4 * r2, &one, 0.0, 7);
+        for k in 1..=5 {
+            let z = [10.0 + 2.5 * k as f64, 2.1, 25.2, -0.1];
+            a.predict(0.1, [0.0; 2], 1.0);
+            b.predict(0.1, [0.0; 2], 1.0);
+            a.update(z, 2.0, 0.4, &half);
+            b.update(z, 2.0 * r2, 0.4 * r2, &one);
+        }
+        for (x, y) in a.cov().iter().zip(b.cov()) {
+            assert!((x - y).abs() <= 1e-12 * y.abs().max(1.0), "{x} vs {y}");
+        }
+        // overconfident filters: the NEES mean is about twice chi-square(4)'s
+        let mut prm = params(1.0);
+        prm.noise_scale = 0.5;
+        let runs = 2000;
+        let m = mean_nees_scaled(&prm, 5.01, 0.1, runs, 10);
+        assert!(m > 4.0 + 3.5 * (8.0 / runs as f64).sqrt(), "mean NEES {m}");
+    }
+
+    /// Mean NEES at tick `at` of a constant-velocity target seen from a
+    /// host at rest, with filter parameters `prm` (for `noise_scale`).
+    fn mean_nees_scaled(prm: &FilterParams, sp: f64, sv: f64, runs: u64, at: u64) -> f64 {
+        let mut total = 0.0;
+        for run in 0..runs {
+            let mut rng = stream_rng(12, Stream::Test, run, 0);
+            let obj = [30.0, 1.75, 25.0, 0.1];
+            let meas = |rng: &mut v2x_common::rng::ChaCha8Rng, t: f64| {
+                let n: [f64; 4] = std::array::from_fn(|_| rng.sample(StandardNormal));
+                [
+                    obj[0] + obj[2] * t + sp * n[0],
+                    obj[1] + obj[3] * t + sp * n[1],
+                    obj[2] + sv * n[2],
+                    obj[3] + sv * n[3],
+                ]
+            };
+            let mut f = CvFilter::init(meas(&mut rng, 0.0), sp, sv, prm, 0.0, 0);
+            for k in 1..=at {
+                f.predict(0.1, [0.0; 2], prm.q);
+                f.update(meas(&mut rng, 0.1 * k as f64), sp, sv, prm);
+            }
+            let t = 0.1 * at as f64;
+            total += f.nees([obj[0] + obj[2] * t, obj[1] + obj[3] * t, obj[2], obj[3]]);
+        }
+        total / runs as f64
+    }
+
     #[test]
     fn nees_consistent_for_model_matched_target() {
         let runs = 2000;
@@ -833,6 +897,7 @@ mod tests {
                 cov_floor: [1e-4, 1e-9, 1e-6][(seq % 3) as usize],
                 measure_velocity: seq % 4 != 3,
                 init_velocity_sigma: 40.0,
+                noise_scale: 1.0,
             };
             let sig = |rng: &mut v2x_common::rng::ChaCha8Rng| -> f64 {
                 match rng.random_range(0..4) {

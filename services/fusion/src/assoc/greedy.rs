@@ -634,6 +634,9 @@ mod tests {
         AssocItem {
             pos: [x, y],
             pos_cov: [1.0, 0.0, 1.0],
+            vel: [0.0; 2],
+            cov: [0.0; 16],
+            reference: 0,
             source,
             class: TrackClass::Onboard,
         }
@@ -822,6 +825,9 @@ mod component_tests {
                     items.push(AssocItem {
                         pos: [x + u() - 0.5, y + u() - 0.5],
                         pos_cov: [1.0, 0.0, 1.0],
+                        vel: [0.0; 2],
+                        cov: [0.0; 16],
+                        reference: 0,
                         source: src + if class == TrackClass::Ego { 100 } else { 0 },
                         class,
                     });
@@ -857,6 +863,9 @@ mod component_tests {
             items.push(AssocItem {
                 pos: [x, y],
                 pos_cov: [1.0, 0.0, 1.0],
+                vel: [0.0; 2],
+                cov: [0.0; 16],
+                reference: 0,
                 source,
                 class: TrackClass::Cpm,
             })
@@ -931,6 +940,9 @@ mod component_tests {
                     items.push(AssocItem {
                         pos: [x + spread * (u() - 0.5), y + spread * (u() - 0.5)],
                         pos_cov: [0.5 + u(), 0.1 * u(), 0.5 + u()],
+                        vel: [0.0; 2],
+                        cov: [0.0; 16],
+                        reference: 0,
                         source: src,
                         class,
                     });

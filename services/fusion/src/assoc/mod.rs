@@ -10,10 +10,12 @@
 //! [`from_name`].
 
 mod greedy;
+mod greedy_consistent;
 mod greedy_ref;
 mod sequential;
 
 pub use greedy::Greedy;
+pub use greedy_consistent::GreedyConsistent;
 #[doc(hidden)]
 pub use greedy_ref::GreedyReference;
 pub use sequential::{Sequential, SolverKind, auction_assign};
@@ -48,7 +50,11 @@ pub trait Associator: Send + std::fmt::Debug {
 }
 
 /// Registered association names.
-pub const NAMES: [&str; 3] = ["greedy", "hungarian", "auction"];
+pub const NAMES: [&str; 4] = ["greedy", "hungarian", "auction", "greedy-consistent"];
+
+/// The associators that work on track pairs alone (any gate, the
+/// `mahalanobis4` one included).
+pub const PAIR_NAMES: [&str; 2] = ["greedy", "greedy-consistent"];
 
 /// The association algorithm named `name`.
 pub fn from_name(name: &str) -> Result<Box<dyn Associator>, FusionError> {
@@ -56,6 +62,7 @@ pub fn from_name(name: &str) -> Result<Box<dyn Associator>, FusionError> {
         "greedy" => Box::new(Greedy::default()),
         "hungarian" => Box::new(Sequential::new(SolverKind::Hungarian)),
         "auction" => Box::new(Sequential::new(SolverKind::Auction)),
+        "greedy-consistent" => Box::new(GreedyConsistent::default()),
         _ => {
             return Err(FusionError::UnknownName {
                 key: "fusion.association",

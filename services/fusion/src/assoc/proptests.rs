@@ -47,6 +47,9 @@ fn build(raw: &[(u32, f64, f64, f64, u8)]) -> Vec<AssocItem> {
         .map(|&(s, x, y, var, c)| AssocItem {
             pos: [x, y],
             pos_cov: [var, 0.0, var],
+            vel: [0.0; 2],
+            cov: [0.0; 16],
+            reference: 0,
             source: s,
             class: if s == 0 {
                 if c == 0 {
@@ -104,6 +107,7 @@ proptest! {
             kind: if mahal { GateKind::Mahalanobis } else { GateKind::Euclidean },
             gate_m: 5.0,
             threshold: crate::config::CHI2_2DF_P99,
+            m4: crate::gate::Mahalanobis4::default(),
         };
         for name in NAMES {
             let mut a = from_name(name).unwrap();
@@ -159,6 +163,7 @@ proptest! {
             kind: if mahal { GateKind::Mahalanobis } else { GateKind::Euclidean },
             gate_m: 5.0,
             threshold: crate::config::CHI2_2DF_P99,
+            m4: crate::gate::Mahalanobis4::default(),
         };
         let ctx = AssocContext { gate, search: CandidateSearch::Sweep };
         let (mut a, mut b) = (Greedy::default(), GreedyReference::default());

@@ -12,10 +12,12 @@
 
 mod ci;
 mod fast_ci;
+mod split_ci;
 mod weighted_average;
 
 pub use ci::{Ci, CiCriterion, ci_combine, ci_weights_simplex, ci_weights_two};
 pub use fast_ci::FastCi;
+pub use split_ci::SplitCi;
 pub use weighted_average::WeightedAverage;
 
 use crate::config::FusionConfig;
@@ -53,15 +55,26 @@ pub trait Fuser: Send + std::fmt::Debug {
     fn paths(&self) -> (u64, u64) {
         (0, 0)
     }
+    /// Does the rule read each track's reference position (the GNSS fix
+    /// that placed it)? Then the stage calls [`Fuser::set_references`]
+    /// before fusing a call's clusters.
+    fn uses_references(&self) -> bool {
+        false
+    }
+    /// The reference position id of every track of the call (`refs[i]`
+    /// for `all[i]` of [`Fuser::fuse_members`]) and the GNSS variance per
+    /// axis of one fix, m^2 (0 when GNSS error is off).
+    fn set_references(&mut self, _refs: &[u32], _gnss_var: f64) {}
 }
 
 /// Registered fusion names.
-pub const NAMES: [&str; 5] = [
+pub const NAMES: [&str; 6] = [
     "ci",
     "ci-full-trace",
     "ci-det",
     "fast-ci",
     "weighted-average",
+    "split-ci",
 ];
 
 /// The fusion rule named `name` on the previous (reference) implementation
@@ -93,6 +106,11 @@ pub fn from_name(name: &str, cfg: &FusionConfig) -> Result<Box<dyn Fuser>, Fusio
         "ci-det" => ci(CiCriterion::Determinant),
         "fast-ci" => Box::new(FastCi::default()),
         "weighted-average" => Box::new(WeightedAverage),
+        "split-ci" => Box::new(SplitCi::new(Ci::new(
+            CiCriterion::TracePosition,
+            cfg.ci_tolerance,
+            cfg.ci_max_iterations,
+        ))),
         _ => {
             return Err(FusionError::UnknownName {
                 key: "fusion.fusion",
