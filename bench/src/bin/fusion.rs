@@ -26,6 +26,13 @@
 //! `FUSION_BENCH_ONLY=before-after` prints only that table;
 //! `FUSION_BENCH_ONLY=greedy/ci` (any `ASSOC/FUSION`) times one pair only,
 //! for `perf record`.
+//!
+//! Robust section (`FUSION_BENCH_ONLY=robust`, also part of the full run):
+//! the profile of `configs/robust.toml` (`mahalanobis4` gate with the 5 m
+//! Euclidean floor, `greedy-consistent`, `split-ci`) against today's
+//! greedy + ci on the same ego frames (the synthetic frame nearest 700
+//! tracks and the two simulated V4 frames), interleaved in three rounds;
+//! the issue's target: under 2x greedy + ci's cost.
 
 use std::time::Instant;
 
@@ -482,6 +489,125 @@ fn study_target(out: &mut FusedList) {
     }
 }
 
+/// The fusion configuration of `configs/robust.toml`.
+fn robust_config() -> FusionConfig {
+    FusionConfig {
+        gate: "mahalanobis4".into(),
+        gate_floor_m: 5.0,
+        association: "greedy-consistent".into(),
+        fusion: "split-ci".into(),
+        ..Default::default()
+    }
+}
+
+/// The robust profile against greedy + ci on one ego frame: three
+/// interleaved rounds of 1000 calls each per configuration; CPU mean per
+/// call, p50 and p99 over all rounds, and the ratios.
+fn time_robust(what: &str, input: &EgoInput, out: &mut FusedList) {
+    const CALLS: usize = 1000;
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    let load = load.split_whitespace().next().unwrap_or("?").to_string();
+    println!("
+robust: {what}, {CALLS} calls x 3 rounds, load average {load}");
+    let mut stages = [
+        Fusion::new(&FusionConfig::default()).expect("valid"),
+        Fusion::new(&robust_config()).expect("valid"),
+    ];
+    let mut hist = [
+        Histogram::<u64>::new(3).expect("histogram"),
+        Histogram::<u64>::new(3).expect("histogram"),
+    ];
+    let mut cpu = [0u64; 2];
+    let mut clusters = [0u32; 2];
+    for _round in 0..3 {
+        for (k, stage) in stages.iter_mut().enumerate() {
+            for _ in 0..WARMUP {
+                stage.fuse_ego(input, out);
+            }
+            let c0 = thread_cpu_ns();
+            for _ in 0..CALLS {
+                let t0 = Instant::now();
+                stage.fuse_ego(input, out);
+                hist[k]
+                    .record((t0.elapsed().as_nanos() as u64).max(1))
+                    .expect("record");
+            }
+            cpu[k] += thread_cpu_ns() - c0;
+            clusters[k] = out.count;
+        }
+    }
+    let mean = |k: usize| cpu[k] as f64 / (3 * CALLS) as f64 / 1000.0;
+    for (k, name) in ["greedy + ci", "robust"].iter().enumerate() {
+        println!(
+            "  {name:<12} CPU mean {:>7.1} us  p50 {:>7.1} us  p99 {:>7.1} us  clusters {}",
+            mean(k),
+            pct(&hist[k], 0.5),
+            pct(&hist[k], 0.99),
+            clusters[k]
+        );
+    }
+    let ratio = mean(1) / mean(0);
+    println!(
+        "  robust / greedy + ci: CPU mean {ratio:.2}x, p50 {:.2}x, p99 {:.2}x ({})",
+        pct(&hist[1], 0.5) / pct(&hist[0], 0.5),
+        pct(&hist[1], 0.99) / pct(&hist[0], 0.99),
+        if ratio < 2.0 {
+            "under 2x: target met"
+        } else {
+            "2x or more: target NOT met"
+        }
+    );
+}
+
+/// [`time_robust`] on the synthetic frame nearest 700 tracks and on the
+/// two simulated V4 frames of [`study_target`].
+fn robust_target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
+    let k = (0..frames.len())
+        .min_by_key(|&k| tracks[k].abs_diff(700))
+        .unwrap_or(0);
+    let f = &frames[k];
+    let (onboard, cpms) = f.refs();
+    time_robust(
+        &format!(
+            "synthetic ego frame, {} tracks (5 onboard lists + {} CPMs)",
+            tracks[k],
+            f.cpms.len()
+        ),
+        &f.input(&onboard, &cpms),
+        out,
+    );
+    for noise in ["low", "high"] {
+        match study_frame(1, noise) {
+            Ok(f) => {
+                let onboard: Vec<&TrackList> = f.onboard.iter().map(|l| &**l).collect();
+                let cpms: Vec<&Cpm> = f.cpms.iter().map(|c| &**c).collect();
+                let input = EgoInput {
+                    tick: f.tick,
+                    sim_time_s: f.sim_time_s,
+                    ego_id: f.ego_id,
+                    ego_fix: f.ego_fix,
+                    ego_velocity: [0.0, 0.0],
+                    gnss_sigma_m: f.gnss_sigma_m,
+                    onboard: &onboard,
+                    cpms: &cpms,
+                };
+                time_robust(
+                    &format!(
+                        "simulated ego frame (seed 1, V4, {noise} noise, tick {}), {} tracks (5 onboard lists + {} CPMs)",
+                        f.tick,
+                        f.tracks(),
+                        cpms.len()
+                    ),
+                    &input,
+                    out,
+                );
+            }
+            Err(e) => println!("
+robust: simulated frame ({noise} noise) skipped: {e}"),
+        }
+    }
+}
+
 /// The CAVs' own fusion (`fuse_own_sensors_with_members`) on the real
 /// sensor lists of every CAV of the first 10 recorded ticks of a built-in
 /// run (seed 1, 1200 m perceiver radius), per noise level: mean us per call
@@ -640,6 +766,12 @@ fn main() {
         target(&frames, &tracks, &mut out);
         study_target(&mut out);
         if only_is(Some("target")) || only_is(Some("target-current")) {
+            return;
+        }
+    }
+    if only_is(None) || only_is(Some("robust")) {
+        robust_target(&frames, &tracks, &mut out);
+        if only_is(Some("robust")) {
             return;
         }
     }

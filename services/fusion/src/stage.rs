@@ -824,7 +824,7 @@ impl Fusion {
             }
         }
         self.assoc_items.clear();
-        let floor = self.cfg.covariance_floor;
+        let (floor, cam_vv) = (self.cfg.covariance_floor, self.cfg.cam_velocity_variance);
         for &(key, i) in &self.canon {
             let (it, fi) = (&self.items[i as usize], &self.fis[i as usize]);
             self.assoc_items.push(AssocItem {
@@ -834,9 +834,12 @@ impl Fusion {
                 class: it.class,
                 vel: [fi.state[2], fi.state[3]],
                 // The ego track enters the 4-D gate with the covariance
-                // floor: the gate's GNSS term covers its fix.
+                // floor on its position (the gate's GNSS term covers its
+                // fix) and an uninformative velocity, as a CAM track's:
+                // the pipeline's stages do not pass the ego's velocity
+                // (`EgoInput::ego_velocity` is 0 there).
                 cov: if it.class == TrackClass::Ego {
-                    linalg::diag([floor; 4])
+                    linalg::diag([floor, floor, cam_vv, cam_vv])
                 } else {
                     fi.cov
                 },
