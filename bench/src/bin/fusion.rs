@@ -214,7 +214,12 @@ fn assoc_items(f: &Frame) -> Vec<AssocItem> {
     let mut v = Vec::new();
     for (s, l) in f.onboard.iter().enumerate() {
         for t in l.tracks() {
-            v.push(AssocItem::planar([t.state[0] + f.ego_fix[0], t.state[1] + f.ego_fix[1]], [t.cov[0], t.cov[1], t.cov[5]], s as u32, TrackClass::Onboard));
+            v.push(AssocItem::planar(
+                [t.state[0] + f.ego_fix[0], t.state[1] + f.ego_fix[1]],
+                [t.cov[0], t.cov[1], t.cov[5]],
+                s as u32,
+                TrackClass::Onboard,
+            ));
         }
     }
     for (s, c) in f.cpms.iter().enumerate() {
@@ -507,8 +512,10 @@ fn time_robust(what: &str, input: &EgoInput, out: &mut FusedList) {
     const CALLS: usize = 1000;
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load = load.split_whitespace().next().unwrap_or("?").to_string();
-    println!("
-robust: {what}, {CALLS} calls x 3 rounds, load average {load}");
+    println!(
+        "
+robust: {what}, {CALLS} calls x 3 rounds, load average {load}"
+    );
     let mut stages = [
         Fusion::new(&FusionConfig::default()).expect("valid"),
         Fusion::new(&robust_config()).expect("valid"),
@@ -602,8 +609,10 @@ fn robust_target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
                     out,
                 );
             }
-            Err(e) => println!("
-robust: simulated frame ({noise} noise) skipped: {e}"),
+            Err(e) => println!(
+                "
+robust: simulated frame ({noise} noise) skipped: {e}"
+            ),
         }
     }
 }

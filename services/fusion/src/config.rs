@@ -355,7 +355,9 @@ impl FusionConfig {
         crate::assoc::from_name(&self.association)?;
         let gate = GateKind::from_name(&self.gate)?;
         GnssTerm::from_name(&self.gate_gnss)?;
-        if gate == GateKind::Mahalanobis4 && !crate::assoc::PAIR_NAMES.contains(&self.association.as_str()) {
+        if gate == GateKind::Mahalanobis4
+            && !crate::assoc::PAIR_NAMES.contains(&self.association.as_str())
+        {
             return Err(FusionError::InvalidValue {
                 key: "fusion.association",
                 value: self.association.clone(),
@@ -460,13 +462,20 @@ mod tests {
             ..Default::default()
         };
         let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("fusion.gate_gnss") && e.contains("cross-reference") && e.contains("some"));
+        assert!(
+            e.contains("fusion.gate_gnss") && e.contains("cross-reference") && e.contains("some")
+        );
         let c = FusionConfig {
             gate: "mahalanobis4".into(),
             association: "hungarian".into(),
             ..Default::default()
         };
-        assert!(c.validate().unwrap_err().to_string().contains("fusion.association"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("fusion.association")
+        );
         let c = FusionConfig {
             gate: "mahalanobis4".into(),
             association: "greedy-consistent".into(),
@@ -478,6 +487,11 @@ mod tests {
             gate_floor_m: -1.0,
             ..Default::default()
         };
-        assert!(c.validate().unwrap_err().to_string().contains("fusion.gate_floor_m"));
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("fusion.gate_floor_m")
+        );
     }
 }

@@ -114,7 +114,7 @@ impl Default for Mahalanobis4 {
 #[inline]
 fn quad2(a: f64, b: f64, c: f64, u: f64, v: f64) -> Option<f64> {
     let det = a * c - b * b;
-    if !(det > 0.0 && a > 0.0) || !det.is_finite() {
+    if !(det > 0.0 && a > 0.0 && det.is_finite()) {
         return None;
     }
     Some((u * u * c - 2.0 * u * v * b + v * v * a) / det)
@@ -133,7 +133,7 @@ impl Mahalanobis4 {
         let dx = b.pos[0] - a.pos[0];
         let dy = b.pos[1] - a.pos[1];
         let e2 = dx * dx + dy * dy;
-        if !(e2 < self.radius_m * self.radius_m) {
+        if e2.is_nan() || e2 >= self.radius_m * self.radius_m {
             return None;
         }
         let dvx = b.vel[0] - a.vel[0];

@@ -9,8 +9,7 @@ use ipc_types::{
 
 use crate::assoc::{self, AssocContext, Associator};
 use crate::config::{
-    CandidateSearch, FrameKind, FusionConfig, GateKind, GnssTerm, LatePolicy, NonPdPolicy,
-    Temporal,
+    CandidateSearch, FrameKind, FusionConfig, GateKind, GnssTerm, LatePolicy, NonPdPolicy, Temporal,
 };
 use crate::error::FusionError;
 use crate::fuser::{self, FuseInput, Fuser};

@@ -87,7 +87,7 @@ impl Fuser for SplitCi {
                 self.keys.push(r);
             }
         }
-        if !(var > 0.0) || self.keys.len() < 2 {
+        if var.is_nan() || var <= 0.0 || self.keys.len() < 2 {
             return self.inner.fuse_members(all, members);
         }
         // Per reference position: CI of its tracks (a single track as is).
@@ -109,7 +109,10 @@ impl Fuser for SplitCi {
             parts.push(part);
         }
         // Split CI across them.
-        let inv_tr: Vec<f64> = parts.iter().map(|p| 1.0 / linalg::trace_pos(&p.1)).collect();
+        let inv_tr: Vec<f64> = parts
+            .iter()
+            .map(|p| 1.0 / linalg::trace_pos(&p.1))
+            .collect();
         let total: f64 = inv_tr.iter().sum();
         if !(total.is_finite() && total > 0.0) {
             return None;
@@ -202,10 +205,7 @@ mod tests {
         let mut f = split();
         f.set_references(&[7, 9, 7], 4.0);
         let (x, _) = f.fuse_members(&all, &[0, 1, 2]).unwrap();
-        let pairwise = [
-            track([0.0, 1.0, 25.0, 0.0], [1.0, 1.0, 0.1, 0.1]),
-            all[1],
-        ];
+        let pairwise = [track([0.0, 1.0, 25.0, 0.0], [1.0, 1.0, 0.1, 0.1]), all[1]];
         f.set_references(&[7, 9], 4.0);
         let (y, _) = f.fuse_members(&pairwise, &[0, 1]).unwrap();
         for (a, b) in x.iter().zip(y) {
