@@ -172,13 +172,16 @@ impl Config {
 
     /// The perceiver radius in use, m: `study.perceiver_radius_m` if set,
     /// else derived from the configuration (0, every CAV, when the
-    /// mobility is not the built-in one, whose speeds bound it).
+    /// mobility is not the built-in one, whose speeds bound it, or the gate
+    /// is the 2-D Mahalanobis one, which bounds no distance).
     ///
     /// A CAV `D` m from the ego reports objects no nearer than `D - range`
     /// (its sensors see `sensing.range_m`), placed with its GNSS error and
     /// the ego's (each within 5 sigma, `channel.gnss.sigma_m`); such an
     /// object can touch the evaluated region (`max(eval.max_distance_m,
-    /// eval.region_m)`) only through a fusion gate (`fusion.gate_m`) or a
+    /// eval.region_m)`) only through a fusion gate (`fusion.gate_m`; with
+    /// the `mahalanobis4` gate its candidate radius or Euclidean floor,
+    /// whichever is larger) or a
     /// match (`eval.match_threshold_m`): `R0 = region + range + gate +
     /// threshold + 10 sigma` (730 m with the defaults). A CAV's tracks,
     /// though, remember every measurement since its trackers started, so a
@@ -193,6 +196,16 @@ impl Config {
         if let Some(r) = self.study.perceiver_radius_m {
             return r;
         }
+        // How far apart two tracks can be and still be associated.
+        let gate_m = match self.fusion.gate.as_str() {
+            "euclidean" => self.fusion.gate_m,
+            "mahalanobis4" => self
+                .fusion
+                .candidate_radius_m
+                .max(self.fusion.gate_floor_m),
+            // The 2-D Mahalanobis gate has no distance bound.
+            _ => return 0.0,
+        };
         if self.world.mobility != "builtin" {
             return 0.0;
         }
@@ -202,7 +215,7 @@ impl Config {
         let closing = 2.0 * v_max * (w.sensing_warmup_s + w.record_s);
         self.eval.max_distance_m.max(self.eval.region_m)
             + self.sensing.range_m
-            + self.fusion.gate_m
+            + gate_m
             + self.eval.match_threshold_m
             + 10.0 * self.channel.gnss.sigma_m
             + closing
@@ -349,6 +362,11 @@ mod tests {
             ..Config::default()
         };
         assert_eq!(fcd.perceiver_radius_m(), 0.0);
+        let m4 = Config::load(None, &["fusion.gate=\"mahalanobis4\"".into()]).unwrap();
+        let reach = m4.fusion.candidate_radius_m - 5.0;
+        assert!((m4.perceiver_radius_m() - want - reach).abs() < 1e-9);
+        let m2 = Config::load(None, &["fusion.gate=\"mahalanobis\"".into()]).unwrap();
+        assert_eq!(m2.perceiver_radius_m(), 0.0);
         let bad = Config::load(None, &["study.perceiver_radius_m=-1".into()]).unwrap_err();
         assert!(
             format!("{bad:#}").contains("study.perceiver_radius_m = -1"),
