@@ -199,10 +199,7 @@ impl Config {
         // How far apart two tracks can be and still be associated.
         let gate_m = match self.fusion.gate.as_str() {
             "euclidean" => self.fusion.gate_m,
-            "mahalanobis4" => self
-                .fusion
-                .candidate_radius_m
-                .max(self.fusion.gate_floor_m),
+            "mahalanobis4" => self.fusion.candidate_radius_m.max(self.fusion.gate_floor_m),
             // The 2-D Mahalanobis gate has no distance bound.
             _ => return 0.0,
         };

@@ -336,6 +336,7 @@ pub fn merge(checked: &Checked, out: &dyn Fn(&str) -> PathBuf) -> Result<Vec<Mer
             jobs,
             elapsed_s: elapsed,
             mode: "campaign".into(),
+            supervision: None,
         };
         merged.push(MergedVariant {
             variant: Variant {
