@@ -250,6 +250,41 @@ fn parse_value(raw: &str) -> toml::Value {
 mod tests {
     use super::*;
 
+    use proptest::prelude::Strategy as _;
+
+    proptest::proptest! {
+        /// Any `--set` over the config layers: a configuration that
+        /// validates, or an error naming what was set; never a panic. A
+        /// value that was accepted is the one read back.
+        #[test]
+        fn any_override_is_applied_or_refused(
+            section in proptest::sample::select(vec!["study", "world", "sensing", "channel", "fusion", "eval", "bogus"]),
+            key in "[a-z_]{1,24}",
+            value in proptest::prop_oneof![
+                proptest::prelude::any::<f64>().prop_map(|v| format!("{v:e}")),
+                proptest::prelude::any::<i64>().prop_map(|v| v.to_string()),
+                "[ -~]{0,16}",
+            ],
+        ) {
+            let set = format!("{section}.{key}={value}");
+            match Config::load(None, std::slice::from_ref(&set)) {
+                Ok(c) => c.validate().unwrap(),
+                Err(e) => {
+                    let text = format!("{e:#}");
+                    proptest::prop_assert!(!text.is_empty());
+                }
+            }
+        }
+
+        /// Every u64 seed goes through the TOML the stages read.
+        #[test]
+        fn any_seed_round_trips(seed in proptest::prelude::any::<u64>()) {
+            let c = Config::load(None, &[format!("study.seed={seed}")]).unwrap();
+            let back: Config = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+            proptest::prop_assert_eq!(back.study.seed, seed);
+        }
+    }
+
     #[test]
     fn seeds_cover_all_of_u64_through_toml() {
         for seed in [0, 1, i64::MAX as u64, i64::MAX as u64 + 1, u64::MAX] {

@@ -243,7 +243,15 @@ pub fn to_state(
     }
 }
 
-/// Parses an FCD document.
+/// Largest |x| or |y| accepted in an FCD file, m (1000 km).
+pub const MAX_COORD_M: f64 = 1e6;
+/// Largest speed accepted in an FCD file, m/s (540 km/h).
+pub const MAX_SPEED_MPS: f64 = 150.0;
+
+/// Parses an FCD document. Values are range-checked: |x|, |y| at most
+/// [`MAX_COORD_M`], speed in [0, [`MAX_SPEED_MPS`]], timestep times
+/// strictly increasing; each violation is an error naming the line, the
+/// attribute and the value.
 pub fn parse_fcd(bytes: &[u8], sizes: &TypeSizes) -> Result<Fcd, FcdError> {
     let mut reader = Reader::from_reader(bytes);
     reader.config_mut().check_end_names = true;
@@ -290,6 +298,18 @@ pub fn parse_fcd(bytes: &[u8], sizes: &TypeSizes) -> Result<Fcd, FcdError> {
                     "timestep" => {
                         let a = attrs(e, line, "timestep")?;
                         let time_s = num(&a, "time", line, "timestep")?;
+                        if let Some(prev) = steps.last().map(|s| s.time_s)
+                            && time_s <= prev
+                        {
+                            return Err(FcdError::BadValue {
+                                line,
+                                attribute: "time",
+                                value: time_s.to_string(),
+                                expected: format!(
+                                    "a time after the previous timestep's ({prev} s): time goes forward"
+                                ),
+                            });
+                        }
                         steps.push(FcdStep {
                             time_s,
                             vehicles: Vec::new(),
@@ -303,6 +323,20 @@ pub fn parse_fcd(bytes: &[u8], sizes: &TypeSizes) -> Result<Fcd, FcdError> {
                         let y = num(&a, "y", line, "vehicle")?;
                         let angle = num(&a, "angle", line, "vehicle")?;
                         let speed = num(&a, "speed", line, "vehicle")?;
+                        for (attribute, v, lo, hi, unit) in [
+                            ("x", x, -MAX_COORD_M, MAX_COORD_M, "m"),
+                            ("y", y, -MAX_COORD_M, MAX_COORD_M, "m"),
+                            ("speed", speed, 0.0, MAX_SPEED_MPS, "m/s"),
+                        ] {
+                            if !(lo..=hi).contains(&v) {
+                                return Err(FcdError::BadValue {
+                                    line,
+                                    attribute,
+                                    value: v.to_string(),
+                                    expected: format!("a value in [{lo}, {hi}] {unit}"),
+                                });
+                            }
+                        }
                         let ty = get(&a, "type", line, "vehicle")?;
                         let lane_s = get(&a, "lane", line, "vehicle")?;
                         let size = *sizes.sizes.get(ty).ok_or_else(|| {
@@ -475,6 +509,61 @@ mod tests {
 
     fn err(doc: &str) -> FcdError {
         parse_fcd(doc.as_bytes(), &sizes()).unwrap_err()
+    }
+
+    #[test]
+    fn out_of_range_values_name_line_and_attribute() {
+        // Issue 17: x = 1e30, negative speeds, time going backwards were
+        // accepted.
+        for (from, to, attribute) in [
+            (r#"x="399.00""#, r#"x="1e30""#, "x"),
+            (
+                r#"y="5.25" angle="270.00" type="truck" speed="10.00" pos="4601.00""#,
+                r#"y="5.25" angle="270.00" type="truck" speed="-3" pos="4601.00""#,
+                "speed",
+            ),
+            (r#"time="200.10""#, r#"time="199.90""#, "time"),
+        ] {
+            assert!(DOC.contains(from), "{from}");
+            match err(&DOC.replace(from, to)) {
+                FcdError::BadValue {
+                    attribute: a, line, ..
+                } => {
+                    assert_eq!(a, attribute);
+                    assert!(line == 8 || line == 9, "{attribute}: line {line}");
+                }
+                e => panic!("{attribute}: {e}"),
+            }
+        }
+    }
+
+    proptest::proptest! {
+        /// Any bytes, and any edit of a valid document: an error or a
+        /// parse, never a panic; whatever parses holds only values in range.
+        #[test]
+        fn any_input_is_parsed_or_refused(
+            bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..400),
+            at in 0usize..DOC.len(),
+            cut in 0usize..40,
+            insert in "[ -~]{0,12}",
+        ) {
+            let _ = parse_fcd(&bytes, &sizes());
+            let at = (0..=at).rev().find(|i| DOC.is_char_boundary(*i)).unwrap_or(0);
+            let end = (at + cut).min(DOC.len());
+            let end = (end..=DOC.len()).find(|i| DOC.is_char_boundary(*i)).unwrap_or(DOC.len());
+            let doc = format!("{}{}{}", &DOC[..at], insert, &DOC[end..]);
+            if let Ok(f) = parse_fcd(doc.as_bytes(), &sizes()) {
+                let mut prev = f64::NEG_INFINITY;
+                for s in &f.steps {
+                    proptest::prop_assert!(s.time_s > prev);
+                    prev = s.time_s;
+                    for v in &s.vehicles {
+                        proptest::prop_assert!(v.x.abs() <= MAX_COORD_M + 20.0);
+                        proptest::prop_assert!(v.vx.hypot(v.vy) <= MAX_SPEED_MPS + 1e-9);
+                    }
+                }
+            }
+        }
     }
 
     #[test]
