@@ -495,12 +495,16 @@ fn study_target(out: &mut FusedList) {
 }
 
 /// The fusion configuration of `configs/robust.toml`.
+/// `ROBUST_PARTS=GATE,ASSOCIATION,FUSION` replaces the three names (to
+/// time the parts one at a time).
 fn robust_config() -> FusionConfig {
+    let parts = std::env::var("ROBUST_PARTS").unwrap_or_default();
+    let mut p = parts.split(',').filter(|s| !s.is_empty());
     FusionConfig {
-        gate: "mahalanobis4".into(),
+        gate: p.next().unwrap_or("mahalanobis4").into(),
         gate_floor_m: 5.0,
-        association: "greedy-consistent".into(),
-        fusion: "split-ci".into(),
+        association: p.next().unwrap_or("greedy-consistent").into(),
+        fusion: p.next().unwrap_or("split-ci").into(),
         ..Default::default()
     }
 }

@@ -291,6 +291,7 @@ pub struct PairScratch {
     keys: Vec<u128>,
     sorted: Vec<AssocItem>,
     compact: Vec<SweepItem>,
+    compact4: Vec<SweepItem4>,
     ids: Vec<u32>,
     vals: Vec<f64>,
     counts: Vec<u32>,
@@ -314,6 +315,7 @@ impl PairScratch {
         room(&mut self.keys, m);
         room(&mut self.sorted, m);
         room(&mut self.compact, m);
+        room(&mut self.compact4, m);
         room(&mut self.ids, m);
         room(&mut self.vals, m);
         room(&mut self.tmp, m);
@@ -512,6 +514,9 @@ fn sweep_pairs(
     if gate.kind == GateKind::Euclidean {
         return sweep_euclidean(items, gate.gate_m, scratch, out, groups);
     }
+    if gate.kind == GateKind::Mahalanobis4 {
+        return sweep_m4(items, &gate.m4, scratch, out, groups);
+    }
     let sorted = &mut scratch.sorted;
     let ids = &mut scratch.ids;
     sorted.clear();
@@ -633,6 +638,148 @@ fn sweep_euclidean(
                     a: lo,
                     b: hi,
                 });
+                max_q = max_q.max(q);
+            }
+        }
+    }
+}
+
+/// One track of the `mahalanobis4` sweep, compact: state, the diagonal of
+/// its covariance with the position floor applied, source, reference,
+/// class code and index.
+#[derive(Debug, Clone, Copy, Default)]
+struct SweepItem4 {
+    s: [f64; 4],
+    var: [f64; 4],
+    /// Raw covariance entries (xx, x-vx, vx-vx, yy, y-vy, vy-vy).
+    raw: [f64; 6],
+    /// No entry couples the x axis (x, vx) with the y axis (y, vy).
+    sep: bool,
+    source: u32,
+    reference: u32,
+    id: u32,
+    class: u8,
+}
+
+/// The `mahalanobis4` case of [`sweep_pairs`] on the sorted keys in
+/// `scratch.keys`: the same pairs with the same costs, groups and order as
+/// the general path, from a compact copy of the sorted tracks. A pair is
+/// rejected early, before the full form, when one component alone rules
+/// it out: for a positive-definite S, d^2 >= u_k^2 / S_kk for every
+/// component k of the difference u (the quadratic form is at least its
+/// minimum over the other components, u_k^2 / S_kk), so u_k^2 >= t S_kk
+/// with t the threshold means d^2 >= t; such a pair passes only by the
+/// Euclidean floor, which is checked first.
+fn sweep_m4(
+    items: &[AssocItem],
+    m4: &Mahalanobis4,
+    scratch: &mut PairScratch,
+    out: &mut Vec<Pair>,
+    groups: &mut Vec<u32>,
+) {
+    let sorted = &mut scratch.compact4;
+    sorted.clear();
+    let mut ego = false;
+    let fl = m4.pos_var_floor;
+    sorted.extend(scratch.keys.iter().map(|&k| {
+        let i = k as u32;
+        let it = &items[i as usize];
+        let class = match it.class {
+            TrackClass::Cpm => CLASS_CPM,
+            TrackClass::Ego => CLASS_EGO,
+            _ => CLASS_OTHER,
+        };
+        ego |= class == CLASS_EGO;
+        SweepItem4 {
+            s: [it.pos[0], it.pos[1], it.vel[0], it.vel[1]],
+            var: [it.cov[0].max(fl), it.cov[5].max(fl), it.cov[10], it.cov[15]],
+            raw: [
+                it.cov[0], it.cov[2], it.cov[10], it.cov[5], it.cov[7], it.cov[15],
+            ],
+            sep: crate::linalg::axis_separable(&it.cov),
+            source: it.source,
+            reference: it.reference,
+            id: i,
+            class,
+        }
+    }));
+    let (r, r2) = (m4.radius_m, m4.radius_m * m4.radius_m);
+    let floor2 = m4.floor_m * m4.floor_m;
+    // (a relative margin keeps the early rejection clear of the rounding
+    // of the full form at the threshold)
+    let t = m4.threshold * (1.0 + 1e-9);
+    let n = sorted.len();
+    let mut max_q = 0usize;
+    for p in 0..n {
+        if p > max_q && *groups.last().unwrap_or(&0) != out.len() as u32 {
+            groups.push(out.len() as u32);
+        }
+        let a = sorted[p];
+        for (q, b) in sorted.iter().enumerate().skip(p + 1) {
+            let dx = b.s[0] - a.s[0];
+            if dx >= r {
+                break;
+            }
+            if a.source == b.source
+                || (ego
+                    && (a.class | b.class) & CLASS_EGO != 0
+                    && (a.class | b.class) != (CLASS_EGO | CLASS_CPM))
+            {
+                continue;
+            }
+            let dy = b.s[1] - a.s[1];
+            let e2 = dx * dx + dy * dy;
+            if e2.is_nan() || e2 >= r2 {
+                continue;
+            }
+            if e2 >= floor2 {
+                let g = match m4.gnss {
+                    GnssTerm::None => 0.0,
+                    GnssTerm::CrossReference if a.reference == b.reference => 0.0,
+                    _ => 2.0 * m4.gnss_var,
+                };
+                let dvx = b.s[2] - a.s[2];
+                let dvy = b.s[3] - a.s[3];
+                if dvx * dvx >= t * (a.var[2] + b.var[2])
+                    || dvy * dvy >= t * (a.var[3] + b.var[3])
+                    || dx * dx >= t * (a.var[0] + b.var[0] + g)
+                    || dy * dy >= t * (a.var[1] + b.var[1] + g)
+                {
+                    continue;
+                }
+            }
+            let found = if a.sep && b.sep {
+                // `Mahalanobis4::distance`'s two 2x2 forms, term for term
+                let g = match m4.gnss {
+                    GnssTerm::None => 0.0,
+                    GnssTerm::CrossReference if a.reference == b.reference => 0.0,
+                    _ => 2.0 * m4.gnss_var,
+                };
+                let (p, q) = (&a.raw, &b.raw);
+                let sx = p[0].max(fl) + q[0].max(fl) + g;
+                let sy = p[3].max(fl) + q[3].max(fl) + g;
+                let dvx = b.s[2] - a.s[2];
+                let dvy = b.s[3] - a.s[3];
+                match (
+                    quad2(sx, p[1] + q[1], p[2] + q[2], dx, dvx),
+                    quad2(sy, p[4] + q[4], p[5] + q[5], dy, dvy),
+                ) {
+                    (Some(u), Some(v)) if (u + v).is_finite() => {
+                        let d2 = (u + v).max(0.0);
+                        Some((d2, d2 < m4.threshold || e2 < floor2))
+                    }
+                    _ => None,
+                }
+            } else {
+                m4.distance(&items[a.id as usize], &items[b.id as usize])
+            };
+            if let Some((cost, true)) = found {
+                let (lo, hi) = if a.id < b.id {
+                    (a.id, b.id)
+                } else {
+                    (b.id, a.id)
+                };
+                out.push(Pair { cost, a: lo, b: hi });
                 max_q = max_q.max(q);
             }
         }

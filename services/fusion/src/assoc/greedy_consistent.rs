@@ -11,7 +11,7 @@
 //! chain them into one cluster.
 
 use super::{AssocContext, Associator};
-use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs};
+use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs_grouped};
 
 const NONE: u32 = u32::MAX;
 
@@ -99,6 +99,7 @@ pub struct GreedyConsistent {
     used: usize,
     merge_buf: Vec<u32>,
     remap: Vec<u32>,
+    groups: Vec<u32>,
 }
 
 impl GreedyConsistent {
@@ -134,17 +135,26 @@ impl Associator for GreedyConsistent {
         ctx: &AssocContext,
         labels: &mut Vec<u32>,
     ) -> usize {
-        candidate_pairs(
+        candidate_pairs_grouped(
             items,
             &ctx.gate,
             ctx.search,
             &mut self.scratch,
             &mut self.pairs,
+            &mut self.groups,
         );
         // Increasing cost, ties by (a, b); costs are >= 0, so their bit
         // patterns order like the values (+ 0.0 turns -0.0 into +0.0).
-        self.pairs
-            .sort_unstable_by_key(|p| ((p.cost + 0.0).to_bits(), p.a, p.b));
+        // Each group of the sweep (no two groups share a track) is sorted
+        // on its own and the groups are visited in turn: a cluster only
+        // grows along pairs, so it lies inside one group, and every
+        // decision (the representatives included) reads only the clusters
+        // of the pair's two tracks, so this is the global order's result.
+        let key =
+            |p: &Pair| ((p.cost + 0.0).to_bits() as u128) << 64 | (p.a as u128) << 32 | p.b as u128;
+        for w in self.groups.windows(2) {
+            self.pairs[w[0] as usize..w[1] as usize].sort_unstable_by_key(key);
+        }
         self.cluster_of.clear();
         self.cluster_of.resize(items.len(), NONE);
         self.used = 0;
@@ -308,6 +318,46 @@ mod tests {
         let nb = GreedyConsistent::default().associate(&items, &c, &mut b);
         assert_eq!((na, nb), (2, 2));
         assert_eq!(a, b);
+    }
+
+    /// Group by group (the sweep) equals the global order (all pairs: one
+    /// group), on a random scene of 4 lanes, 6 sources, noisy copies.
+    #[test]
+    fn groups_equal_the_global_order() {
+        let mut s = 99u64;
+        let mut u = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut items = Vec::new();
+        for src in 0..6u32 {
+            for obj in 0..80 {
+                if u() < 0.3 {
+                    continue;
+                }
+                let x = obj as f64 * 9.0 + (obj % 4) as f64;
+                let y = (obj % 4) as f64 * 3.5;
+                let v = 25.0 + (obj % 5) as f64 * 0.5;
+                let pv = 0.5 + 6.0 * u();
+                items.push(track(
+                    x + 3.0 * (u() - 0.5),
+                    y + 2.0 * (u() - 0.5),
+                    v + 0.2 * (u() - 0.5),
+                    pv,
+                    0.01 + 0.05 * u(),
+                    src,
+                ));
+            }
+        }
+        let mut c = ctx();
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let na = GreedyConsistent::default().associate(&items, &c, &mut a);
+        c.search = CandidateSearch::AllPairs;
+        let nb = GreedyConsistent::default().associate(&items, &c, &mut b);
+        assert!(na < items.len());
+        assert_eq!((na, a), (nb, b));
     }
 
     /// The ego track joins only CPM objects, as in the greedy.

@@ -33,6 +33,7 @@ pub struct SplitCi {
     /// Scratch: distinct references of a cluster, and the members of one.
     keys: Vec<u32>,
     group: Vec<u32>,
+    parts: Vec<(V4, M4)>,
 }
 
 impl SplitCi {
@@ -44,6 +45,7 @@ impl SplitCi {
             gnss_var: 0.0,
             keys: Vec::new(),
             group: Vec::new(),
+            parts: Vec::new(),
         }
     }
 }
@@ -91,7 +93,9 @@ impl Fuser for SplitCi {
             return self.inner.fuse_members(all, members);
         }
         // Per reference position: CI of its tracks (a single track as is).
-        let mut parts: Vec<(V4, M4)> = Vec::with_capacity(self.keys.len());
+        let mut parts = std::mem::take(&mut self.parts);
+        parts.clear();
+        let mut total = 0.0;
         for k in 0..self.keys.len() {
             let key = self.keys[k];
             self.group.clear();
@@ -99,45 +103,101 @@ impl Fuser for SplitCi {
                 .extend(members.iter().copied().filter(|&i| ref_of(i) == Some(key)));
             let part = if self.group.len() == 1 {
                 let t = &all[self.group[0] as usize];
-                (t.state, t.cov)
+                Some((t.state, t.cov))
             } else {
                 let group = std::mem::take(&mut self.group);
                 let r = self.inner.fuse_members(all, &group);
                 self.group = group;
-                r?
+                r
             };
+            let Some(part) = part else {
+                self.parts = parts;
+                return None;
+            };
+            total += 1.0 / linalg::trace_pos(&part.1);
             parts.push(part);
         }
-        // Split CI across them.
-        let inv_tr: Vec<f64> = parts
-            .iter()
-            .map(|p| 1.0 / linalg::trace_pos(&p.1))
-            .collect();
-        let total: f64 = inv_tr.iter().sum();
-        if !(total.is_finite() && total > 0.0) {
+        let fused = split_combine(&parts, total, var);
+        self.parts = parts;
+        fused
+    }
+}
+
+/// Split CI across the per-reference parts (x_k, P_k): w_k = (1 /
+/// tr_pos(P_k)) / `total`, P_k' = P_k / w_k + `var` on the position
+/// diagonal, information summed.
+fn split_combine(parts: &[(V4, M4)], total: f64, var: f64) -> Option<(V4, M4)> {
+    if !(total.is_finite() && total > 0.0) {
+        return None;
+    }
+    if parts.iter().all(|(_, p)| linalg::axis_separable(p)) {
+        split_combine_separable(parts, total, var)
+    } else {
+        split_combine_dense(parts, total, var)
+    }
+}
+
+/// [`split_combine`] on the 4x4 forms.
+fn split_combine_dense(parts: &[(V4, M4)], total: f64, var: f64) -> Option<(V4, M4)> {
+    let mut info = [0.0; 16];
+    let mut info_x = [0.0; 4];
+    for (x, p) in parts {
+        let w = (1.0 / linalg::trace_pos(p)) / total;
+        let mut pk = [0.0; 16];
+        for (o, v) in pk.iter_mut().zip(p) {
+            *o = v / w;
+        }
+        pk[0] += var;
+        pk[5] += var;
+        let yk = linalg::spd_inverse(&pk)?;
+        linalg::axpy(&mut info, 1.0, &yk);
+        let yx = linalg::mul_v(&yk, x);
+        for (a, b) in info_x.iter_mut().zip(yx) {
+            *a += b;
+        }
+    }
+    let p = linalg::symmetrise(&linalg::spd_inverse(&info)?);
+    let x = linalg::mul_v(&p, &info_x);
+    Some((x, p))
+}
+
+/// [`split_combine`] when every part is axis-separable: the information
+/// sum is block-diagonal by axis, so the same sums on the two 2x2 blocks
+/// (x, vx) and (y, vy).
+fn split_combine_separable(parts: &[(V4, M4)], total: f64, var: f64) -> Option<(V4, M4)> {
+    let mut x = [0.0; 4];
+    let mut p = [0.0; 16];
+    // (position index, velocity index) per axis, into the state
+    for (ip, iv) in [(0usize, 2usize), (1, 3)] {
+        let (kpp, kpv, kvv) = (ip * 5, ip * 4 + iv, iv * 5);
+        let (mut ya, mut yb, mut yc, mut yu, mut yv) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (xs, pk) in parts {
+            let w = (1.0 / linalg::trace_pos(pk)) / total;
+            let (a, b, c) = (pk[kpp] / w + var, pk[kpv] / w, pk[kvv] / w);
+            let det = a * c - b * b;
+            if !(det > 0.0 && det.is_finite()) {
+                return None;
+            }
+            let (ia, ib, ic) = (c / det, -b / det, a / det);
+            ya += ia;
+            yb += ib;
+            yc += ic;
+            yu += ia * xs[ip] + ib * xs[iv];
+            yv += ib * xs[ip] + ic * xs[iv];
+        }
+        let det = ya * yc - yb * yb;
+        if !(det > 0.0 && det.is_finite()) {
             return None;
         }
-        let mut info = [0.0; 16];
-        let mut info_x = [0.0; 4];
-        for ((x, p), it) in parts.iter().zip(&inv_tr) {
-            let w = it / total;
-            let mut pk = [0.0; 16];
-            for (o, v) in pk.iter_mut().zip(p) {
-                *o = v / w;
-            }
-            pk[0] += var;
-            pk[5] += var;
-            let yk = linalg::spd_inverse(&pk)?;
-            linalg::axpy(&mut info, 1.0, &yk);
-            let yx = linalg::mul_v(&yk, x);
-            for (a, b) in info_x.iter_mut().zip(yx) {
-                *a += b;
-            }
-        }
-        let p = linalg::symmetrise(&linalg::spd_inverse(&info)?);
-        let x = linalg::mul_v(&p, &info_x);
-        Some((x, p))
+        let (pa, pb, pc) = (yc / det, -yb / det, ya / det);
+        x[ip] = pa * yu + pb * yv;
+        x[iv] = pb * yu + pc * yv;
+        p[kpp] = pa;
+        p[kpv] = pb;
+        p[iv * 4 + ip] = pb;
+        p[kvv] = pc;
     }
+    Some((x, p))
 }
 
 #[cfg(test)]
@@ -189,6 +249,24 @@ mod tests {
         for (refs, var) in [([7, 7], 4.0), ([7, 9], 0.0)] {
             f.set_references(&refs, var);
             assert_eq!(f.fuse_members(&all, &[0, 1]).unwrap(), plain);
+        }
+    }
+
+    /// The 2x2 path equals the 4x4 path on separable parts.
+    #[test]
+    fn separable_path_equals_dense_path() {
+        let mut p1 = linalg::diag([1.0, 2.0, 0.1, 0.2]);
+        p1[2] = 0.05;
+        p1[8] = 0.05;
+        let mut p2 = linalg::diag([4.0, 3.0, 0.4, 0.3]);
+        p2[7] = -0.1;
+        p2[13] = -0.1;
+        let parts = [([0.0, 1.0, 25.0, 0.1], p1), ([3.0, 1.5, 26.0, 0.0], p2)];
+        let total = 1.0 / linalg::trace_pos(&p1) + 1.0 / linalg::trace_pos(&p2);
+        let (xa, pa) = split_combine_separable(&parts, total, 4.0).unwrap();
+        let (xb, pb) = split_combine_dense(&parts, total, 4.0).unwrap();
+        for (a, b) in xa.iter().zip(xb).chain(pa.iter().zip(pb)) {
+            assert!((a - b).abs() < 1e-12 * b.abs().max(1.0), "{a} vs {b}");
         }
     }
 
