@@ -9,8 +9,10 @@ use crate::error::FusionError;
 pub const CHI2_2DF_P99: f64 = 9.210_340_371_976_184;
 
 /// Chi-square quantile for 4 degrees of freedom (the full-state difference)
-/// at upper-tail probability 1e-4: the x with exp(-x/2) (1 + x/2) = 1e-4.
-pub const CHI2_4DF_P1EM4: f64 = 23.512_742_444_990_838;
+/// at upper-tail probability 1e-4, the x with exp(-x/2) (1 + x/2) = 1e-4,
+/// to four decimals (23.51274...; a short decimal, so that it survives a
+/// round trip through every JSON parser, e.g. the study's checkpoint).
+pub const CHI2_4DF_P1EM4: f64 = 23.5127;
 
 /// Fusion configuration; defaults are MODEL.md §5's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -450,9 +452,14 @@ mod tests {
     #[test]
     fn chi2_constant() {
         assert!((CHI2_2DF_P99 + 2.0 * (0.01f64).ln()).abs() < 1e-12);
-        // chi-square(4) survival function: exp(-x/2) (1 + x/2)
-        let x = CHI2_4DF_P1EM4;
-        assert!(((-x / 2.0).exp() * (1.0 + x / 2.0) - 1e-4).abs() < 1e-15);
+        // chi-square(4) survival function: exp(-x/2) (1 + x/2), 1e-4 at
+        // the quantile; the constant is it to four decimals
+        let sf = |x: f64| (-x / 2.0).exp() * (1.0 + x / 2.0);
+        assert!((sf(CHI2_4DF_P1EM4) - 1e-4).abs() < 1e-8);
+        assert!(sf(CHI2_4DF_P1EM4 - 5e-5) > 1e-4 && sf(CHI2_4DF_P1EM4 + 5e-5) < 1e-4);
+        let back: f64 =
+            serde_json::from_str(&serde_json::to_string(&CHI2_4DF_P1EM4).unwrap()).unwrap();
+        assert_eq!(back, CHI2_4DF_P1EM4);
     }
 
     #[test]
