@@ -9,12 +9,12 @@
 //! - [`stage`]: [`Fusion`], the stage: alignment (§5.1), canonical ordering,
 //!   self-report removal, calls into association and fusion, output in the
 //!   ipc-types messages;
-//! - [`gate`]: the gate (Euclidean / Mahalanobis) and the candidate-pair
-//!   sweep along x;
+//! - [`gate`]: the gate (Euclidean / Mahalanobis / 4-D Mahalanobis) and
+//!   the candidate-pair sweep along x;
 //! - [`assoc`]: the [`Associator`] trait and its registry (`greedy`,
-//!   `hungarian`, `auction`);
+//!   `hungarian`, `auction`, `greedy-consistent`);
 //! - [`fuser`]: the [`Fuser`] trait and its registry (`ci`, `ci-full-trace`,
-//!   `ci-det`, `fast-ci`, `weighted-average`);
+//!   `ci-det`, `fast-ci`, `weighted-average`, `split-ci`);
 //! - [`linalg`]: 4x4 symmetric matrix helpers;
 //! - [`json`]: the JSON frame format of `v2xfuse fuse`.
 //!
