@@ -9,15 +9,15 @@ use crate::{MAX_STAGES, PROTOCOL_VERSION};
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Stage {
-    /// Mobility and ground truth (MODEL.md §1).
+    /// Mobility and ground truth (docs/model.md §1).
     World = 0,
-    /// Onboard sensing and sensor-level tracking (MODEL.md §2-§3).
+    /// Onboard sensing and sensor-level tracking (docs/model.md §2-§3).
     Sensing = 1,
-    /// CPM generation, GNSS fixes and packet delivery (MODEL.md §4).
+    /// CPM generation, GNSS fixes and packet delivery (docs/model.md §4).
     Channel = 2,
-    /// The ego's track-to-track fusion (MODEL.md §5).
+    /// The ego's track-to-track fusion (docs/model.md §5).
     Fusion = 3,
-    /// Metrics (MODEL.md §7).
+    /// Metrics (docs/model.md §7).
     Eval = 4,
 }
 

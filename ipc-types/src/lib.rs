@@ -78,8 +78,8 @@ pub const MAX_MEMBERS: usize = 8192;
 /// Maximum number of stages that stamp a header ([`Stage`] indexes it).
 pub const MAX_STAGES: usize = 8;
 
-/// Tick period of the whole pipeline in nanoseconds (10 Hz, MODEL.md §1).
+/// Tick period of the whole pipeline in nanoseconds (10 Hz, docs/model.md §1).
 pub const TICK_NS: u64 = 100_000_000;
 
-/// Tick period in seconds (10 Hz, MODEL.md §1).
+/// Tick period in seconds (10 Hz, docs/model.md §1).
 pub const TICK_S: f64 = 0.1;

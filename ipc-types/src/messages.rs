@@ -7,9 +7,9 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::header::FrameHeader;
 use crate::{MAX_CLUSTERS, MAX_MEMBERS, MAX_TRACKS, MAX_VEHICLES};
 
-/// Bit in [`VehicleState::flags`]: the vehicle is a CAV (MODEL.md §1).
+/// Bit in [`VehicleState::flags`]: the vehicle is a CAV (docs/model.md §1).
 pub const FLAG_CAV: u32 = 1;
-/// Bit in [`VehicleState::flags`]: the vehicle is the ego (MODEL.md §1).
+/// Bit in [`VehicleState::flags`]: the vehicle is the ego (docs/model.md §1).
 pub const FLAG_EGO: u32 = 1 << 1;
 /// Bit in [`VehicleState::flags`]: the vehicle is a truck.
 pub const FLAG_TRUCK: u32 = 1 << 2;
@@ -19,7 +19,7 @@ pub const VEHICLE_FLAGS_KNOWN: u32 = FLAG_CAV | FLAG_EGO | FLAG_TRUCK;
 /// Truth id meaning "no ground-truth vehicle" (a ghost) in [`TruthLabels`].
 pub const NO_TRUTH: u32 = u32::MAX;
 
-/// Ground truth of one vehicle at one tick (MODEL.md §1): road frame, metres,
+/// Ground truth of one vehicle at one tick (docs/model.md §1): road frame, metres,
 /// seconds; x along the road, y across it; the pose is the footprint centre.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
@@ -29,7 +29,7 @@ pub struct VehicleState {
     pub id: u32,
     /// [`FLAG_CAV`], [`FLAG_EGO`], [`FLAG_TRUCK`].
     pub flags: u32,
-    /// Lane 0..3 from y = -5.25 to y = +5.25 (MODEL.md §1).
+    /// Lane 0..3 from y = -5.25 to y = +5.25 (docs/model.md §1).
     pub lane: u32,
     /// Explicit padding (always 0).
     pub _pad: u32,
@@ -87,7 +87,7 @@ impl GroundTruthFrame {
     }
 }
 
-/// One track or CPM object: state, covariance, time (MODEL.md §3, §4.1).
+/// One track or CPM object: state, covariance, time (docs/model.md §3, §4.1).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.Track.v1")]
@@ -109,10 +109,10 @@ pub struct Track {
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum PositionFrame {
-    /// Relative to the host vehicle's centre (sensor output, MODEL.md §3) or,
-    /// in a CPM, to the transmitter's reference position (MODEL.md §4.1).
+    /// Relative to the host vehicle's centre (sensor output, docs/model.md §3) or,
+    /// in a CPM, to the transmitter's reference position (docs/model.md §4.1).
     HostRelative = 0,
-    /// Road frame (fusion frame `absolute`, MODEL.md §5.1).
+    /// Road frame (fusion frame `absolute`, docs/model.md §5.1).
     Absolute = 1,
     /// Relative to the ego's measured position (fusion frame `ego-relative`).
     EgoRelative = 2,
@@ -130,7 +130,7 @@ impl PositionFrame {
     }
 }
 
-/// One sensor's track list for one tick (MODEL.md §3).
+/// One sensor's track list for one tick (docs/model.md §3).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.TrackList.v1")]
@@ -160,13 +160,13 @@ impl TrackList {
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum CpmContent {
-    /// The CAV's own fusion output: one virtual sensor (MODEL.md §4.1 default).
+    /// The CAV's own fusion output: one virtual sensor (docs/model.md §4.1 default).
     Fused = 0,
     /// Each sensor's tracks unfused, tagged by [`Track::sub_source`].
     Raw = 1,
 }
 
-/// A cooperative perception message (MODEL.md §4.1).
+/// A cooperative perception message (docs/model.md §4.1).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.Cpm.v1")]
@@ -212,7 +212,7 @@ pub struct MemberRef {
     pub track_id: u32,
 }
 
-/// One fused object (one cluster, MODEL.md §5.3).
+/// One fused object (one cluster, docs/model.md §5.3).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.FusedObject.v1")]
@@ -231,7 +231,7 @@ pub struct FusedObject {
     pub cov: [f64; 16],
 }
 
-/// Per-call counters of the fusion stage (MODEL.md §5).
+/// Per-call counters of the fusion stage (docs/model.md §5).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.FusionCounters.v1")]
@@ -244,9 +244,9 @@ pub struct FusionCounters {
     pub rejected_tracks: u32,
     /// Clusters formed before self-report removal.
     pub clusters: u32,
-    /// Clusters dropped because they held the ego's own track (MODEL.md §5.1).
+    /// Clusters dropped because they held the ego's own track (docs/model.md §5.1).
     pub self_reports_removed: u32,
-    /// Inputs that arrived late for their tick (real-time mode, MODEL.md §5.1).
+    /// Inputs that arrived late for their tick (real-time mode, docs/model.md §5.1).
     pub late_inputs: u32,
     /// Inputs dropped because they were late.
     pub late_dropped: u32,
@@ -254,7 +254,7 @@ pub struct FusionCounters {
     pub repaired_covariances: u32,
 }
 
-/// The fused object list of one host for one tick (MODEL.md §5).
+/// The fused object list of one host for one tick (docs/model.md §5).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.FusedList.v1")]
@@ -302,7 +302,7 @@ impl FusedList {
 }
 
 /// Evaluation side channel: the ground-truth id of each track of one list
-/// (MODEL.md §3: identities never reach fusion, only evaluation).
+/// (docs/model.md §3: identities never reach fusion, only evaluation).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.TruthLabels.v1")]
@@ -324,7 +324,7 @@ impl TruthLabels {
     }
 }
 
-/// One vehicle's GNSS fix (MODEL.md §4.2).
+/// One vehicle's GNSS fix (docs/model.md §4.2).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.GnssFix.v1")]
@@ -364,7 +364,7 @@ impl GnssFixes {
 }
 
 /// One CPM sent towards a receiver: the link's distance and whether the
-/// packet arrived (MODEL.md §4.3; measured PDR per bin, §7).
+/// packet arrived (docs/model.md §4.3; measured PDR per bin, §7).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("v2xfuse.LinkSample.v1")]
@@ -416,7 +416,7 @@ pub const DONE_FLAGS_KNOWN: u32 = DONE_READY | DONE_INCOMPLETE | DONE_DEADLINE_M
 /// Capacity of [`TickDone::published`].
 pub const MAX_DONE_COUNTS: usize = 8;
 
-/// The per-tick completion marker of the multi-process pipeline (MODEL.md
+/// The per-tick completion marker of the multi-process pipeline (docs/model.md
 /// §8): a producer publishes it on its `done` topic after every message of
 /// tick `header.tick`, so a consumer knows when it has all of them.
 /// iceoryx2 queues a sample in the subscribers' buffers when it is sent, so

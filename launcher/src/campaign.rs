@@ -1,5 +1,5 @@
 //! One run of the study: one mobility, one ego, one CAV set, every requested
-//! scenario on it with common random numbers (MODEL.md §6).
+//! scenario on it with common random numbers (docs/model.md §6).
 //!
 //! Sharing: the visibility of a tick is computed once; sensing (with the
 //! CAVs' own fusion) once per noise level; then each scenario runs its own
@@ -292,7 +292,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         });
     }
     // A combo whose channel draws what an earlier combo's draws (the same
-    // scenario at another noise level: same link model and GNSS, MODEL.md
+    // scenario at another noise level: same link model and GNSS, docs/model.md
     // §6 common random numbers) takes that tick's fixes and link fates
     // from it instead of drawing them again (same numbers).
     let like_of: Vec<Option<usize>> = (0..channels.len())
@@ -308,7 +308,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
     let mut fused: Box<FusedList> = bytemuck::zeroed_box();
     let memoryless_channels = channels.iter().flatten().all(|c| c.is_memoryless());
     // A level none of whose combos uses V2X needs no CAV: only the ego's
-    // own sensors reach its metrics (onboard-only scenarios, MODEL.md §6).
+    // own sensors reach its metrics (onboard-only scenarios, docs/model.md §6).
     let ego_only: Vec<bool> = sensing
         .iter()
         .map(|(l, _)| {
@@ -361,7 +361,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         };
         let warm_up = tick < first;
         // One set of noise draws for every noisy level (common random
-        // numbers, MODEL.md §6); `none` draws nothing.
+        // numbers, docs/model.md §6); `none` draws nothing.
         let shared = if noisy_levels > 1 {
             draws.fill(seed, vis);
             Some(&draws)
@@ -369,7 +369,7 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             None
         };
         if warm_up && memoryless_channels {
-            // Warm-up (MODEL.md §1): only the filters' state carries over;
+            // Warm-up (docs/model.md §1): only the filters' state carries over;
             // fusion is memoryless (§5) and so are these channels, so
             // nothing else of this tick can reach a recorded tick.
             for (k, (_, s)) in sensing.iter_mut().enumerate() {

@@ -1,7 +1,7 @@
-//! The one configuration schema of v2xfuse: every model value of MODEL.md
+//! The one configuration schema of v2xfuse: every model value of docs/model.md
 //! has a key here, grouped in one TOML section per stage plus `[study]`.
 //!
-//! Layering (later wins): built-in defaults (MODEL.md's values), then a TOML
+//! Layering (later wins): built-in defaults (docs/model.md's values), then a TOML
 //! file (`--config FILE.toml`), then `--set KEY=VALUE` overrides
 //! (`KEY` is a dotted path such as `fusion.gate_m` or
 //! `channel.link.model`; `VALUE` is parsed as a TOML value, and as a plain
@@ -22,19 +22,19 @@ use crate::scenario::{NoiseLevel, Scenario};
 pub struct Config {
     /// Campaign settings (`[study]`).
     pub study: StudyConfig,
-    /// Mobility and ground truth (`[world]`, MODEL.md §1).
+    /// Mobility and ground truth (`[world]`, docs/model.md §1).
     pub world: world::WorldConfig,
-    /// Onboard sensing and tracking (`[sensing]`, MODEL.md §2-§3). In a
+    /// Onboard sensing and tracking (`[sensing]`, docs/model.md §2-§3). In a
     /// study, `sensing.noise` is set per scenario from `study.noise`.
     pub sensing: sensing::SensingConfig,
-    /// CPMs, GNSS and the radio channel (`[channel]`, MODEL.md §4). In a
+    /// CPMs, GNSS and the radio channel (`[channel]`, docs/model.md §4). In a
     /// study, the link model and the GNSS model apply to the scenarios that
-    /// have packet loss / GNSS error (MODEL.md §6); the others use the ideal
+    /// have packet loss / GNSS error (docs/model.md §6); the others use the ideal
     /// channel and exact fixes.
     pub channel: channel::ChannelConfig,
-    /// Track-to-track fusion (`[fusion]`, MODEL.md §5).
+    /// Track-to-track fusion (`[fusion]`, docs/model.md §5).
     pub fusion: fusion::FusionConfig,
-    /// Metrics (`[eval]`, MODEL.md §7).
+    /// Metrics (`[eval]`, docs/model.md §7).
     pub eval: eval::EvalConfig,
 }
 
@@ -45,14 +45,14 @@ pub const MAX_CHECKPOINT_S: f64 = 86_400.0;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StudyConfig {
-    /// Number of independent runs (MODEL.md §1: the study used more than 1000).
+    /// Number of independent runs (docs/model.md §1: the study used more than 1000).
     pub runs: u64,
     /// Campaign seed; run r uses `v2x_common::rng::run_seed(seed, r)`.
     /// Any u64: above 2^63 - 1 (TOML's largest integer) it is written and
     /// read as a decimal string.
     #[serde(with = "u64_seed")]
     pub seed: u64,
-    /// Scenarios to evaluate (MODEL.md §6): any of O1, O2, V1, V2, V3, V4.
+    /// Scenarios to evaluate (docs/model.md §6): any of O1, O2, V1, V2, V3, V4.
     pub scenarios: Vec<String>,
     /// Noise levels for the scenarios with sensing error: `low`, `high`.
     pub noise: Vec<String>,

@@ -1,7 +1,7 @@
 //! The study's figures, drawn with plotters from a [`Summary`]:
 //!
 //! - `oar_<noise>`: OAR against distance from the ego, one line per
-//!   scenario, one figure per noise level (MODEL.md §7);
+//!   scenario, one figure per noise level (docs/model.md §7);
 //! - `loc_error`: box plots of the localisation error before fusion per
 //!   scenario, grouped by noise level (whiskers p5/p95, box p25/p75,
 //!   median line);
@@ -37,7 +37,7 @@ const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 /// The family name the figures ask for (registered to [`FONT`]).
 const FAMILY: &str = "sans-serif";
 
-/// The scenario ids in the order figures list them (MODEL.md §6).
+/// The scenario ids in the order figures list them (docs/model.md §6).
 const SCENARIOS: [&str; 6] = ["O1", "O2", "V1", "V2", "V3", "V4"];
 
 /// One rendered figure.
@@ -129,7 +129,7 @@ pub fn scenario_colour(scenario: &str) -> RGBColor {
     }
 }
 
-/// A short description for legends (MODEL.md §6).
+/// A short description for legends (docs/model.md §6).
 fn scenario_label(scenario: &str) -> String {
     let what = match scenario {
         "O1" => "onboard, ideal sensing",

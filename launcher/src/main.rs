@@ -34,15 +34,15 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Highway mobility and ground truth (MODEL.md §1).
+    /// Highway mobility and ground truth (docs/model.md §1).
     World(cmd::world::Args),
-    /// Onboard sensing statistics for the ego (MODEL.md §2-§3).
+    /// Onboard sensing statistics for the ego (docs/model.md §2-§3).
     Sense(cmd::sense::Args),
-    /// C-V2X Mode 4 packet delivery ratio curve (MODEL.md §4.3, CV2X.md).
+    /// C-V2X Mode 4 packet delivery ratio curve (docs/model.md §4.3, CV2X.md).
     Pdr(cmd::pdr::Args),
-    /// Fuse one frame of track lists read as JSON on stdin (MODEL.md §5).
+    /// Fuse one frame of track lists read as JSON on stdin (docs/model.md §5).
     Fuse(cmd::fuse::Args),
-    /// Run the study campaign: scenarios O1..V4 at both noise levels over many runs (MODEL.md §6).
+    /// Run the study campaign: scenarios O1..V4 at both noise levels over many runs (docs/model.md §6).
     Study(cmd::study::Args),
     /// Compare readings of the model: variants run as studies on the same seeds, paired differences.
     Sweep(cmd::sweep::Args),

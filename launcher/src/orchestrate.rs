@@ -1,4 +1,4 @@
-//! The multi-process run (MODEL.md §8, docs/pipeline.md): one iceoryx2
+//! The multi-process run (docs/model.md §8, docs/pipeline.md): one iceoryx2
 //! prefix per run, every service pre-created with the table's limits, the
 //! stage processes started downstream first and waited for (readiness
 //! markers), the world started last, N ticks, then stop in order (stop

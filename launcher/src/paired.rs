@@ -5,7 +5,7 @@
 //! Every variant of a sweep runs on the same run seeds, so run r of two
 //! variants shares its mobility, ego, CAVs, noise draws, GNSS errors and
 //! packet fates wherever the variants agree on them (common random
-//! numbers, MODEL.md §6). A difference between two variants is then
+//! numbers, docs/model.md §6). A difference between two variants is then
 //! estimated per run and its standard error is that of the mean of the
 //! per-run differences: much smaller than the errors of the two means,
 //! which carry the run-to-run variation of the traffic.

@@ -1,4 +1,4 @@
-//! One run of one scenario through the stages in one process (MODEL.md §8:
+//! One run of one scenario through the stages in one process (docs/model.md §8:
 //! "the same stage code also runs in one process over in-memory channels").
 //!
 //! - sequential: the campaign's [`run_one`] on a plan of one scenario;

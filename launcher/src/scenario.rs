@@ -1,8 +1,8 @@
-//! The scenarios of MODEL.md §6 and the noise levels of §2.
+//! The scenarios of docs/model.md §6 and the noise levels of §2.
 
 use anyhow::{Result, bail};
 
-/// A scenario of MODEL.md §6.
+/// A scenario of docs/model.md §6.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Scenario {
     /// Onboard only, no sensing error.
@@ -30,7 +30,7 @@ impl Scenario {
         Scenario::V4,
     ];
 
-    /// The id as in MODEL.md §6.
+    /// The id as in docs/model.md §6.
     pub fn id(self) -> &'static str {
         match self {
             Scenario::O1 => "O1",
@@ -52,7 +52,7 @@ impl Scenario {
         bail!("unknown scenario `{s}`: expected one of O1, O2, V1, V2, V3, V4")
     }
 
-    /// Sensing error on (MODEL.md §6).
+    /// Sensing error on (docs/model.md §6).
     pub fn sensing_error(self) -> bool {
         !matches!(self, Scenario::O1 | Scenario::V1)
     }
@@ -73,7 +73,7 @@ impl Scenario {
     }
 }
 
-/// Sensing noise level (MODEL.md §2).
+/// Sensing noise level (docs/model.md §2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum NoiseLevel {
     /// No sensing error.

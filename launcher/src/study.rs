@@ -1,4 +1,4 @@
-//! `v2xfuse study`: the campaign of MODEL.md §6 — every requested scenario at
+//! `v2xfuse study`: the campaign of docs/model.md §6 — every requested scenario at
 //! every requested noise level over many independent runs.
 //!
 //! Each run draws mobility, ego and CAVs once and evaluates all scenarios on

@@ -55,7 +55,7 @@ pub struct Supervision {
     pub lost_ticks: std::collections::BTreeMap<String, u64>,
 }
 
-/// OAR of one distance bin (MODEL.md §7).
+/// OAR of one distance bin (docs/model.md §7).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct OarBin {
     /// Bin edges, m from the ego's true centre.
@@ -113,7 +113,7 @@ pub struct ClustersBin {
 /// Results of one scenario at one noise level.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ScenarioResult {
-    /// Scenario id: O1, O2, V1, V2, V3, V4 (MODEL.md §6).
+    /// Scenario id: O1, O2, V1, V2, V3, V4 (docs/model.md §6).
     pub scenario: String,
     /// Noise label: `low` or `high`. O1 and V1 have no sensing noise; they
     /// are reported under both labels (identical numbers) so every figure
@@ -147,7 +147,7 @@ pub struct PdrBin {
     pub pdr: f64,
 }
 
-/// V2X statistics at one noise level (MODEL.md §7, last bullet).
+/// V2X statistics at one noise level (docs/model.md §7, last bullet).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct V2xResult {
     /// Noise label.

@@ -250,7 +250,7 @@ fn lagging_cpms_are_predicted_or_dropped_as_configured() {
     // From tick 10 (the first recorded one) the channel delivers every CPM
     // one tick late. Fusion with temporal alignment by timestamp: with
     // `late_policy = predict` it keeps each late CPM and predicts it to the
-    // next tick (MODEL.md §5.1); with `drop` the ego has its own sensors
+    // next tick (docs/model.md §5.1); with `drop` the ego has its own sensors
     // only, so nothing beyond their 200 m is known.
     let d = tempfile::tempdir().unwrap();
     let f = fleet(

@@ -1,4 +1,4 @@
-//! Channel stage benchmark (MODEL.md §4, CV2X.md):
+//! Channel stage benchmark (docs/model.md §4, CV2X.md):
 //!
 //! 1. PDR curve computation: building the C-V2X Mode 4 model and its table
 //!    (as every study does at start-up) for several betas, and the cost of

@@ -1,4 +1,4 @@
-//! Time per tick evaluation of the eval stage (MODEL.md §7) on synthetic
+//! Time per tick evaluation of the eval stage (docs/model.md §7) on synthetic
 //! ticks of the study's size, and the component split of the OAR
 //! assignment against one dense problem (the baseline, same run).
 //!

@@ -6,7 +6,7 @@
 //! Synthetic frames: 300 vehicles on 5 km x 4 lanes (60 veh/km), 50 % CAVs,
 //! the ego in a central lane near x = 2500 m; a sensor sees a vehicle within
 //! 200 m with probability 0.7 (a stand-in for occlusion), every track is
-//! truth + Gaussian noise of MODEL.md §2 (`--noise low|high`), CPMs come
+//! truth + Gaussian noise of docs/model.md §2 (`--noise low|high`), CPMs come
 //! from the CAVs within 650 m of the ego, reference positions carry 2 m GNSS
 //! error. Run: `cargo run --release -p bench --bin fusion [-- --noise high]`.
 //!

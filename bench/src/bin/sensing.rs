@@ -1,4 +1,4 @@
-//! Sensing for the full fleet per tick (MODEL.md §2-§3): visibility, noise
+//! Sensing for the full fleet per tick (docs/model.md §2-§3): visibility, noise
 //! and tracking for every perceiving vehicle (~150 x 5 sensors), with the
 //! sorted-x occluder index against a brute-force scan of every vehicle in
 //! the same run, and the noise + tracking step (`SensingShard::step_into`)
@@ -173,7 +173,7 @@ fn main() {
     let frames: Vec<_> = (0..ticks).map(synthetic).collect();
     let base = SensingConfig::default();
     report("synthetic 300 vehicles", &base, &frames);
-    // The recorded window of a built-in world run (IDM + MOBIL, MODEL.md §1).
+    // The recorded window of a built-in world run (IDM + MOBIL, docs/model.md §1).
     match world::World::new(&world::WorldConfig::default(), 1) {
         Ok(mut w) => {
             let first = w.first_recorded_tick();

@@ -1,5 +1,5 @@
 //! World-stage benchmark: built-in mobility ticks per second on the full
-//! 5 km, 4-lane, 60 veh/km road (MODEL.md §1), the cost of one run (warm-up
+//! 5 km, 4-lane, 60 veh/km road (docs/model.md §1), the cost of one run (warm-up
 //! included), and the same with the naive O(n^2) leader search as the
 //! baseline, reported as a ratio.
 //!
@@ -59,7 +59,7 @@ fn main() {
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
-    println!("world benchmark (built-in mobility, MODEL.md §1)");
+    println!("world benchmark (built-in mobility, docs/model.md §1)");
     println!(
         "conditions: CPU {} ({cores} logical cores, 1 thread used), profile {}, road {} m x {} lanes, {} vehicles, dt 0.1 s x {} substeps, mobility warm-up {} s, run = warm-up + {} ticks",
         cpu(),

@@ -1,5 +1,5 @@
 //! `v2xfuse pdr`: the C-V2X Mode 4 PDR curve and its four error shares on a
-//! 25 m grid from 0 to 1000 m (MODEL.md §4.3, CV2X.md). The model lives in
+//! 25 m grid from 0 to 1000 m (docs/model.md §4.3, CV2X.md). The model lives in
 //! the `channel` crate; this module only parses arguments and prints.
 
 use anyhow::Context;

@@ -1,5 +1,5 @@
 //! `v2xfuse sense`: the ego's onboard visibility statistics over one run
-//! (MODEL.md §2): the fraction of vehicles its sensors detect per 50 m bin
+//! (docs/model.md §2): the fraction of vehicles its sensors detect per 50 m bin
 //! and the mean number of perceiving vehicles that detect each vehicle
 //! within 500 m of it. The logic lives in `sensing::report`; this module
 //! only parses flags.
@@ -22,7 +22,7 @@ pub struct Args {
     /// Visibility rule: center, corner or fraction:F (overrides the config).
     #[arg(long)]
     pub visibility: Option<String>,
-    /// TOML file with `[world]` and `[sensing]` sections (defaults: MODEL.md).
+    /// TOML file with `[world]` and `[sensing]` sections (defaults: docs/model.md).
     #[arg(long, value_name = "CONFIG.toml")]
     pub config: Option<PathBuf>,
 }

@@ -1,4 +1,4 @@
-//! `v2xfuse study`: the campaign of MODEL.md §6 (see `crate::study`).
+//! `v2xfuse study`: the campaign of docs/model.md §6 (see `crate::study`).
 
 use std::path::PathBuf;
 

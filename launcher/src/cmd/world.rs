@@ -1,4 +1,4 @@
-//! `v2xfuse world`: one run of the world stage (MODEL.md §1), its
+//! `v2xfuse world`: one run of the world stage (docs/model.md §1), its
 //! statistics over the recorded window and, optionally, the CSV trace.
 //! The logic lives in `world::report`; this module only parses flags.
 
@@ -31,7 +31,7 @@ pub struct Args {
     /// SUMO route file whose vTypes give the FCD types' sizes.
     #[arg(long, value_name = "ROU.xml")]
     pub route_file: Option<String>,
-    /// TOML file with a `[world]` section (defaults: MODEL.md §1).
+    /// TOML file with a `[world]` section (defaults: docs/model.md §1).
     #[arg(long, value_name = "CONFIG.toml")]
     pub config: Option<PathBuf>,
 }

@@ -2,7 +2,7 @@
 //! its nested `[channel.cpm]`, `[channel.gnss]` and `[channel.link]`
 //! sections (`[channel.link.cv2x]` for the radio constants of CV2X.md §2).
 //!
-//! Defaults are MODEL.md §4 and CV2X.md §2. Named variants are kebab-case
+//! Defaults are docs/model.md §4 and CV2X.md §2. Named variants are kebab-case
 //! strings in the file, parsed by each enum's `from_name` (whose error lists
 //! the valid names), so a config that deserialises never holds an unknown
 //! name.
@@ -74,7 +74,7 @@ macro_rules! named_enum {
 }
 
 named_enum! {
-    /// CPM object inclusion rule (MODEL.md §4.1).
+    /// CPM object inclusion rule (docs/model.md §4.1).
     Inclusion, key = "channel.cpm.inclusion", {
         /// Every perceived object, every CPM (SAE J3224; the study).
         All => "all",
@@ -85,7 +85,7 @@ named_enum! {
 }
 
 named_enum! {
-    /// CPM content (MODEL.md §4.1).
+    /// CPM content (docs/model.md §4.1).
     Content, key = "channel.cpm.content", {
         /// The CAV's own fused view: one virtual sensor at the receiver.
         Fused => "fused",
@@ -104,7 +104,7 @@ named_enum! {
 }
 
 named_enum! {
-    /// GNSS error model (MODEL.md §4.2).
+    /// GNSS error model (docs/model.md §4.2).
     GnssKind, key = "channel.gnss.model", {
         /// Exact fixes.
         None => "none",
@@ -117,7 +117,7 @@ named_enum! {
 }
 
 named_enum! {
-    /// Packet delivery model (MODEL.md §4.3).
+    /// Packet delivery model (docs/model.md §4.3).
     LinkKind, key = "channel.link.model", {
         /// Every CPM arrives (scenarios without packet loss).
         Ideal => "ideal",
@@ -142,11 +142,11 @@ named_enum! {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct ChannelConfig {
-    /// CPM generation (MODEL.md §4.1).
+    /// CPM generation (docs/model.md §4.1).
     pub cpm: CpmConfig,
-    /// GNSS error (MODEL.md §4.2).
+    /// GNSS error (docs/model.md §4.2).
     pub gnss: GnssConfig,
-    /// Packet delivery (MODEL.md §4.3, CV2X.md).
+    /// Packet delivery (docs/model.md §4.3, CV2X.md).
     pub link: LinkConfig,
 }
 
@@ -159,7 +159,7 @@ impl ChannelConfig {
     }
 }
 
-/// The `[channel.cpm]` section (MODEL.md §4.1).
+/// The `[channel.cpm]` section (docs/model.md §4.1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CpmConfig {
@@ -226,7 +226,7 @@ impl CpmConfig {
     }
 }
 
-/// The `[channel.gnss]` section (MODEL.md §4.2).
+/// The `[channel.gnss]` section (docs/model.md §4.2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GnssConfig {
@@ -268,7 +268,7 @@ impl GnssConfig {
     }
 }
 
-/// The `[channel.link]` section (MODEL.md §4.3).
+/// The `[channel.link]` section (docs/model.md §4.3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LinkConfig {

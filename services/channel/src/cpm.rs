@@ -1,11 +1,11 @@
-//! CPM generation (MODEL.md §4.1): one [`CpmGenerator`] per transmitting
+//! CPM generation (docs/model.md §4.1): one [`CpmGenerator`] per transmitting
 //! CAV packs what it perceives into an ipc-types [`Cpm`] each tick.
 //!
 //! - Reference position: the transmitter's GNSS fix. Object positions are
 //!   carried relative to it: a host-relative track r (relative to the
 //!   transmitter's *true* centre, as sensing and the CAV's own fusion
 //!   produce it) is sent as r, and the receiver places it at g_tx + r
-//!   (MODEL.md §5.1), so the transmitter's GNSS error moves all its objects.
+//!   (docs/model.md §5.1), so the transmitter's GNSS error moves all its objects.
 //! - Content `fused`: the CAV's own fused view (one list, `sub_source` 0);
 //!   `raw`: each sensor's list, `sub_source` = the list's index in `views`
 //!   (sensing passes its lists in sensor order).
@@ -85,7 +85,7 @@ pub fn track_list(host_id: u32, tick: u64, sim_time_s: f64, tracks: &[Track]) ->
 /// simulated time), positions relative to the CAV's true centre.
 ///
 /// `placed_at`: where the CAV's fusion placed the CAV itself, i.e. the GNSS
-/// fix it used for the `absolute` frame (MODEL.md §5.1: an onboard track r
+/// fix it used for the `absolute` frame (docs/model.md §5.1: an onboard track r
 /// landed at g + r, so subtracting g gives r back). Lists in the
 /// `HostRelative` or `EgoRelative` frame hold onboard tracks as measured
 /// (relative to the CAV) and are copied unchanged.

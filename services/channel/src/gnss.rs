@@ -1,4 +1,4 @@
-//! GNSS fixes (MODEL.md §4.2): every vehicle's true centre plus an error
+//! GNSS fixes (docs/model.md §4.2): every vehicle's true centre plus an error
 //! from the configured model, drawn from the seeded streams.
 //!
 //! Both noisy models draw the same two standard normals per vehicle and

@@ -1,4 +1,4 @@
-//! Packet delivery (MODEL.md §4.3): the [`ChannelModel`] interface, its
+//! Packet delivery (docs/model.md §4.3): the [`ChannelModel`] interface, its
 //! three models by name (`ideal`, `fixed-pdr`, `cv2x-mode4`), the
 //! per-link Bernoulli draw [`delivered`] and the per-distance statistics
 //! [`LinkStats`].
@@ -210,13 +210,13 @@ pub fn link_distance(tx: &VehicleState, rx: &VehicleState) -> f64 {
 
 /// The uniform draw of link (tx, rx) at `tick`: from
 /// `stream_rng(run_seed, Stream::PacketLoss, (tx << 32) | rx, tick)`, the
-/// same in every scenario (common random numbers, MODEL.md §6).
+/// same in every scenario (common random numbers, docs/model.md §6).
 pub fn link_uniform(run_seed: u64, tick: u64, tx_id: u32, rx_id: u32) -> f64 {
     let entity = ((tx_id as u64) << 32) | rx_id as u64;
     stream_rng(run_seed, Stream::PacketLoss, entity, tick).random::<f64>()
 }
 
-/// Whether the CPM `tx` sends at `tick` reaches `rx` (MODEL.md §4.3): one
+/// Whether the CPM `tx` sends at `tick` reaches `rx` (docs/model.md §4.3): one
 /// Bernoulli draw per (transmitter, receiver, tick), delivered iff
 /// u < PDR(d) with u from [`link_uniform`]. A vehicle never receives its own
 /// CPM (false when the ids are equal).
@@ -323,7 +323,7 @@ pub fn deliver_to(
     out
 }
 
-/// Sent and received CPMs per distance bin (default 50 m, MODEL.md §7's
+/// Sent and received CPMs per distance bin (default 50 m, docs/model.md §7's
 /// measured PDR per bin); mergeable over receivers, ticks and runs.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LinkStats {

@@ -1,4 +1,4 @@
-//! `v2xfuse-channel`: the channel stage process (MODEL.md §4, §8): GNSS
+//! `v2xfuse-channel`: the channel stage process (docs/model.md §4, §8): GNSS
 //! fixes of every vehicle, and each CAV's CPM towards the ego through the
 //! link model, with [`channel::pipeline::ChannelStage::step`]. Reads
 //! `ground_truth` and every shard's `cav_views/<i>` + `truth_labels/views/<i>`

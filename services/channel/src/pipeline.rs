@@ -1,4 +1,4 @@
-//! The channel stage's per-tick step as the pipeline runs it (MODEL.md §8):
+//! The channel stage's per-tick step as the pipeline runs it (docs/model.md §8):
 //! every vehicle's GNSS fix, then each CAV's CPM towards one receiver (the
 //! ego) through the link model, with per-link records for evaluation.
 
@@ -486,7 +486,7 @@ impl ChannelOut {
     }
 }
 
-/// Exact fixes (GNSS error off, MODEL.md §4.2).
+/// Exact fixes (GNSS error off, docs/model.md §4.2).
 pub fn exact_fixes(gt: &GroundTruthFrame) -> Box<GnssFixes> {
     let mut f: Box<GnssFixes> = bytemuck::zeroed_box();
     exact_fixes_into(gt, &mut f);

@@ -5,11 +5,11 @@
 //! entity at one tick does not depend on what else was drawn, in which
 //! order, in which process or shard: this is what gives the same numbers in
 //! one process or many, for any `--jobs`, and common random numbers across
-//! scenarios (MODEL.md §6): scenarios that share a noise source ask for the
+//! scenarios (docs/model.md §6): scenarios that share a noise source ask for the
 //! same stream and so see the same draws.
 //!
 //! Noise is drawn as standard normals and scaled by the model's sigma, so
-//! the low and the high noise model of MODEL.md §2 see the same underlying
+//! the low and the high noise model of docs/model.md §2 see the same underlying
 //! draws too.
 
 use rand::SeedableRng;
@@ -22,13 +22,13 @@ pub use rand_chacha::ChaCha8Rng;
 pub enum Stream {
     /// Mobility: initial placement, vehicle types, desired speeds.
     Mobility = 1,
-    /// CAV selection and ego selection (MODEL.md §1).
+    /// CAV selection and ego selection (docs/model.md §1).
     Selection = 2,
-    /// Sensor measurement noise, per perceiving vehicle (MODEL.md §2).
+    /// Sensor measurement noise, per perceiving vehicle (docs/model.md §2).
     SensingNoise = 3,
-    /// GNSS error, per vehicle (MODEL.md §4.2).
+    /// GNSS error, per vehicle (docs/model.md §4.2).
     Gnss = 4,
-    /// Packet losses, per transmitter (MODEL.md §4.3).
+    /// Packet losses, per transmitter (docs/model.md §4.3).
     PacketLoss = 5,
     /// SUMO's own seed for a run's window.
     Sumo = 6,

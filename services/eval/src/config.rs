@@ -1,8 +1,8 @@
-//! The evaluation's configuration (TOML section `[eval]`), MODEL.md §7.
+//! The evaluation's configuration (TOML section `[eval]`), docs/model.md §7.
 
 use serde::{Deserialize, Serialize};
 
-/// Configuration of the metrics. Every default is the MODEL.md §7 value.
+/// Configuration of the metrics. Every default is the docs/model.md §7 value.
 ///
 /// "Within R of the ego" means a distance `d < R` from the ego's TRUE centre
 /// everywhere (half-open, like the bins `[lo, hi)`).
@@ -11,36 +11,36 @@ use serde::{Deserialize, Serialize};
 pub struct EvalConfig {
     /// Match threshold of the OAR assignments, m: a fused object and a
     /// ground-truth vehicle `match_threshold_m` or more apart never match
-    /// (MODEL.md §7: 5 m).
+    /// (docs/model.md §7: 5 m).
     pub match_threshold_m: f64,
-    /// Width of a distance bin, m (MODEL.md §7: 50 m).
+    /// Width of a distance bin, m (docs/model.md §7: 50 m).
     pub bin_width_m: f64,
     /// Upper edge of the last bin, m; a multiple of `bin_width_m`
-    /// (MODEL.md §7: bins 0-50 m up to 450-500 m).
+    /// (docs/model.md §7: bins 0-50 m up to 450-500 m).
     pub max_distance_m: f64,
     /// Radius of the region in which ghosts, misses, GOSPA and NEES are
-    /// counted, m (MODEL.md §7: 500 m); also the region of the V2X
+    /// counted, m (docs/model.md §7: 500 m); also the region of the V2X
     /// per-object statistics.
     pub region_m: f64,
     /// Ground truth within this distance of the ego enters the OAR
-    /// assignments, m (MODEL.md §7: 1000 m); at least `max_distance_m` and
+    /// assignments, m (docs/model.md §7: 1000 m); at least `max_distance_m` and
     /// `region_m`.
     pub truth_range_m: f64,
-    /// GOSPA cut-off c, m (MODEL.md §7: 5 m).
+    /// GOSPA cut-off c, m (docs/model.md §7: 5 m).
     pub gospa_c_m: f64,
-    /// GOSPA order p, >= 1 (MODEL.md §7: 2).
+    /// GOSPA order p, >= 1 (docs/model.md §7: 2).
     pub gospa_p: f64,
-    /// GOSPA alpha (MODEL.md §7: 2). Only 2 is accepted: it is the value for
+    /// GOSPA alpha (docs/model.md §7: 2). Only 2 is accepted: it is the value for
     /// which GOSPA splits into localisation, missed and false parts.
     pub gospa_alpha: f64,
     /// Clusters per bin are averaged over the bins up to this distance when
-    /// the ego fuses onboard sensors only, m (MODEL.md §7: 200 m).
+    /// the ego fuses onboard sensors only, m (docs/model.md §7: 200 m).
     pub clusters_range_onboard_m: f64,
     /// Clusters per bin are averaged over the bins up to this distance when
-    /// the ego fuses V2X too, m (MODEL.md §7: 500 m).
+    /// the ego fuses V2X too, m (docs/model.md §7: 500 m).
     pub clusters_range_v2x_m: f64,
     /// Also compute the unconstrained OAR (`oar_unconstrained`, the literal
-    /// reading of MODEL.md §7: minimise the total distance over all pairs,
+    /// reading of docs/model.md §7: minimise the total distance over all pairs,
     /// then count those under the threshold). Off by default: on a road the
     /// reading is degenerate (docs/eval.md) and it costs one dense
     /// assignment per tick.

@@ -1,5 +1,5 @@
 //! A mergeable log-linear histogram of distances for exact-count,
-//! bounded-memory percentiles (the localisation error of MODEL.md §7).
+//! bounded-memory percentiles (the localisation error of docs/model.md §7).
 //!
 //! Values are stored as integer micrometres in buckets of the HdrHistogram
 //! kind with 12 significant bits: values below 4096 µm (4.096 mm) each have
@@ -125,7 +125,7 @@ impl From<SparseBuckets> for DistanceHistogram {
     }
 }
 
-/// The five percentiles of MODEL.md §7's box plot, m.
+/// The five percentiles of docs/model.md §7's box plot, m.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Percentiles {
     /// 5th percentile, m.

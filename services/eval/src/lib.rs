@@ -1,4 +1,4 @@
-//! Evaluation stage of v2xfuse: the metrics of MODEL.md §7.
+//! Evaluation stage of v2xfuse: the metrics of docs/model.md §7.
 //!
 //! The crate depends on the messages (`ipc-types`) only, never on another
 //! stage. Callers (the in-process pipeline, the campaign, a process) feed
@@ -18,7 +18,7 @@
 //! - [`synthetic`]: synthetic ticks of realistic size for benchmarks.
 //!
 //! Every position is compared in the evaluation frame: relative to the
-//! ego's TRUE centre (MODEL.md §5.1, §7), whatever the fusion frame.
+//! ego's TRUE centre (docs/model.md §5.1, §7), whatever the fusion frame.
 //! Accumulators hold integer counts, an exact histogram and fixed-point
 //! sums, so merging is exact and order-independent. `docs/eval.md` gives
 //! the definitions and choices.

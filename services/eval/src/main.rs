@@ -1,4 +1,4 @@
-//! `v2xfuse-eval`: the evaluation stage process (MODEL.md §7, §8) around
+//! `v2xfuse-eval`: the evaluation stage process (docs/model.md §7, §8) around
 //! [`eval::pipeline::EvalStage::step`]. Reads ground truth, every shard's
 //! ego lists and labels and CAV-view labels, the delivered CPMs and their
 //! labels, the GNSS fixes, the link reports and the fused list; a tick is

@@ -1,4 +1,4 @@
-//! The evaluation step as the pipeline runs it (MODEL.md §7-§8): aligns
+//! The evaluation step as the pipeline runs it (docs/model.md §7-§8): aligns
 //! the inputs of the ego's fusion for the localisation error, then feeds the
 //! scenario accumulator and, optionally, the V2X statistics.
 
@@ -70,7 +70,7 @@ impl EvalStage {
             .map(|f| [f.x, f.y])
             .unwrap_or([ego.x, ego.y]);
         let relative = t.fused.frame == PositionFrame::EgoRelative as u32;
-        // Localisation error before fusion (MODEL.md §7): every input track
+        // Localisation error before fusion (docs/model.md §7): every input track
         // after alignment (§5.1), self-reports excluded.
         self.aligned.clear();
         let inputs = t

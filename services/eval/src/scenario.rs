@@ -1,5 +1,5 @@
 //! Per-tick evaluation of the ego's fused view and its accumulation over
-//! ticks and runs (MODEL.md §7).
+//! ticks and runs (docs/model.md §7).
 //!
 //! [`evaluate_tick`] turns one tick into a [`TickEval`] (plain per-tick
 //! numbers); [`ScenarioAccumulator::add_tick`] adds it as integer counts,
@@ -25,7 +25,7 @@ pub struct TickInput<'a> {
     pub ego_id: u32,
     /// The ego's fused list, frame `Absolute` (compared with true road
     /// positions) or `EgoRelative` (compared with truth relative to the
-    /// ego's TRUE centre), MODEL.md §5.1, §7.
+    /// ego's TRUE centre), docs/model.md §5.1, §7.
     pub fused: &'a FusedList,
     /// Every track that entered the ego's fusion, after alignment (same
     /// frame as `fused`), with its truth id (`NO_TRUTH` if none);
@@ -716,7 +716,7 @@ pub struct GospaMetrics {
     pub total_p: f64,
 }
 
-/// The metrics of one scenario (MODEL.md §7); the campaign adds
+/// The metrics of one scenario (docs/model.md §7); the campaign adds
 /// `"scenario"` and `"noise"`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ScenarioMetrics {

@@ -14,7 +14,7 @@ use crate::scenario::AlignedTrack;
 /// Sizes and noise of a synthetic tick.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneParams {
-    /// Vehicles per km over all four lanes (MODEL.md §1: 60).
+    /// Vehicles per km over all four lanes (docs/model.md §1: 60).
     pub vehicles_per_km: f64,
     /// Ground truth spans the ego's x +- this, m.
     pub half_length_m: f64,

@@ -1,4 +1,4 @@
-//! V2X statistics per noise level (MODEL.md §7 last bullet): CAVs
+//! V2X statistics per noise level (docs/model.md §7 last bullet): CAVs
 //! perceiving each object, CPMs received per object, measured PDR per bin.
 
 use ipc_types::{GroundTruthFrame, TruthLabels};

@@ -1,4 +1,4 @@
-//! Configuration of the fusion stage (TOML section `[fusion]`, MODEL.md §5).
+//! Configuration of the fusion stage (TOML section `[fusion]`, docs/model.md §5).
 
 use serde::{Deserialize, Serialize};
 
@@ -14,14 +14,14 @@ pub const CHI2_2DF_P99: f64 = 9.210_340_371_976_184;
 /// round trip through every JSON parser, e.g. the study's checkpoint).
 pub const CHI2_4DF_P1EM4: f64 = 23.5127;
 
-/// Fusion configuration; defaults are MODEL.md §5's.
+/// Fusion configuration; defaults are docs/model.md §5's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FusionConfig {
-    /// Fusion frame (MODEL.md §5.1): `absolute` (road frame, default) or
+    /// Fusion frame (docs/model.md §5.1): `absolute` (road frame, default) or
     /// `ego-relative` (relative to the ego's GNSS fix).
     pub frame: String,
-    /// Association algorithm (MODEL.md §5.2): `greedy` (default),
+    /// Association algorithm (docs/model.md §5.2): `greedy` (default),
     /// `hungarian`, `auction`.
     pub association: String,
     /// Gate kind: `euclidean` (distance under `gate_m`, default),
@@ -32,7 +32,7 @@ pub struct FusionConfig {
     /// the GNSS term of `gate_gnss`, below `mahalanobis4_threshold`; see
     /// docs/fusion.md, "The 4-D gate").
     pub gate: String,
-    /// Euclidean gate G, metres (MODEL.md §5.2: 5 m).
+    /// Euclidean gate G, metres (docs/model.md §5.2: 5 m).
     pub gate_m: f64,
     /// Mahalanobis gate threshold on d^2: chi-square with 2 degrees of
     /// freedom; default 9.2103 = probability 0.99.
@@ -59,7 +59,7 @@ pub struct FusionConfig {
     /// Candidate-pair search: `sweep` (sort along x, default) or
     /// `all-pairs` (every pair; benchmark baseline and test oracle only).
     pub candidates: String,
-    /// Track-to-track fusion (MODEL.md §5.3): `ci` (covariance intersection
+    /// Track-to-track fusion (docs/model.md §5.3): `ci` (covariance intersection
     /// minimising the trace of the position block, default), `ci-full-trace`
     /// (minimising the full-state trace), `ci-det` (minimising the
     /// determinant), `fast-ci` (weights from inverse position traces),
@@ -68,16 +68,16 @@ pub struct FusionConfig {
     /// them with the GNSS error independent; docs/fusion.md).
     pub fusion: String,
     /// Inflate aligned covariances by the GNSS variance of the fixes used to
-    /// place them (MODEL.md §5.1: off by default).
+    /// place them (docs/model.md §5.1: off by default).
     pub gnss_inflation: bool,
     /// Each received CPM also yields its transmitter's reference position as
-    /// a one-track source, as its CAM would (MODEL.md §5.1: off by default).
+    /// a one-track source, as its CAM would (docs/model.md §5.1: off by default).
     pub cam: bool,
     /// Velocity variance of a CAM track, (m/s)^2: a CPM carries no
     /// transmitter velocity, so the CAM track's velocity (0) is made
     /// uninformative.
     pub cam_velocity_variance: f64,
-    /// Temporal alignment (MODEL.md §5.1): `ideal` (default: every input of
+    /// Temporal alignment (docs/model.md §5.1): `ideal` (default: every input of
     /// tick k describes tick k, timestamps ignored) or `timestamp` (an input
     /// older than the tick by more than `late_tolerance_s` is late and
     /// handled by `late_policy`).
@@ -93,10 +93,10 @@ pub struct FusionConfig {
     /// from its source, if at most this old (s). Elsewhere unused.
     pub late_max_age_s: f64,
     /// White-noise acceleration spectral density of the late-input
-    /// prediction, m^2/s^3 (MODEL.md §3's q).
+    /// prediction, m^2/s^3 (docs/model.md §3's q).
     pub predict_q: f64,
     /// Covariance floor, used for the ego track's position when GNSS error
-    /// is off and for its velocity always (MODEL.md §3: 1e-4).
+    /// is off and for its velocity always (docs/model.md §3: 1e-4).
     pub covariance_floor: f64,
     /// Non-positive-definite input covariance: `repair` (default: eigenvalues
     /// clamped to `repair_min_eigenvalue`, counted) or `reject` (track
@@ -151,7 +151,7 @@ impl Default for FusionConfig {
     }
 }
 
-/// Fusion frame (MODEL.md §5.1).
+/// Fusion frame (docs/model.md §5.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FrameKind {
     /// Road frame.
@@ -160,7 +160,7 @@ pub enum FrameKind {
     EgoRelative,
 }
 
-/// Gate kind (MODEL.md §5.2).
+/// Gate kind (docs/model.md §5.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GateKind {
     /// Euclidean distance.
@@ -206,7 +206,7 @@ pub enum CandidateSearch {
     AllPairs,
 }
 
-/// Temporal alignment (MODEL.md §5.1).
+/// Temporal alignment (docs/model.md §5.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Temporal {
     /// Ideal: timestamps ignored.

@@ -1,4 +1,4 @@
-//! Gating and candidate pairs (MODEL.md §5.2 step 1).
+//! Gating and candidate pairs (docs/model.md §5.2 step 1).
 //!
 //! Candidate pairs come from a sweep along x (the road is long and thin): the
 //! tracks are sorted by x once and each track is compared only with the
@@ -7,7 +7,7 @@
 
 use crate::config::{CandidateSearch, GateKind, GnssTerm};
 
-/// What a track is, for the self-report rule of MODEL.md §5.1.
+/// What a track is, for the self-report rule of docs/model.md §5.1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum TrackClass {
     /// From one of the ego's (or host's) onboard sensors.
@@ -21,7 +21,7 @@ pub enum TrackClass {
 }
 
 /// May tracks of these classes share a cluster? The ego track clusters only
-/// with CPM objects (MODEL.md §5.1); everything else is unrestricted here
+/// with CPM objects (docs/model.md §5.1); everything else is unrestricted here
 /// (the one-track-per-source rule is checked separately).
 #[inline]
 pub fn classes_compatible(a: TrackClass, b: TrackClass) -> bool {
@@ -170,7 +170,7 @@ impl Mahalanobis4 {
     }
 }
 
-/// The gate of MODEL.md §5.2.
+/// The gate of docs/model.md §5.2.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Gate {
     /// Euclidean or Mahalanobis.

@@ -96,7 +96,7 @@ pub struct Frame {
     pub ego: Option<EgoTrack>,
 }
 
-/// Covariance floor of the JSON ego track (MODEL.md §3).
+/// Covariance floor of the JSON ego track (docs/model.md §3).
 const EGO_FLOOR: f64 = 1e-4;
 
 /// Parses and checks one frame.

@@ -1,4 +1,4 @@
-//! The fusion stage of v2xfuse (MODEL.md §5): memoryless track-to-track
+//! The fusion stage of v2xfuse (docs/model.md §5): memoryless track-to-track
 //! fusion of onboard sensor lists and received CPMs into one fused object
 //! list, and the same fusion of a CAV's own sensors into the object list its
 //! CPM carries (§4.1, content `fused`).

@@ -92,7 +92,7 @@ pub fn cholesky(m: &M4) -> Option<M4> {
 
 /// Is a covariance separable by axis: no entry couples (x, vx) with
 /// (y, vy) (state order x, y, vx, vy)? Tracks of the per-axis Kalman filter
-/// of MODEL.md §3 always are (its x and y never couple), and so is every
+/// of docs/model.md §3 always are (its x and y never couple), and so is every
 /// GNSS-inflated one (§5.1).
 #[inline]
 pub fn axis_separable(c: &M4) -> bool {

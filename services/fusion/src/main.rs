@@ -1,4 +1,4 @@
-//! `v2xfuse-fusion`: the ego's fusion as a process (MODEL.md §5, §8): the
+//! `v2xfuse-fusion`: the ego's fusion as a process (docs/model.md §5, §8): the
 //! shared fusion process loop (`stage_runtime::fusion_process`) around
 //! [`fusion::pipeline::FusionStage::step`], writing the fused list in place
 //! in shared memory. The `[fusion]` section of the configuration selects
@@ -50,7 +50,7 @@ fn run(args: Args) -> Result<()> {
     }
     fcfg.validate().context("in [fusion]")?;
     let mut stage = FusionStage::new(&fcfg).context("fusion stage")?;
-    // Late inputs reach the step only where it predicts them (MODEL.md
+    // Late inputs reach the step only where it predicts them (docs/model.md
     // §5.1); otherwise the loop drops them.
     let late = LateUse {
         keep: fcfg.temporal == "timestamp" && fcfg.late_policy == "predict",

@@ -1,4 +1,4 @@
-//! The ego's fusion step as the pipeline runs it (MODEL.md §8).
+//! The ego's fusion step as the pipeline runs it (docs/model.md §8).
 
 use ipc_types::{Cpm, FusedList, GnssFix, TrackList};
 

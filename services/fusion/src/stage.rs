@@ -1,4 +1,4 @@
-//! The stage: alignment (MODEL.md §5.1), canonical ordering, association
+//! The stage: alignment (docs/model.md §5.1), canonical ordering, association
 //! (§5.2), fusion (§5.3) and output, behind [`Fusion`].
 
 use ipc_types::{
@@ -21,7 +21,7 @@ use crate::linalg::{self, M4, V4};
 pub const CAM_SUB_SOURCE: u32 = u32::MAX;
 
 /// Inputs of one ego tick. Onboard lists are [`PositionFrame::HostRelative`]
-/// (relative to the ego's true centre, MODEL.md §3); CPM objects are relative
+/// (relative to the ego's true centre, docs/model.md §3); CPM objects are relative
 /// to the CPM's `reference_position` (its transmitter's GNSS fix).
 #[derive(Debug, Clone, Copy)]
 pub struct EgoInput<'a> {
@@ -71,7 +71,7 @@ pub struct Source {
     pub tracks: Vec<SourceTrack>,
 }
 
-/// The ego's own track for self-report removal (MODEL.md §5.1).
+/// The ego's own track for self-report removal (docs/model.md §5.1).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EgoTrack {
     /// State in the fusion frame.
@@ -81,7 +81,7 @@ pub struct EgoTrack {
 }
 
 impl EgoTrack {
-    /// MODEL.md §5.1: position `pos`, velocity `vel`; position variance
+    /// docs/model.md §5.1: position `pos`, velocity `vel`; position variance
     /// sigma^2 when `gnss_sigma_m > 0`, else `floor`; velocity variance `floor`.
     pub fn new(pos: [f64; 2], vel: [f64; 2], gnss_sigma_m: f64, floor: f64) -> EgoTrack {
         let pv = if gnss_sigma_m > 0.0 {
@@ -321,7 +321,7 @@ struct Placement {
 }
 
 /// The fusion stage, built once from its configuration; holds scratch
-/// buffers only, no state between calls (memoryless, MODEL.md §5).
+/// buffers only, no state between calls (memoryless, docs/model.md §5).
 #[derive(Debug)]
 pub struct Fusion {
     cfg: FusionConfig,
@@ -937,11 +937,11 @@ impl Fusion {
     /// The greedy association of an own fusion whose lists are aligned
     /// (every list holds `per` accepted tracks, one source each): the
     /// hypothesis "the tracks at position k of every list form one
-    /// cluster" checked against the greedy's rule (MODEL.md §5.2), in
+    /// cluster" checked against the greedy's rule (docs/model.md §5.2), in
     /// `self.labels` (per canonical track, its list position) with the
     /// cluster count, or `None` when the check fails (then the associator
     /// runs as usual). The sensors of one vehicle see the same objects and
-    /// start their filters together (MODEL.md §2-§3), so their lists hold
+    /// start their filters together (docs/model.md §2-§3), so their lists hold
     /// one object at one position; with small noise the copies are far
     /// closer to each other than to any other object's.
     ///
@@ -1097,7 +1097,7 @@ impl Fusion {
         }
     }
 
-    /// MODEL.md §5: alignment (§5.1), self-report removal via the ego track
+    /// docs/model.md §5: alignment (§5.1), self-report removal via the ego track
     /// when CPMs are present, association (§5.2), fusion (§5.3). Writes
     /// `out` in place (for shared-memory loans); entries past the new counts
     /// are zeroed up to the old counts.
@@ -1332,7 +1332,7 @@ impl Fusion {
         out.counters = self.counters;
     }
 
-    /// MODEL.md §4.1 content `fused`: a CAV fuses its own sensors'
+    /// docs/model.md §4.1 content `fused`: a CAV fuses its own sensors'
     /// host-relative lists into one host-relative list (one virtual sensor);
     /// no ego track, no GNSS; temporal alignment ideal (a vehicle's sensors
     /// are synchronised, §2). Output: header [`SourceKind::Fusion`],
@@ -1419,7 +1419,7 @@ impl Fusion {
                 continue;
             }
             // The sensors' lists hold one object's tracks at the same
-            // position (the same births, MODEL.md §3), with the same
+            // position (the same births, docs/model.md §3), with the same
             // covariance when the sensors share a mount: memo by position.
             let mut memo = std::mem::take(&mut self.cov_memo);
             if memo.len() < tracks.len() {
@@ -1453,7 +1453,7 @@ impl Fusion {
 
     /// Own fusion of lists that are all the same, bit for bit (a vehicle's
     /// sensors at one mount without measurement noise: the same detections,
-    /// the same filter arithmetic, the same track ids; MODEL.md §2-§3), with
+    /// the same filter arithmetic, the same track ids; docs/model.md §2-§3), with
     /// the greedy association: the result of [`Fusion::run`] without
     /// associating all copies. Intake is per track and deterministic, so
     /// every list yields the same accepted tracks; the copies of one track

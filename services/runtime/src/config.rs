@@ -87,7 +87,7 @@ impl FullConfig {
     }
 }
 
-/// The switches of a scenario (MODEL.md §6), mirroring the launcher's
+/// The switches of a scenario (docs/model.md §6), mirroring the launcher's
 /// `Scenario` (a launcher test checks that the two agree).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ScenarioFlags {

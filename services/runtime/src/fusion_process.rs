@@ -42,7 +42,7 @@ pub struct LateUse {
     /// Keep them and hand each source's newest one to the next tick that
     /// has no fresh input from that source (the step predicts it to the
     /// tick: fusion `temporal = timestamp`, `late_policy = predict`,
-    /// MODEL.md §5.1). Off: dropped (counted).
+    /// docs/model.md §5.1). Off: dropped (counted).
     pub keep: bool,
     /// Oldest kept input used, in ticks before the tick being fused.
     pub max_age_ticks: u64,

@@ -1,4 +1,4 @@
-//! The runtime of the v2xfuse stage processes (MODEL.md §8, issue 7): what
+//! The runtime of the v2xfuse stage processes (docs/model.md §8, issue 7): what
 //! every stage's `main.rs` shares, so that each stays a thin wiring of its
 //! stage step.
 //!

@@ -7,52 +7,52 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
 
-/// Configuration of the sensing stage (MODEL.md §2-§3). Every field has the
-/// MODEL.md default; unknown keys are rejected.
+/// Configuration of the sensing stage (docs/model.md §2-§3). Every field has the
+/// docs/model.md default; unknown keys are rejected.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SensingConfig {
-    /// Sensors per perceiving vehicle (MODEL.md §2: S = 5).
+    /// Sensors per perceiving vehicle (docs/model.md §2: S = 5).
     pub sensors: u32,
     /// Sensor range, m: an object is detectable if its centre is at most
-    /// this far from the sensor (MODEL.md §2: 200 m).
+    /// this far from the sensor (docs/model.md §2: 200 m).
     pub range_m: f64,
-    /// Visibility rule (MODEL.md §2): `"center"` (default), `"corner"` or
+    /// Visibility rule (docs/model.md §2): `"center"` (default), `"corner"` or
     /// `"fraction:F"` with 0 < F <= 1.
     pub visibility: String,
     /// Rays per object for the `fraction:F` rule: the object's angular
     /// extent is split into this many equal sub-angles, each tested at its
-    /// middle ray (MODEL.md is silent; 64 resolves 1/64 of the extent).
+    /// middle ray (docs/model.md is silent; 64 resolves 1/64 of the extent).
     pub fraction_rays: u32,
-    /// Noise model (MODEL.md §2): `"none"`, `"low"` (default) or `"high"`.
+    /// Noise model (docs/model.md §2): `"none"`, `"low"` (default) or `"high"`.
     pub noise: String,
     /// White-noise acceleration spectral density per axis, m^2/s^3
-    /// (MODEL.md §3: 1.0).
+    /// (docs/model.md §3: 1.0).
     pub q: f64,
-    /// Motion model of the per-sensor filters (MODEL.md §3):
+    /// Motion model of the per-sensor filters (docs/model.md §3):
     /// `"relative"` (default, the model as written: the prediction moves
     /// the relative position by (v - v_host) dt) or `"ground-velocity"`
     /// (the §3 reading: it moves it by v dt, the host's own motion not
     /// compensated; see docs/sensing.md, "Filter motion").
     pub filter_motion: String,
     /// A filter dies once its object has gone undetected for longer than
-    /// this, s (MODEL.md §3: 1.0).
+    /// this, s (docs/model.md §3: 1.0).
     pub coast_limit_s: f64,
     /// Lower bound on every diagonal element of an output covariance
-    /// (MODEL.md §3: 1e-4), so that noise `none` still gives a positive
+    /// (docs/model.md §3: 1e-4), so that noise `none` still gives a positive
     /// definite covariance.
     pub cov_floor: f64,
-    /// `true`: the measurement is the full state (H = I4, MODEL.md §3);
+    /// `true`: the measurement is the full state (H = I4, docs/model.md §3);
     /// `false`: position only (H = [I2 0]), velocity estimated by the filter.
     pub measure_velocity: bool,
     /// Standard deviation of the initial velocity per axis, m/s, used only
     /// with `measure_velocity = false` (the first detection then gives no
-    /// velocity; the filter starts at v = 0 with this spread). MODEL.md is
+    /// velocity; the filter starts at v = 0 with this spread). docs/model.md is
     /// silent; 40 m/s covers highway speeds in both directions.
     pub init_velocity_sigma: f64,
     /// Mount offset of each sensor, [dx, dy] in the vehicle frame (x forward
     /// along the heading, y to the left), m. Empty = every sensor at the
-    /// vehicle's centre (MODEL.md §2); otherwise exactly `sensors` entries.
+    /// vehicle's centre (docs/model.md §2); otherwise exactly `sensors` entries.
     pub mount_offsets: Vec<[f64; 2]>,
     /// Occluder lookup: `"sorted-x"` (default: vehicles sorted along the
     /// road, only those between sensor and target in x are tested) or
@@ -60,7 +60,7 @@ pub struct SensingConfig {
     /// benchmark and of the tests).
     pub occluder_index: String,
     /// The measurement variance the per-sensor filters assume, relative to
-    /// the true one (R_filter = scale R, MODEL.md §3 uses 1): below 1 the
+    /// the true one (R_filter = scale R, docs/model.md §3 uses 1): below 1 the
     /// filters are overconfident, above 1 underconfident; the measurements
     /// themselves keep the true noise. For measuring how fusion copes with
     /// inconsistent covariances (ANEES shows the effect).
@@ -165,7 +165,7 @@ impl SensingConfig {
     }
 }
 
-/// The visibility rules of MODEL.md §2.
+/// The visibility rules of docs/model.md §2.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum VisibilityRuleKind {
     /// The segment to the object's centre crosses no other footprint.
@@ -206,7 +206,7 @@ impl VisibilityRuleKind {
     }
 }
 
-/// The noise models of MODEL.md §2: standard deviations as functions of
+/// The noise models of docs/model.md §2: standard deviations as functions of
 /// the sensor-to-object distance.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NoiseModel {
@@ -236,7 +236,7 @@ impl NoiseModel {
         }
     }
 
-    /// (sigma_pos in m, sigma_vel in m/s) at distance `d` m (MODEL.md §2).
+    /// (sigma_pos in m, sigma_vel in m/s) at distance `d` m (docs/model.md §2).
     pub fn sigmas(self, d: f64) -> (f64, f64) {
         match self {
             NoiseModel::None => (0.0, 0.0),
@@ -246,13 +246,13 @@ impl NoiseModel {
     }
 }
 
-/// The motion model of the per-sensor filters (MODEL.md §3). Both keep the
+/// The motion model of the per-sensor filters (docs/model.md §3). Both keep the
 /// state [x, y, vx, vy] with the position relative to the host's centre and
 /// the velocity over the ground, and both measure the ground velocity; they
 /// differ only in the prediction of the relative position.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FilterMotion {
-    /// MODEL.md §3 as written: x_rel += (v - v_host) dt, v_host the host's
+    /// docs/model.md §3 as written: x_rel += (v - v_host) dt, v_host the host's
     /// velocity at the tick the prediction starts from.
     #[default]
     Relative,
@@ -289,7 +289,7 @@ impl FilterMotion {
     }
 
     /// The host velocity that the prediction subtracts from the object's
-    /// (MODEL.md §3): `v_host` itself for [`FilterMotion::Relative`] (so
+    /// (docs/model.md §3): `v_host` itself for [`FilterMotion::Relative`] (so
     /// the default passes its operand through unchanged, bit for bit),
     /// zero for [`FilterMotion::GroundVelocity`].
     #[inline]

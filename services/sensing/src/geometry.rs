@@ -8,7 +8,7 @@ use ipc_types::VehicleState;
 /// far below any footprint.
 pub const BOX_MARGIN: f64 = 1e-6;
 
-/// An oriented rectangle (a vehicle footprint, MODEL.md §1).
+/// An oriented rectangle (a vehicle footprint, docs/model.md §1).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rect {
     /// Centre, road frame.

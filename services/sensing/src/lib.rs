@@ -1,4 +1,4 @@
-//! The sensing stage of v2xfuse (MODEL.md §2-§3): onboard sensors of every
+//! The sensing stage of v2xfuse (docs/model.md §2-§3): onboard sensors of every
 //! perceiving vehicle (the ego and every CAV) with occlusion, distance-
 //! dependent noise and one constant-velocity Kalman filter per sensor per
 //! object, producing one `TrackList` per sensor per tick.

@@ -1,4 +1,4 @@
-//! `v2xfuse-sensing`: one sensing shard as a process (MODEL.md §2-§3, §8):
+//! `v2xfuse-sensing`: one sensing shard as a process (docs/model.md §2-§3, §8):
 //! onboard sensing of the shard's perceivers (`id % n == i`) and each CAV's
 //! own fusion, through [`sensing::pipeline::SensingStage::step`]. Reads
 //! `ground_truth`; publishes the ego's lists on `ego_tracks/<i>` (labels on

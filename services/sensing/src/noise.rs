@@ -1,4 +1,4 @@
-//! Measurement noise (MODEL.md §2): standard normals scaled by the noise
+//! Measurement noise (docs/model.md §2): standard normals scaled by the noise
 //! model's sigma at the sensor-to-object distance.
 //!
 //! The draws of one perceiving vehicle at one tick come from
@@ -9,7 +9,7 @@
 //! So a draw depends only on (run seed, host, tick, sensor, object) — not
 //! on the shard layout, on which other perceivers exist, or on which other
 //! objects are visible — and the three noise models (and the visibility
-//! rules) share the same draws (common random numbers, MODEL.md §6).
+//! rules) share the same draws (common random numbers, docs/model.md §6).
 //!
 //! Normals come from `rand_distr`'s [`StandardNormal`] (the ziggurat
 //! method), fed by `BlockRng`: the four 64-bit words of the block first,
@@ -209,7 +209,7 @@ impl NoiseStream {
 }
 
 /// The normals of every (perceiver, sensor, detected object) of one tick,
-/// drawn once and shared by the noise levels of a run (MODEL.md §6: the
+/// drawn once and shared by the noise levels of a run (docs/model.md §6: the
 /// levels use the same draws, scaled by their own sigmas), so a study with
 /// `low` and `high` pays for one set of draws instead of two. Aligned with
 /// each sensor's detections in ascending id order (the order

@@ -1,4 +1,4 @@
-//! The sensing stage's per-tick step as the pipeline runs it (MODEL.md §8):
+//! The sensing stage's per-tick step as the pipeline runs it (docs/model.md §8):
 //! onboard sensing of a shard of perceivers plus each CAV's own fusion of
 //! its sensors ("the CAVs' own fusion belongs to their sensing shard"), so a
 //! shard outputs the ego's sensor lists and every other CAV's shared view.
@@ -84,7 +84,7 @@ pub struct SensingStage {
 
 impl SensingStage {
     /// A stage for `shard` with the sensing and fusion configuration (the
-    /// CAVs fuse their sensors with the same fusion as the ego, MODEL.md
+    /// CAVs fuse their sensors with the same fusion as the ego, docs/model.md
     /// §4.1). `raw`: CPM content `raw` (share each sensor's list) instead of
     /// `fused`.
     pub fn new(
@@ -253,7 +253,7 @@ impl SensingStage {
     /// A tick whose outputs nobody reads (the campaign's warm-up when the
     /// channel keeps no state between ticks): every filter advances exactly
     /// as in [`SensingStage::step_ref_with`], but no list is written and
-    /// the CAVs' own fusion (memoryless, MODEL.md §5) is not run. The next
+    /// the CAVs' own fusion (memoryless, docs/model.md §5) is not run. The next
     /// step's outputs are the same as if this tick had been a full step.
     pub fn advance(&mut self, gt: &GroundTruthFrame, vis: &Visibility, draws: Option<&TickDraws>) {
         self.buf.append(&mut self.out.ego);

@@ -167,7 +167,7 @@ pub enum ReportError {
     Sensing(#[from] SensingError),
 }
 
-/// The report over the recorded window (MODEL.md §1: 10 s after the
+/// The report over the recorded window (docs/model.md §1: 10 s after the
 /// warm-up) of the `world::World` run `seed`.
 pub fn ego_visibility_report(
     world_cfg: &world::WorldConfig,

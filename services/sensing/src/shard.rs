@@ -1,4 +1,4 @@
-//! Fleet sensing (MODEL.md §2-§3): a [`SensingShard`] owns the filters of
+//! Fleet sensing (docs/model.md §2-§3): a [`SensingShard`] owns the filters of
 //! the perceiving vehicles (ego and CAVs) whose id falls in its shard, and
 //! turns one ground-truth frame plus its [`Visibility`] into one
 //! `TrackList` per perceiver and sensor.
@@ -61,7 +61,7 @@ pub struct SensorOutput {
     pub host_id: u32,
     /// The sensor index on it.
     pub sensor: u32,
-    /// The track list (host-relative positions, MODEL.md §3).
+    /// The track list (host-relative positions, docs/model.md §3).
     pub list: Box<TrackList>,
     /// Ground-truth id of each track (evaluation side channel only).
     pub labels: Box<TruthLabels>,
@@ -71,7 +71,7 @@ pub struct SensorOutput {
 struct SensorState {
     next_track_id: u32,
     /// Live filters by truth id, ascending (internal association is ideal,
-    /// MODEL.md §3): `start..start + len` of the host's generation's arena.
+    /// docs/model.md §3): `start..start + len` of the host's generation's arena.
     start: u32,
     len: u32,
 }
@@ -574,7 +574,7 @@ impl SensingShard {
         };
         let dst = &mut arena.new;
         let dt = t - st.prev_time_s;
-        // MODEL.md §3: the host velocity the prediction subtracts (the
+        // docs/model.md §3: the host velocity the prediction subtracts (the
         // host's own for `relative`, zero for `ground-velocity`).
         let prev_v = self.prm.motion.host_term(st.prev_v);
         let mut rng: Option<NoiseStream> = None;
@@ -607,7 +607,7 @@ impl SensingShard {
                     .fill_normals(s as u32, visible, &mut sc.normals);
                 &sc.normals
             };
-            // Distances (MODEL.md §2: sigma at the sensor-to-object
+            // Distances (docs/model.md §2: sigma at the sensor-to-object
             // distance), the same numbers for every sensor at one mount;
             // noise `none` needs none (its sigmas are 0 at any distance).
             let same = s > 0 && sc.dists_pos == spos && sc.dists_ids.as_slice() == visible;
@@ -625,7 +625,7 @@ impl SensingShard {
             }
             // Merge the live filters (sorted by truth id) with the
             // visible ids (sorted): predict all, update the detected
-            // ones, start new ones, drop the expired (MODEL.md §3).
+            // ones, start new ones, drop the expired (docs/model.md §3).
             let alive = |f: &CvFilter| t - f.last_detection_s <= limit + 1e-9;
             sc.emitted.clear();
             let base = dst.len();
@@ -728,7 +728,7 @@ pub fn all_perceivers(gt: &GroundTruthFrame) -> Vec<u32> {
 }
 
 /// One noisy measurement of `ov` by sensor `sensor` at `spos` on `hv`
-/// (MODEL.md §2): z = [x, y, vx, vy] with the position relative to the
+/// (docs/model.md §2): z = [x, y, vx, vy] with the position relative to the
 /// host's centre, and the (sigma_pos, sigma_vel) used, taken at the
 /// sensor-to-object distance. Measured relative to the sensor and reported
 /// relative to the host centre (the mount offset is known exactly), which
@@ -999,7 +999,7 @@ pub mod reference {
     #[derive(Debug, Clone, Default)]
     struct SensorState {
         next_track_id: u32,
-        /// Live filters by truth id (internal association is ideal, MODEL.md §3).
+        /// Live filters by truth id (internal association is ideal, docs/model.md §3).
         filters: BTreeMap<u32, CvFilter4>,
     }
 

@@ -597,7 +597,7 @@ fn sharding_does_not_change_outputs() {
     assert!(SensingShard::new(&c, 9, ShardSpec { index: 3, count: 3 }).is_err());
 }
 
-/// Runs both filter motions (MODEL.md §3) over the same 15 ticks of a
+/// Runs both filter motions (docs/model.md §3) over the same 15 ticks of a
 /// 30-vehicle scene (every other vehicle a CAV, high noise) and returns
 /// whether every list of every tick is equal. `hosts_move`: the perceivers
 /// drive at 30 m/s, else they stand still while the others drive.
@@ -656,7 +656,7 @@ fn filter_motions_agree(hosts_move: bool, mounts: bool) -> bool {
     same
 }
 
-/// With every perceiver at rest the two filter motions of MODEL.md §3
+/// With every perceiver at rest the two filter motions of docs/model.md §3
 /// coincide (v_host = 0): the same tracks, bit for bit, in the lockstep and
 /// the per-sensor filter paths; with the hosts driving they differ.
 #[test]

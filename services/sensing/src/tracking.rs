@@ -1,4 +1,4 @@
-//! Sensor-level tracking (MODEL.md §3): one constant-velocity Kalman
+//! Sensor-level tracking (docs/model.md §3): one constant-velocity Kalman
 //! filter per sensor per object.
 //!
 //! State [x, y, vx, vy]: position relative to the perceiving vehicle's
@@ -31,7 +31,7 @@ use crate::config::FilterMotion;
 /// Filter constants taken from [`crate::SensingConfig`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FilterParams {
-    /// Motion model (MODEL.md §3): which host velocity the prediction
+    /// Motion model (docs/model.md §3): which host velocity the prediction
     /// subtracts ([`FilterMotion::host_term`], applied by the caller to the
     /// `v_host` it passes to `predict`).
     pub motion: FilterMotion,
@@ -44,7 +44,7 @@ pub struct FilterParams {
     /// Initial velocity standard deviation for position-only measurement.
     pub init_velocity_sigma: f64,
     /// Measurement variance the filter assumes relative to the true one
-    /// (`sensing.filter_noise_scale`; 1 = the true R, MODEL.md §3).
+    /// (`sensing.filter_noise_scale`; 1 = the true R, docs/model.md §3).
     pub noise_scale: f64,
 }
 
@@ -141,7 +141,7 @@ pub struct CvFilter {
 }
 
 impl CvFilter {
-    /// A filter initialised from the first detection (MODEL.md §3: x = z,
+    /// A filter initialised from the first detection (docs/model.md §3: x = z,
     /// P = R; with position-only measurement the velocity starts at 0 with
     /// `init_velocity_sigma`).
     pub fn init(
@@ -465,7 +465,7 @@ pub mod reference {
     }
 
     impl CvFilter4 {
-        /// A filter initialised from the first detection (MODEL.md §3: x = z,
+        /// A filter initialised from the first detection (docs/model.md §3: x = z,
         /// P = R; with position-only measurement the velocity starts at 0 with
         /// `init_velocity_sigma`).
         pub fn init(
@@ -797,7 +797,7 @@ mod tests {
         assert_consistent(mean_nees(1.0, 1.0, 5.01, 0.1, runs, 10, false), runs);
     }
 
-    /// The `ground-velocity` reading (MODEL.md §3) is consistent for a host
+    /// The `ground-velocity` reading (docs/model.md §3) is consistent for a host
     /// at rest (it is then the model's filter) and not for a moving one:
     /// each prediction misses the host's own displacement v_host dt, so the
     /// error is a bias the covariance does not hold. A large q only widens
@@ -982,7 +982,7 @@ mod tests {
         assert!((s[0] - 11.0).abs() < 1e-12 && (s[1] - 0.1).abs() < 1e-12);
     }
 
-    /// MODEL.md §3, the `ground-velocity` reading, against a two-step case
+    /// docs/model.md §3, the `ground-velocity` reading, against a two-step case
     /// computed by hand (exact rational arithmetic of the per-axis Kalman
     /// recursion): the host moves at 20 m/s along x and 1 m/s across, and
     /// the prediction ignores it (x_rel += v dt). q = 1, dt = 0.1 s,

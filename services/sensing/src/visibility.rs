@@ -1,4 +1,4 @@
-//! Visibility (MODEL.md §2): which vehicles each sensor of a perceiving
+//! Visibility (docs/model.md §2): which vehicles each sensor of a perceiving
 //! vehicle detects, with occlusion by every other vehicle's footprint.
 //!
 //! The rules (`center`, `corner`, `fraction:F`) implement one trait,
@@ -191,7 +191,7 @@ impl<'a> Scene<'a> {
 
     /// Fraction of the angle that vehicle `target` subtends at `sensor`
     /// not covered by a vehicle (other than `host`) nearer along the same
-    /// ray, estimated on `rays` equal sub-angles (MODEL.md §2 `fraction`).
+    /// ray, estimated on `rays` equal sub-angles (docs/model.md §2 `fraction`).
     pub fn visible_fraction(&self, sensor: [f64; 2], host: usize, target: usize, rays: u32) -> f64 {
         let r = &self.rects[target];
         let Some((lo, hi)) = r.angular_extent(sensor) else {
@@ -217,7 +217,7 @@ impl<'a> Scene<'a> {
     }
 }
 
-/// A visibility rule of MODEL.md §2: does the sensor at `sensor` on
+/// A visibility rule of docs/model.md §2: does the sensor at `sensor` on
 /// vehicle `host` see vehicle `target` (frame indices into `scene`)? The
 /// range check is done by the caller.
 pub trait VisibilityRule: Send + Sync + std::fmt::Debug {

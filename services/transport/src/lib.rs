@@ -1,5 +1,5 @@
 //! The iceoryx2 transport layer of the v2xfuse multi-process pipeline
-//! (MODEL.md §8): every stage process talks to the others only through this
+//! (docs/model.md §8): every stage process talks to the others only through this
 //! crate, so that service sizing, isolation and cleanup are decided in one
 //! place.
 //!

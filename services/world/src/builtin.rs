@@ -1,4 +1,4 @@
-//! Built-in mobility (MODEL.md §1): a ring road with IDM car following and
+//! Built-in mobility (docs/model.md §1): a ring road with IDM car following and
 //! MOBIL lane changes.
 //!
 //! Each direction is a ring of `road_length_m`: a vehicle leaving at one end

@@ -1,5 +1,5 @@
 //! Configuration of the world stage (TOML section `[world]`), with the
-//! defaults of MODEL.md §1. Every field is documented here; `docs/world.md`
+//! defaults of docs/model.md §1. Every field is documented here; `docs/world.md`
 //! repeats the table with the reasoning behind the choices.
 
 use serde::{Deserialize, Serialize};
@@ -227,25 +227,25 @@ impl LeaderSearch {
     }
 }
 
-/// Configuration of the world stage (MODEL.md §1).
+/// Configuration of the world stage (docs/model.md §1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct WorldConfig {
-    /// Road length, m (MODEL.md §1: 5000). x runs over [0, road_length_m).
+    /// Road length, m (docs/model.md §1: 5000). x runs over [0, road_length_m).
     pub road_length_m: f64,
-    /// Number of lanes, both directions together: 2 or 4 (MODEL.md §1: 4).
+    /// Number of lanes, both directions together: 2 or 4 (docs/model.md §1: 4).
     pub lanes: u32,
-    /// Lane width, m (MODEL.md §1: 3.5).
+    /// Lane width, m (docs/model.md §1: 3.5).
     pub lane_width_m: f64,
-    /// Vehicles per km over all lanes (MODEL.md §1: 60).
+    /// Vehicles per km over all lanes (docs/model.md §1: 60).
     pub density_veh_per_km: f64,
-    /// Share of trucks among the vehicles (MODEL.md §1: 0.1).
+    /// Share of trucks among the vehicles (docs/model.md §1: 0.1).
     pub truck_share: f64,
-    /// Passenger car footprint (MODEL.md §1: 4.5 x 1.8 m).
+    /// Passenger car footprint (docs/model.md §1: 4.5 x 1.8 m).
     pub car_size: Size,
-    /// Truck footprint (MODEL.md §1: 12 x 2.5 m).
+    /// Truck footprint (docs/model.md §1: 12 x 2.5 m).
     pub truck_size: Size,
-    /// Speed limit, m/s (MODEL.md §1: 33.3).
+    /// Speed limit, m/s (docs/model.md §1: 33.3).
     pub speed_limit_mps: f64,
     /// Desired speed of a car = speed limit x factor, factor drawn from a
     /// normal N(1, car_speed_sigma) truncated (by redrawing) to
@@ -273,15 +273,15 @@ pub struct WorldConfig {
     /// its initial placement to a steady state (see docs/world.md for the
     /// test that checks 120 s is enough).
     pub mobility_warmup_s: f64,
-    /// Sensing warm-up before the recorded window, s (MODEL.md §1: 1.0).
+    /// Sensing warm-up before the recorded window, s (docs/model.md §1: 1.0).
     pub sensing_warmup_s: f64,
-    /// Recorded window, s (MODEL.md §1: 10).
+    /// Recorded window, s (docs/model.md §1: 10).
     pub record_s: f64,
-    /// Share of CAVs, ego included (MODEL.md §1: 0.5).
+    /// Share of CAVs, ego included (docs/model.md §1: 0.5).
     pub cav_fraction: f64,
-    /// Ego selection window, lower x bound, m (MODEL.md §1: 1500).
+    /// Ego selection window, lower x bound, m (docs/model.md §1: 1500).
     pub ego_x_min_m: f64,
-    /// Ego selection window, upper x bound, m (MODEL.md §1: 3500).
+    /// Ego selection window, upper x bound, m (docs/model.md §1: 3500).
     pub ego_x_max_m: f64,
     /// Ground-truth source: `builtin`, `sumo` or `fcd:PATH`.
     pub mobility: String,
@@ -380,7 +380,7 @@ fn unit(key: &str, v: f64) -> Result<(), WorldError> {
     }
 }
 
-/// Ticks per second (MODEL.md §1: 10 Hz).
+/// Ticks per second (docs/model.md §1: 10 Hz).
 pub const TICKS_PER_S: f64 = 10.0;
 
 fn ticks(seconds: f64) -> u64 {

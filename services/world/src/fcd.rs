@@ -1,4 +1,4 @@
-//! SUMO FCD (`--fcd-output`) and vType readers (MODEL.md §1, SUMO.md).
+//! SUMO FCD (`--fcd-output`) and vType readers (docs/model.md §1, SUMO.md).
 //!
 //! The FCD is parsed with quick-xml's event reader (no DOM). Each
 //! `<vehicle>` row becomes a [`VehicleState`] in the road frame:
@@ -8,7 +8,7 @@
 //!   centre is the front minus half the length along the heading;
 //! - the footprint comes from the vehicle's `type` through [`TypeSizes`];
 //! - lanes map `EB_0 -> 0`, `EB_1 -> 1`, `WB_1 -> 2`, `WB_0 -> 3`
-//!   (MODEL.md §1 numbering from y = -5.25 to y = +5.25);
+//!   (docs/model.md §1 numbering from y = -5.25 to y = +5.25);
 //! - SUMO's string ids are remapped to `u32` 1, 2, ... in order of first
 //!   appearance, stable over the file.
 //!

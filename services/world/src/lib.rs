@@ -1,7 +1,7 @@
-//! The world stage (MODEL.md §1): highway mobility and the ground-truth
+//! The world stage (docs/model.md §1): highway mobility and the ground-truth
 //! frames every other stage consumes.
 //!
-//! - [`config`]: [`WorldConfig`] (TOML section `[world]`) with MODEL.md's
+//! - [`config`]: [`WorldConfig`] (TOML section `[world]`) with docs/model.md's
 //!   defaults and its validation.
 //! - [`builtin`]: the built-in ring road, IDM car following with MOBIL lane
 //!   changes.
@@ -131,7 +131,7 @@ pub struct World {
 impl World {
     /// Builds the world of run `run_seed`: validates `cfg`, prepares the
     /// mobility (built-in warm-up, SUMO run or FCD file), chooses the ego at
-    /// the first recorded tick and the CAVs (MODEL.md §1).
+    /// the first recorded tick and the CAVs (docs/model.md §1).
     pub fn new(cfg: &WorldConfig, run_seed: u64) -> Result<World, WorldError> {
         cfg.validate()?;
         let total_ticks = cfg.total_ticks();
@@ -218,7 +218,7 @@ impl World {
         Ok((at_first, max_id))
     }
 
-    /// Ego and CAV selection (MODEL.md §1), from `Stream::Selection`:
+    /// Ego and CAV selection (docs/model.md §1), from `Stream::Selection`:
     /// the ego uniformly among the vehicles on a central lane with
     /// `ego_x_min_m <= x <= ego_x_max_m` at the first recorded tick; then
     /// `round(cav_fraction * n) - 1` further CAVs drawn without

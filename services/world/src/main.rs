@@ -1,4 +1,4 @@
-//! `v2xfuse-world`: the world stage process (MODEL.md §1, §8). Publishes one
+//! `v2xfuse-world`: the world stage process (docs/model.md §1, §8). Publishes one
 //! ground-truth frame per tick on `ground_truth`: in lockstep once the eval
 //! stage has finished the previous tick (`done/eval`), in real time at 10 Hz
 //! on absolute `CLOCK_MONOTONIC` deadlines (tick k at t0 + k x 100 ms,

@@ -224,7 +224,7 @@ pub(super) fn sparse_assignment_with(
     }
 }
 
-/// The OAR assignment (MODEL.md §7): per truth, the index of its matched
+/// The OAR assignment (docs/model.md §7): per truth, the index of its matched
 /// fused object. Pairs `threshold` or more apart are forbidden; the number
 /// of pairs is maximised first, then the total distance minimised.
 pub fn constrained(truth: &[Point], fused: &[Point], threshold: f64) -> Vec<Option<usize>> {

@@ -1,5 +1,5 @@
 //! Optimal one-to-one assignments between ground truth and fused objects
-//! (MODEL.md §7), and GOSPA.
+//! (docs/model.md §7), and GOSPA.
 //!
 //! Every assignment is an exact minimum-cost assignment on INTEGER costs
 //! (distances in micrometres), solved by successive shortest augmenting
@@ -20,7 +20,7 @@
 //!   a forbidden cost larger than `(k + 1)` times the largest allowed cost
 //!   (`k` pairs at most), so one more pair always outweighs any distance
 //!   saving.
-//! - `unconstrained`: [`unconstrained`], the literal reading of MODEL.md
+//! - `unconstrained`: [`unconstrained`], the literal reading of docs/model.md
 //!   §7 (`oar_unconstrained`, opt-in through `eval.unconstrained`):
 //!   minimise the total distance over all pairs (every object of the
 //!   smaller side assigned), then count pairs under the threshold. One

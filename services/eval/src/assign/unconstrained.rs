@@ -1,9 +1,9 @@
-//! The unconstrained assignment (MODEL.md §7 `oar_unconstrained`).
+//! The unconstrained assignment (docs/model.md §7 `oar_unconstrained`).
 
 use super::rect::solve_rect_with;
 use super::{AssignScratch, Point, dist, micrometres, refill};
 
-/// The unconstrained assignment (MODEL.md §7 `oar_unconstrained`): per
+/// The unconstrained assignment (docs/model.md §7 `oar_unconstrained`): per
 /// truth, its fused object in the assignment minimising the total distance
 /// over all pairs, with no threshold (every object of the smaller side is
 /// assigned). Callers count the pairs under the threshold.

@@ -1,4 +1,4 @@
-//! Greedy association with the merging step, exactly as MODEL.md §5.2.
+//! Greedy association with the merging step, exactly as docs/model.md §5.2.
 //!
 //! Tie rule: pairs are visited by increasing cost, equal costs by the
 //! smaller canonical index, then the larger one, so the result is a function

@@ -1,7 +1,7 @@
 //! Greedy association with merging and representative consistency
 //! (`greedy-consistent`; docs/fusion.md, "Representative consistency").
 //!
-//! As the greedy of MODEL.md §5.2 (pairs by increasing cost, tie rule by
+//! As the greedy of docs/model.md §5.2 (pairs by increasing cost, tie rule by
 //! canonical indices, one track per source per cluster, the self-report
 //! class rule), except that a join or a merge also requires the two
 //! clusters' representatives to be a pair inside the gate. A cluster's

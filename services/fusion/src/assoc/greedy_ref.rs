@@ -1,6 +1,6 @@
 //! The previous greedy implementation, kept verbatim as the reference path
 //! for the equivalence test and the benchmark baseline (not registered by
-//! name). Greedy association with the merging step, exactly as MODEL.md §5.2.
+//! name). Greedy association with the merging step, exactly as docs/model.md §5.2.
 //!
 //! Tie rule: pairs are visited by increasing cost, equal costs by the
 //! smaller canonical index, then the larger one, so the result is a function

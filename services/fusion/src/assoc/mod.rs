@@ -1,4 +1,4 @@
-//! Track-to-track association (MODEL.md §5.2): one interface, several
+//! Track-to-track association (docs/model.md §5.2): one interface, several
 //! algorithms, chosen by name through [`from_name`].
 //!
 //! Every associator receives the tracks in canonical order (sorted by

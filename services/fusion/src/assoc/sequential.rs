@@ -1,9 +1,9 @@
-//! Sequential optimal assignment (MODEL.md §5.2 alternatives): the sources
+//! Sequential optimal assignment (docs/model.md §5.2 alternatives): the sources
 //! are taken one by one in canonical order; the tracks of each are assigned
 //! to the clusters built so far by an optimal assignment (Hungarian or
 //! auction), and unassigned tracks open new clusters.
 //!
-//! Choices where MODEL.md is silent:
+//! Choices where docs/model.md is silent:
 //! - a cluster is represented by the mean position of its members and the
 //!   mean of their position covariances (for the Mahalanobis gate);
 //! - the cost of a pair is the gate cost (squared Euclidean or squared

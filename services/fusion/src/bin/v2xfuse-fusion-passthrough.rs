@@ -2,7 +2,7 @@
 //! ipc-types, for stage swaps (docs/pipeline.md): no association, every
 //! input track becomes a fused object of its own, placed in the road frame
 //! (onboard tracks at the ego's fix + r, CPM objects at the transmitter's
-//! reference position + r, MODEL.md §5.1). It shows that a fleet file can
+//! reference position + r, docs/model.md §5.1). It shows that a fleet file can
 //! point `fusion` at another executable; its results differ from real
 //! fusion (more clusters, the same objects counted several times).
 

@@ -1,8 +1,8 @@
-//! Covariance intersection (Julier and Uhlmann; MODEL.md §5.3):
+//! Covariance intersection (Julier and Uhlmann; docs/model.md §5.3):
 //! P^-1 = sum_i w_i P_i^-1, x = P sum_i w_i P_i^-1 x_i, w on the simplex,
 //! chosen to minimise a criterion of P.
 //!
-//! Optimiser (MODEL.md is silent on it): every criterion is convex in w
+//! Optimiser (docs/model.md is silent on it): every criterion is convex in w
 //! (trace of a linear map of the inverse of an affine matrix function, or
 //! -ln det of an affine one), with analytic gradients
 //! d f / d w_i = -<P_i^-1, M>, M = P S P (S the position selector),
@@ -611,7 +611,7 @@ impl Tracks for Members<'_> {
 /// Covariance intersection (registry names `ci`, `ci-full-trace`, `ci-det`).
 ///
 /// Clusters whose covariances are all axis-separable (every track of the
-/// per-axis Kalman filter, MODEL.md §3) take the separable form of the same
+/// per-axis Kalman filter, docs/model.md §3) take the separable form of the same
 /// problem (two 2x2 blocks instead of a 4x4); others the dense form.
 #[derive(Debug, Clone)]
 pub struct Ci {
@@ -906,7 +906,7 @@ impl Ci {
     /// [`Ci::face_optimum`] when every track has the same covariance (the
     /// usual cluster of one vehicle's own sensors: sensors at one mount see
     /// an object from the same distance every tick, so their filters'
-    /// covariances agree bit for bit, MODEL.md §2-§3): the same decisions
+    /// covariances agree bit for bit, docs/model.md §2-§3): the same decisions
     /// and the same numbers as the general path, which would compute the
     /// same information matrix and the same gradient entry for every track.
     /// `Some(answer)` when decided, `None` to take the general path.

@@ -1,4 +1,4 @@
-//! Fast covariance intersection (MODEL.md §5.3): CI with weights from the
+//! Fast covariance intersection (docs/model.md §5.3): CI with weights from the
 //! inverse traces of the position blocks, w_i = (1/tr P_i) / sum_j (1/tr P_j),
 //! no optimisation. The position block is used, the same criterion as `ci`.
 

@@ -1,4 +1,4 @@
-//! Track-to-track fusion (MODEL.md §5.3): one interface, several rules,
+//! Track-to-track fusion (docs/model.md §5.3): one interface, several rules,
 //! chosen by name through [`from_name`].
 //!
 //! A fuser receives the tracks of one cluster (two or more; one-track

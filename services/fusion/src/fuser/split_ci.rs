@@ -6,8 +6,8 @@
 //! A track placed with the fix g_r carries, besides its own (filter and
 //! fusion) error of unknown correlation with the other tracks', the fix's
 //! GNSS error: common to every track placed with that fix, independent
-//! between fixes (MODEL.md §4.2: drawn per vehicle), of variance sigma^2
-//! per axis, and not part of the track's covariance (MODEL.md §5.1:
+//! between fixes (docs/model.md §4.2: drawn per vehicle), of variance sigma^2
+//! per axis, and not part of the track's covariance (docs/model.md §5.1:
 //! covariances carried over unchanged). So:
 //! 1. the tracks of one reference position are fused by CI (their GNSS
 //!    error is common, CI's weights are unaffected by it): x_k, P_k;

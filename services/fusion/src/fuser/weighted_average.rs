@@ -1,4 +1,4 @@
-//! Weighted average in information form (MODEL.md §5.3's naive
+//! Weighted average in information form (docs/model.md §5.3's naive
 //! independent-information fusion): P = (sum P_i^-1)^-1, x = P sum P_i^-1 x_i.
 
 use super::{FuseInput, Fuser};
