@@ -489,7 +489,8 @@ impl Greedy {
         // room for `n_sources` items (and source indices) is room for any
         // cluster of the call.
         let wide = n_sources > 128;
-        for cl in &mut self.clusters {
+        // A call opens at most `m` clusters.
+        for cl in &mut self.clusters[..m] {
             room(&mut cl.items, n_sources);
             if wide {
                 room(&mut cl.sources, n_sources);
