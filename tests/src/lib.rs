@@ -119,3 +119,29 @@ pub fn check_stage_cli(exe: &str) {
         "{name}: error does not name the file"
     );
 }
+
+/// The pid of a live child of `parent` whose executable name is `name`.
+pub fn child_named(parent: u32, name: &str) -> Option<u32> {
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        // "pid (comm) state ppid ..."; comm may hold spaces, so split after ')'.
+        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
+            continue;
+        };
+        let comm = &stat[open + 1..close];
+        let mut rest = stat[close + 1..].split_whitespace();
+        let (_state, ppid) = (rest.next(), rest.next().and_then(|p| p.parse::<u32>().ok()));
+        // comm is cut at 15 bytes. Exact match: a child between fork and
+        // exec still carries the parent's comm ("v2xfuse"), a prefix of
+        // every stage name.
+        if ppid == Some(parent) && comm == &name[..name.len().min(15)] {
+            return Some(pid);
+        }
+    }
+    None
+}

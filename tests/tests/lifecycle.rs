@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use e2e_tests::{ChildGuard, bin, read_json, v2xfuse, v2xfuse_ok};
+use e2e_tests::{ChildGuard, bin, child_named, read_json, v2xfuse, v2xfuse_ok};
 
 /// Pids of live processes whose command line mentions `prefix` (the stage
 /// processes get `--prefix <prefix>`).
@@ -52,29 +52,6 @@ fn assert_nothing_left_within(prefix: &str, within: Duration) {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-}
-
-/// The pid of a live child of `parent` whose executable name is `name`
-/// (`/proc/<pid>/stat`: "pid (comm) state ppid ...").
-fn child_named(parent: u32, name: &str) -> Option<u32> {
-    for e in std::fs::read_dir("/proc").ok()?.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
-            continue;
-        };
-        let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
-            continue;
-        };
-        let comm = &stat[open + 1..close];
-        let mut rest = stat[close + 1..].split_whitespace();
-        let (_state, ppid) = (rest.next(), rest.next().and_then(|p| p.parse::<u32>().ok()));
-        if ppid == Some(parent) && comm == &name[..name.len().min(15)] {
-            return Some(pid);
-        }
-    }
-    None
 }
 
 /// The `--prefix` argument of process `pid`.
