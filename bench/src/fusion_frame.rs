@@ -32,7 +32,7 @@ pub fn study_frame(seed: u64, noise: &str) -> Result<StudyFrame, String> {
     use std::sync::Arc;
     let wcfg = world::WorldConfig::default();
     let scfg = sensing::SensingConfig {
-        noise: noise.into(),
+        noise: noise.parse().map_err(|e| format!("noise {noise}: {e}"))?,
         ..Default::default()
     };
     let ccfg = channel::ChannelConfig::default();

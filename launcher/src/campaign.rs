@@ -13,13 +13,13 @@
 use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
-use ipc_types::{FusedList, TrackList, TruthLabels};
+use ipc_types::{FusedList, GroundTruthFrame, TrackList, TruthLabels};
 
 use channel::ChannelModel;
 use sensing::noise::TickDraws;
 use sensing::{ShardSpec, Visibility, VisibilityEngine};
 
-use crate::config::Config;
+use crate::config::{Config, PerceiverSelection};
 use crate::scenario::{NoiseLevel, Scenario};
 use crate::summary::{
     ClustersBin, Gospa, OarBin, PdrBin, Percentiles, SUMMARY_SCHEMA, ScenarioResult, Summary,
@@ -251,18 +251,131 @@ fn scenario_result(sc: Scenario, label: NoiseLevel, m: &eval::ScenarioMetrics) -
 }
 
 /// Runs one run with seed `seed` (run number `run`) and returns its
-/// accumulators.
+/// accumulators: the run's frames first (to choose the perceivers), then
+/// tick by tick the visibility and noise draws shared by the levels, each
+/// level's sensing, and per combo its channel, the ego's fusion and the
+/// evaluation.
 pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
     let cfg = &plan.cfg;
     let mut world = world::World::new(&cfg.world, seed).context("world")?;
     let ego_id = world.ego_id();
     let first = world.first_recorded_tick();
+    let mut sensing = sensing_stages(plan, seed)?;
+    let mut channels = channel_stages(plan, seed)?;
+    let like_of = draw_sources(&channels);
+    let memoryless_channels = channels.iter().flatten().all(|c| c.is_memoryless());
+    let ego_only = ego_only_levels(plan, &sensing);
+    let all_v2x = !ego_only.iter().any(|&e| e);
+    let noisy_levels = plan
+        .levels
+        .iter()
+        .filter(|&&l| l != NoiseLevel::None)
+        .count();
+    let mut ego = EgoSide::new(plan)?;
+    let mut draws = TickDraws::new();
+    let mut exact: Box<ipc_types::GnssFixes> = bytemuck::zeroed_box();
+    // The visibility of each frame, its buffers kept (the same result as
+    // `Visibility::compute`).
+    let mut engine = VisibilityEngine::new(&cfg.sensing).context("visibility")?;
+    let mut vis = Visibility::default();
+    // Per level: the CAV views as the channel takes them, the allocations
+    // kept from tick to tick.
+    let mut kept_views: Vec<CavViews<'static>> = Vec::new();
 
-    let mut sensing: Vec<(NoiseLevel, SensingStage)> = Vec::new();
+    // The run's frames, computed ahead so that the CAVs whose reports can
+    // reach a metric are known before the first tick.
+    let frames: Vec<Box<GroundTruthFrame>> = std::iter::from_fn(|| world.next_frame()).collect();
+    let select = Perceivers::new(cfg.perceiver_selection(), &frames, ego_id, first);
+    for mut gt in frames {
+        gt.header.run = run;
+        let tick = gt.header.tick;
+        engine
+            .compute_into(&gt, &select.at(&gt), &mut vis)
+            .context("visibility")?;
+        let vis = &vis;
+        let ego_vis = (!all_v2x).then(|| Visibility {
+            tick: vis.tick,
+            perceivers: vis.perceiver(ego_id).cloned().into_iter().collect(),
+        });
+        let vis_of = |k: usize| match &ego_vis {
+            Some(e) if ego_only[k] => e,
+            _ => vis,
+        };
+        let warm_up = tick < first;
+        // One set of noise draws for every noisy level (common random
+        // numbers, docs/model.md §6); `none` draws nothing.
+        let shared = (noisy_levels > 1).then(|| {
+            draws.fill(seed, vis);
+            &draws
+        });
+        if warm_up && memoryless_channels {
+            // Warm-up (docs/model.md §1): only the filters' state carries over;
+            // fusion is memoryless (§5) and so are these channels, so
+            // nothing else of this tick can reach a recorded tick.
+            for (k, (_, s)) in sensing.iter_mut().enumerate() {
+                s.advance(&gt, vis_of(k), shared);
+            }
+            continue;
+        }
+        // With memoryless channels, a CAV beyond the reach at this tick
+        // only advances its filters: its reports cannot reach a metric now
+        // and nothing of this tick's output carries over.
+        let reporting = memoryless_channels.then(|| select.reporting(&gt)).flatten();
+        let reports = |id: u32| {
+            reporting
+                .as_ref()
+                .is_none_or(|r| r.binary_search(&id).is_ok())
+        };
+        let outs: Vec<(NoiseLevel, &SensingOut)> = sensing
+            .iter_mut()
+            .enumerate()
+            .map(|(k, (l, s))| (*l, s.step_ref_reporting(&gt, vis_of(k), shared, reports)))
+            .collect();
+        exact_fixes_into(&gt, &mut exact);
+        let views = cav_views(&outs, std::mem::take(&mut kept_views));
+        for (i, c) in plan.combos.iter().enumerate() {
+            let Some(li) = outs.iter().position(|(l, _)| *l == c.level) else {
+                continue;
+            };
+            let (earlier, rest) = channels.split_at_mut(i);
+            let like = like_of[i].and_then(|j| earlier[j].as_ref());
+            let ch = rest[0].as_mut().map(|ch| match like {
+                Some(l) => ch.step_views_like(&gt, ego_id, &views[li], l),
+                None => ch.step_views(&gt, ego_id, &views[li]),
+            });
+            let fixes = ch.map(|o| &*o.fixes).unwrap_or(&*exact);
+            let Some(ego_fix) = fix_of(fixes, ego_id).copied() else {
+                bail!("run {run} tick {tick}: no GNSS fix for the ego {ego_id}");
+            };
+            if warm_up {
+                // the channel ran for its state; fusion is memoryless
+                continue;
+            }
+            let tick = ComboTick {
+                run,
+                gt: &gt,
+                ego_id,
+                ego_fix,
+                sensing: outs[li].1,
+                channel: ch,
+                fixes,
+                views: &views[li],
+            };
+            ego.step(plan, i, &tick)?;
+        }
+        kept_views = views.into_iter().map(CavViews::recycle).collect();
+    }
+    Ok(ego.finish(plan))
+}
+
+/// One sensing stage per noise level of the plan.
+fn sensing_stages(plan: &Plan, seed: u64) -> Result<Vec<(NoiseLevel, SensingStage)>> {
+    let cfg = &plan.cfg;
+    let raw = cfg.channel.cpm.content == channel::config::Content::Raw;
+    let mut sensing = Vec::new();
     for &level in &plan.levels {
         let mut scfg = cfg.sensing.clone();
-        scfg.noise = level.name().to_string();
-        let raw = cfg.channel.cpm.content == channel::config::Content::Raw;
+        scfg.noise = level.into();
         let mut stage = SensingStage::new(
             &scfg,
             &cfg.fusion,
@@ -274,7 +387,13 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         stage.set_fleet_pool(false);
         sensing.push((level, stage));
     }
-    let mut channels: Vec<Option<ChannelStage>> = Vec::new();
+    Ok(sensing)
+}
+
+/// One channel per combo that uses V2X (`None` for the others).
+fn channel_stages(plan: &Plan, seed: u64) -> Result<Vec<Option<ChannelStage>>> {
+    let cfg = &plan.cfg;
+    let mut channels = Vec::new();
     for c in &plan.combos {
         channels.push(if c.scenario.uses_v2x() {
             let model = if c.scenario.packet_loss() {
@@ -291,25 +410,27 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
             None
         });
     }
-    // A combo whose channel draws what an earlier combo's draws (the same
-    // scenario at another noise level: same link model and GNSS, docs/model.md
-    // §6 common random numbers) takes that tick's fixes and link fates
-    // from it instead of drawing them again (same numbers).
-    let like_of: Vec<Option<usize>> = (0..channels.len())
+    Ok(channels)
+}
+
+/// A combo whose channel draws what an earlier combo's draws (the same
+/// scenario at another noise level: same link model and GNSS, docs/model.md
+/// §6 common random numbers) takes that tick's fixes and link fates from
+/// it instead of drawing them again (same numbers): its index, per combo.
+fn draw_sources(channels: &[Option<ChannelStage>]) -> Vec<Option<usize>> {
+    (0..channels.len())
         .map(|i| {
             let c = channels[i].as_ref()?;
             (0..i).find(|&j| channels[j].as_ref().is_some_and(|d| c.shares_draws_with(d)))
         })
-        .collect();
-    let mut fusion = FusionStage::new(&cfg.fusion)?;
-    let mut evals: Vec<EvalStage> = (0..plan.combos.len())
-        .map(|i| EvalStage::new(plan.v2x.iter().any(|&(_, k)| k == i)))
-        .collect();
-    let mut fused: Box<FusedList> = bytemuck::zeroed_box();
-    let memoryless_channels = channels.iter().flatten().all(|c| c.is_memoryless());
-    // A level none of whose combos uses V2X needs no CAV: only the ego's
-    // own sensors reach its metrics (onboard-only scenarios, docs/model.md §6).
-    let ego_only: Vec<bool> = sensing
+        .collect()
+}
+
+/// Per sensing level: true if none of its combos uses V2X, so it needs no
+/// CAV (only the ego's own sensors reach its metrics: onboard-only
+/// scenarios, docs/model.md §6).
+fn ego_only_levels(plan: &Plan, sensing: &[(NoiseLevel, SensingStage)]) -> Vec<bool> {
+    sensing
         .iter()
         .map(|(l, _)| {
             !plan
@@ -317,152 +438,217 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
                 .iter()
                 .any(|c| c.level == *l && c.scenario.uses_v2x())
         })
-        .collect();
-    let all_v2x = !ego_only.iter().any(|&e| e);
-    let mut draws = TickDraws::new();
-    let mut exact: Box<ipc_types::GnssFixes> = bytemuck::zeroed_box();
-    let mut unions: Vec<Box<TruthLabels>> = Vec::new();
-    let mut union_ids: Vec<u32> = Vec::new();
-    let noisy_levels = plan
-        .levels
-        .iter()
-        .filter(|&&l| l != NoiseLevel::None)
-        .count();
+        .collect()
+}
 
-    // The visibility of each frame, its buffers kept (the same result as
-    // `Visibility::compute`).
-    let mut engine = VisibilityEngine::new(&cfg.sensing).context("visibility")?;
-    let mut vis = Visibility::default();
-    // Per level: the CAV views as the channel takes them, the allocations
-    // kept from tick to tick.
-    let mut kept_views: Vec<CavViews<'static>> = Vec::new();
+/// Per level: the CAV views as the channel takes them, in `kept`'s
+/// allocations.
+fn cav_views<'a>(
+    outs: &[(NoiseLevel, &'a SensingOut)],
+    mut kept: Vec<CavViews<'static>>,
+) -> Vec<CavViews<'a>> {
+    kept.resize_with(outs.len(), CavViews::default);
+    let mut views: Vec<CavViews> = kept.into_iter().map(CavViews::recycle).collect();
+    for ((_, s), v) in outs.iter().zip(views.iter_mut()) {
+        for c in &s.cavs {
+            v.push(c.host_id, c.lists.iter().map(|l| &**l), c.labels.iter());
+        }
+    }
+    views
+}
 
-    let radius = cfg.perceiver_radius_m();
-    while let Some(mut gt) = world.next_frame() {
-        gt.header.run = run;
-        let tick = gt.header.tick;
-        let t = gt.header.sim_time_s;
-        let perceivers = perceivers_near_ego(&gt, radius);
-        engine
-            .compute_into(&gt, &perceivers, &mut vis)
-            .context("visibility")?;
-        let vis = &vis;
-        let ego_vis = if all_v2x {
-            None
-        } else {
-            Some(Visibility {
-                tick: vis.tick,
-                perceivers: vis.perceiver(ego_id).cloned().into_iter().collect(),
-            })
-        };
-        let vis_of = |k: usize| match &ego_vis {
-            Some(e) if ego_only[k] => e,
-            _ => vis,
-        };
-        let warm_up = tick < first;
-        // One set of noise draws for every noisy level (common random
-        // numbers, docs/model.md §6); `none` draws nothing.
-        let shared = if noisy_levels > 1 {
-            draws.fill(seed, vis);
-            Some(&draws)
-        } else {
-            None
-        };
-        if warm_up && memoryless_channels {
-            // Warm-up (docs/model.md §1): only the filters' state carries over;
-            // fusion is memoryless (§5) and so are these channels, so
-            // nothing else of this tick can reach a recorded tick.
-            for (k, (_, s)) in sensing.iter_mut().enumerate() {
-                s.advance(&gt, vis_of(k), shared);
-            }
-            continue;
-        }
-        let outs: Vec<(NoiseLevel, &SensingOut)> = sensing
-            .iter_mut()
-            .enumerate()
-            .map(|(k, (l, s))| (*l, s.step_ref_with(&gt, vis_of(k), shared)))
+/// What one combo's fusion and evaluation take at one recorded tick.
+struct ComboTick<'a> {
+    run: u64,
+    gt: &'a GroundTruthFrame,
+    ego_id: u32,
+    ego_fix: ipc_types::GnssFix,
+    /// The combo's sensing level's output.
+    sensing: &'a SensingOut,
+    /// The combo's channel output (`None` without V2X).
+    channel: Option<&'a channel::pipeline::ChannelOut>,
+    /// The fixes in use (the channel's, else the exact ones).
+    fixes: &'a ipc_types::GnssFixes,
+    /// The CAV views of the combo's level.
+    views: &'a CavViews<'a>,
+}
+
+/// The ego's side of a run: one fusion stage (memoryless, reused by every
+/// combo), one evaluation per combo, and their buffers.
+struct EgoSide {
+    fusion: FusionStage,
+    fused: Box<FusedList>,
+    evals: Vec<EvalStage>,
+    /// Per CAV view: the union of its lists' labels (each a fixed-size
+    /// message of tens of KiB, boxed so that growing the vector moves
+    /// pointers, not messages).
+    #[allow(clippy::vec_box)]
+    unions: Vec<Box<TruthLabels>>,
+    union_ids: Vec<u32>,
+}
+
+impl EgoSide {
+    fn new(plan: &Plan) -> Result<EgoSide> {
+        Ok(EgoSide {
+            fusion: FusionStage::new(&plan.cfg.fusion)?,
+            fused: bytemuck::zeroed_box(),
+            evals: (0..plan.combos.len())
+                .map(|i| EvalStage::new(plan.v2x.iter().any(|&(_, k)| k == i)))
+                .collect(),
+            unions: Vec::new(),
+            union_ids: Vec::new(),
+        })
+    }
+
+    /// Combo `i` at one recorded tick: the ego's fusion of its onboard
+    /// lists and the CPMs it received, the capacity check, the evaluation.
+    fn step(&mut self, plan: &Plan, i: usize, t: &ComboTick) -> Result<()> {
+        let cfg = &plan.cfg;
+        let c = &plan.combos[i];
+        let (tick, time) = (t.gt.header.tick, t.gt.header.sim_time_s);
+        let ego_id = t.ego_id;
+        let onboard: Vec<&TrackList> = t.sensing.ego.iter().map(|o| &*o.list).collect();
+        let cpms: Vec<&ipc_types::Cpm> = t
+            .channel
+            .map(|o| o.delivered.iter().map(|d| &*d.cpm).collect())
+            .unwrap_or_default();
+        self.fusion.step(
+            tick,
+            time,
+            ego_id,
+            &t.ego_fix,
+            &onboard,
+            &cpms,
+            &mut self.fused,
+        );
+        check_capacity(cfg, c, t.run, tick, &onboard, &cpms, &self.fused)?;
+        let onboard_l: Vec<(&TrackList, &TruthLabels)> = t
+            .sensing
+            .ego
+            .iter()
+            .map(|o| (&*o.list, &*o.labels))
             .collect();
-        exact_fixes_into(&gt, &mut exact);
-        // Per level: the CAV views as the channel takes them.
-        kept_views.resize_with(outs.len(), CavViews::default);
-        let mut views: Vec<CavViews> = std::mem::take(&mut kept_views)
-            .into_iter()
-            .map(CavViews::recycle)
-            .collect();
-        for ((_, s), v) in outs.iter().zip(views.iter_mut()) {
-            for c in &s.cavs {
-                v.push(c.host_id, c.lists.iter().map(|l| &**l), c.labels.iter());
+        let cpms_l: Vec<(&ipc_types::Cpm, &TruthLabels)> = t
+            .channel
+            .map(|o| o.delivered.iter().map(|d| (&*d.cpm, &*d.labels)).collect())
+            .unwrap_or_default();
+        let n_unions = if self.evals[i].v2x.is_some() {
+            t.views.len()
+        } else {
+            0
+        };
+        while self.unions.len() < n_unions {
+            self.unions.push(bytemuck::zeroed_box());
+        }
+        for (k, u) in self.unions.iter_mut().enumerate().take(n_unions) {
+            union_labels_into(t.views.get(k).2, u, &mut self.union_ids);
+        }
+        let union_refs: Vec<&TruthLabels> = self.unions[..n_unions].iter().map(|l| &**l).collect();
+        self.evals[i].step(
+            &cfg.eval,
+            &EvalTick {
+                gt: t.gt,
+                fused: &self.fused,
+                onboard: &onboard_l,
+                cpms: &cpms_l,
+                fixes: t.fixes,
+                links: t.channel.map(|o| &*o.links),
+                cav_view_labels: &union_refs,
+                uses_v2x: c.scenario.uses_v2x(),
+            },
+        );
+        Ok(())
+    }
+
+    /// The run's accumulators.
+    fn finish(mut self, plan: &Plan) -> RunResult {
+        let mut result = RunResult::empty(plan);
+        result.runs = 1;
+        for (k, &(_, c)) in plan.v2x.iter().enumerate() {
+            if let Some(v) = &self.evals[c].v2x {
+                result.v2x[k] = v.clone();
             }
         }
-        for (i, c) in plan.combos.iter().enumerate() {
-            let Some(li) = outs.iter().position(|(l, _)| *l == c.level) else {
+        for (i, e) in self.evals.iter_mut().enumerate() {
+            result.stages[i] = std::mem::take(&mut e.scenario);
+        }
+        result
+    }
+}
+
+/// The CAVs a run simulates ([`PerceiverSelection`]).
+enum Perceivers {
+    /// At each tick, those within the radius (0: every CAV).
+    Radius(f64),
+    /// For the whole run, these ids (sorted, the ego among them), chosen
+    /// with this reach.
+    Fixed(Vec<u32>, f64),
+}
+
+impl Perceivers {
+    /// The selection of one run from its frames: with a reach, the ego
+    /// and every CAV that comes within it of the ego at a recorded tick
+    /// (tick >= `first`). Such a CAV is simulated from the first sensed
+    /// tick, so its trackers hold the same history as with every CAV
+    /// simulated; any other CAV's reports stay farther from the evaluated
+    /// region than a gate or a match reaches (`Config::perceiver_reach_m`).
+    fn new(
+        sel: PerceiverSelection,
+        frames: &[Box<GroundTruthFrame>],
+        ego: u32,
+        first: u64,
+    ) -> Self {
+        let reach = match sel {
+            PerceiverSelection::Radius(r) => return Perceivers::Radius(r),
+            PerceiverSelection::Reach(r) => r,
+        };
+        let mut ids = vec![ego];
+        for gt in frames.iter().filter(|gt| gt.header.tick >= first) {
+            let Some(e) = gt.vehicles().iter().find(|v| v.id == ego) else {
                 continue;
             };
-            let s = outs[li].1;
-            let (earlier, rest) = channels.split_at_mut(i);
-            let like = like_of[i].and_then(|j| earlier[j].as_ref());
-            let ch = rest[0].as_mut().map(|ch| match like {
-                Some(l) => ch.step_views_like(&gt, ego_id, &views[li], l),
-                None => ch.step_views(&gt, ego_id, &views[li]),
-            });
-            let fixes = ch.map(|o| &*o.fixes).unwrap_or(&*exact);
-            let Some(ego_fix) = fix_of(fixes, ego_id).copied() else {
-                bail!("run {run} tick {tick}: no GNSS fix for the ego {ego_id}");
-            };
-            let onboard: Vec<&TrackList> = s.ego.iter().map(|o| &*o.list).collect();
-            let cpms: Vec<&ipc_types::Cpm> = ch
-                .map(|o| o.delivered.iter().map(|d| &*d.cpm).collect())
-                .unwrap_or_default();
-            if warm_up {
-                // the channel ran for its state; fusion is memoryless
-                continue;
-            }
-            fusion.step(tick, t, ego_id, &ego_fix, &onboard, &cpms, &mut fused);
-            check_capacity(cfg, c, run, tick, &onboard, &cpms, &fused)?;
-            let onboard_l: Vec<(&TrackList, &TruthLabels)> =
-                s.ego.iter().map(|o| (&*o.list, &*o.labels)).collect();
-            let cpms_l: Vec<(&ipc_types::Cpm, &TruthLabels)> = ch
-                .map(|o| o.delivered.iter().map(|d| (&*d.cpm, &*d.labels)).collect())
-                .unwrap_or_default();
-            let n_unions = if evals[i].v2x.is_some() {
-                views[li].len()
-            } else {
-                0
-            };
-            while unions.len() < n_unions {
-                unions.push(bytemuck::zeroed_box());
-            }
-            for (k, u) in unions.iter_mut().enumerate().take(n_unions) {
-                union_labels_into(views[li].get(k).2, u, &mut union_ids);
-            }
-            let union_refs: Vec<&TruthLabels> = unions[..n_unions].iter().map(|l| &**l).collect();
-            evals[i].step(
-                &cfg.eval,
-                &EvalTick {
-                    gt: &gt,
-                    fused: &fused,
-                    onboard: &onboard_l,
-                    cpms: &cpms_l,
-                    fixes,
-                    links: ch.map(|o| &*o.links),
-                    cav_view_labels: &union_refs,
-                    uses_v2x: c.scenario.uses_v2x(),
-                },
+            ids.extend(
+                gt.vehicles()
+                    .iter()
+                    .filter(|v| v.is_cav() && (v.x - e.x).hypot(v.y - e.y) <= reach)
+                    .map(|v| v.id),
             );
         }
-        kept_views = views.into_iter().map(CavViews::recycle).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        Perceivers::Fixed(ids, reach)
     }
-    let mut result = RunResult::empty(plan);
-    result.runs = 1;
-    for (k, &(_, c)) in plan.v2x.iter().enumerate() {
-        if let Some(v) = &evals[c].v2x {
-            result.v2x[k] = v.clone();
+
+    /// With a reach, the perceivers of one frame within it of the ego (the
+    /// others' reports cannot reach a metric at this tick); `None` (all
+    /// report) with a radius.
+    fn reporting(&self, gt: &GroundTruthFrame) -> Option<Vec<u32>> {
+        let Perceivers::Fixed(ids, reach) = self else {
+            return None;
+        };
+        let e = gt.vehicles().iter().find(|v| v.is_ego())?;
+        let mut near: Vec<u32> = gt
+            .vehicles()
+            .iter()
+            .filter(|v| (v.x - e.x).hypot(v.y - e.y) <= *reach)
+            .map(|v| v.id)
+            .filter(|id| ids.binary_search(id).is_ok())
+            .collect();
+        near.sort_unstable();
+        Some(near)
+    }
+
+    /// The perceivers of one frame, sorted by id.
+    fn at(&self, gt: &GroundTruthFrame) -> Vec<u32> {
+        match self {
+            Perceivers::Radius(r) => perceivers_near_ego(gt, *r),
+            Perceivers::Fixed(ids, _) => {
+                let mut all = perceivers_near_ego(gt, 0.0);
+                all.retain(|id| ids.binary_search(id).is_ok());
+                all
+            }
         }
     }
-    for (i, e) in evals.iter_mut().enumerate() {
-        result.stages[i] = std::mem::take(&mut e.scenario);
-    }
-    Ok(result)
 }
 
 /// Fails the run when a message of the tick dropped content for lack of
@@ -525,6 +711,74 @@ fn check_capacity(
 mod tests {
     use super::*;
 
+    /// A frame of tick `tick` with vehicles `(id, flags, x)` on one lane.
+    fn frame(tick: u64, vehicles: &[(u32, u32, f64)]) -> Box<GroundTruthFrame> {
+        let mut f: Box<GroundTruthFrame> = bytemuck::zeroed_box();
+        f.header.tick = tick;
+        f.count = vehicles.len() as u32;
+        for (slot, &(id, flags, x)) in f.vehicles.iter_mut().zip(vehicles) {
+            slot.id = id;
+            slot.flags = flags;
+            slot.x = x;
+        }
+        f
+    }
+
+    /// The reach selection keeps, for every tick, the ego and each CAV
+    /// that is within the reach of the ego at some recorded tick, even
+    /// at ticks where it is farther; a CAV near only during the warm-up,
+    /// a CAV never near and a plain vehicle are left out.
+    #[test]
+    fn reach_selection_keeps_every_cav_that_comes_near_at_a_recorded_tick() {
+        use ipc_types::{FLAG_CAV, FLAG_EGO};
+        let (ego, cav) = (FLAG_EGO | FLAG_CAV, FLAG_CAV);
+        // ids: 1 ego at 0; 2 approaches (near only at the last tick);
+        // 3 near only during the warm-up (tick 0); 4 never near; 5 near but
+        // not a CAV.
+        let frames = vec![
+            frame(
+                0,
+                &[
+                    (1, ego, 0.0),
+                    (2, cav, 900.0),
+                    (3, cav, 50.0),
+                    (4, cav, 2000.0),
+                    (5, 0, 10.0),
+                ],
+            ),
+            frame(
+                1,
+                &[
+                    (1, ego, 0.0),
+                    (2, cav, 800.0),
+                    (3, cav, 600.0),
+                    (4, cav, 2000.0),
+                    (5, 0, 10.0),
+                ],
+            ),
+            frame(
+                2,
+                &[
+                    (1, ego, 0.0),
+                    (2, cav, 90.0),
+                    (3, cav, 700.0),
+                    (4, cav, 1999.0),
+                    (5, 0, 10.0),
+                ],
+            ),
+        ];
+        let sel = Perceivers::new(PerceiverSelection::Reach(100.0), &frames, 1, 1);
+        for f in &frames {
+            assert_eq!(sel.at(f), vec![1, 2], "tick {}", f.header.tick);
+        }
+        // A per-tick radius follows each tick instead.
+        let r = Perceivers::new(PerceiverSelection::Radius(100.0), &frames, 1, 1);
+        assert_eq!(r.at(&frames[0]), vec![1, 3]);
+        assert_eq!(r.at(&frames[2]), vec![1, 2]);
+        let every = Perceivers::new(PerceiverSelection::Radius(0.0), &frames, 1, 1);
+        assert_eq!(every.at(&frames[1]), vec![1, 2, 3, 4]);
+    }
+
     /// Onboard-only levels sense only the ego (exact): O1/O2 computed in a
     /// study of only onboard scenarios equal the same combos in the full
     /// study, accumulator for accumulator.
@@ -533,7 +787,7 @@ mod tests {
         let mut cfg = Config::default();
         cfg.world.record_s = 1.0;
         let full = Plan::new(&cfg).unwrap();
-        cfg.study.scenarios = vec!["O1".into(), "O2".into()];
+        cfg.study.scenarios = vec![Scenario::O1, Scenario::O2];
         let onboard = Plan::new(&cfg).unwrap();
         let a = run_one(&full, 0, 11).unwrap();
         let b = run_one(&onboard, 0, 11).unwrap();

@@ -53,9 +53,9 @@ pub struct StudyConfig {
     #[serde(with = "u64_seed")]
     pub seed: u64,
     /// Scenarios to evaluate (docs/model.md §6): any of O1, O2, V1, V2, V3, V4.
-    pub scenarios: Vec<String>,
+    pub scenarios: Vec<Scenario>,
     /// Noise levels for the scenarios with sensing error: `low`, `high`.
-    pub noise: Vec<String>,
+    pub noise: Vec<NoiseLevel>,
     /// Worker threads; 0 = one per core. Results do not depend on it.
     pub jobs: u32,
     /// Output directory.
@@ -79,8 +79,8 @@ impl Default for StudyConfig {
         StudyConfig {
             runs: 400,
             seed: 1,
-            scenarios: Scenario::ALL.iter().map(|s| s.id().to_string()).collect(),
-            noise: vec!["low".into(), "high".into()],
+            scenarios: Scenario::ALL.to_vec(),
+            noise: vec![NoiseLevel::Low, NoiseLevel::High],
             jobs: 0,
             out: PathBuf::from("results"),
             perceiver_radius_m: None,
@@ -90,11 +90,10 @@ impl Default for StudyConfig {
 }
 
 impl StudyConfig {
-    /// The scenarios, parsed.
+    /// The scenarios, each once, in the order given.
     pub fn scenarios(&self) -> Result<Vec<Scenario>> {
         let mut out = Vec::new();
-        for s in &self.scenarios {
-            let sc = Scenario::from_id(s)?;
+        for &sc in &self.scenarios {
             if !out.contains(&sc) {
                 out.push(sc);
             }
@@ -105,11 +104,12 @@ impl StudyConfig {
         Ok(out)
     }
 
-    /// The noise levels, parsed.
+    /// The noise levels, each once, in the order given (`none` is not a
+    /// study label: an error).
     pub fn noise_levels(&self) -> Result<Vec<NoiseLevel>> {
         let mut out = Vec::new();
-        for s in &self.noise {
-            let n = NoiseLevel::from_name(s)?;
+        for &n in &self.noise {
+            let n = n.as_label().context("in study.noise")?;
             if !out.contains(&n) {
                 out.push(n);
             }
@@ -170,10 +170,9 @@ impl Config {
         Ok(cfg)
     }
 
-    /// The perceiver radius in use, m: `study.perceiver_radius_m` if set,
-    /// else derived from the configuration (0, every CAV, when the
-    /// mobility is not the built-in one, whose speeds bound it, or the gate
-    /// is the 2-D Mahalanobis one, which bounds no distance).
+    /// How near the ego a CAV must come, m, for its reports to reach a
+    /// metric (`None`: no bound, the 2-D Mahalanobis gate bounds no
+    /// distance).
     ///
     /// A CAV `D` m from the ego reports objects no nearer than `D - range`
     /// (its sensors see `sensing.range_m`), placed with its GNSS error and
@@ -181,47 +180,81 @@ impl Config {
     /// object can touch the evaluated region (`max(eval.max_distance_m,
     /// eval.region_m)`) only through a fusion gate (`fusion.gate_m`; with
     /// the `mahalanobis4` gate its candidate radius or Euclidean floor,
-    /// whichever is larger) or a
-    /// match (`eval.match_threshold_m`): `R0 = region + range + gate +
-    /// threshold + 10 sigma` (730 m with the defaults). A CAV's tracks,
-    /// though, remember every measurement since its trackers started, so a
-    /// CAV that comes within `R0` at any tick must have been simulated
-    /// since the first sensed tick: the radius adds the largest closing
-    /// distance of two vehicles over the sensed time, `2 v_max T` with
-    /// `v_max = speed_limit_mps * car_speed_max_factor` (or the truck
-    /// speed, if larger) and `T = sensing_warmup_s + record_s` (opposite
-    /// directions close at twice the speed): 1610 m with the defaults.
-    /// Nearer radii change the region metrics by small amounts (docs/eval.md).
-    pub fn perceiver_radius_m(&self) -> f64 {
-        if let Some(r) = self.study.perceiver_radius_m {
-            return r;
-        }
+    /// whichever is larger) or a match (`eval.match_threshold_m`):
+    /// `region + range + gate + threshold + 10 sigma` (730 m with the
+    /// defaults).
+    pub fn perceiver_reach_m(&self) -> Option<f64> {
         // How far apart two tracks can be and still be associated.
         let gate_m = match self.fusion.gate.as_str() {
             "euclidean" => self.fusion.gate_m,
             "mahalanobis4" => self.fusion.candidate_radius_m.max(self.fusion.gate_floor_m),
             // The 2-D Mahalanobis gate has no distance bound.
-            _ => return 0.0,
+            _ => return None,
         };
-        if self.world.mobility != "builtin" {
+        Some(
+            self.eval.max_distance_m.max(self.eval.region_m)
+                + self.sensing.range_m
+                + gate_m
+                + self.eval.match_threshold_m
+                + 10.0 * self.channel.gnss.sigma_m,
+        )
+    }
+
+    /// Which CAVs the study simulates (docs/config.md `perceiver_radius_m`).
+    pub fn perceiver_selection(&self) -> PerceiverSelection {
+        match (self.study.perceiver_radius_m, self.perceiver_reach_m()) {
+            (Some(r), _) => PerceiverSelection::Radius(r),
+            (None, Some(reach)) => PerceiverSelection::Reach(reach),
+            (None, None) => PerceiverSelection::Radius(0.0),
+        }
+    }
+
+    /// The per-tick perceiver radius, m, of a pipeline that cannot look
+    /// ahead (the multi-process run): `study.perceiver_radius_m` if set,
+    /// else derived from the configuration (0, every CAV, when the
+    /// mobility is not the built-in one, whose speeds bound it, or the gate
+    /// is the 2-D Mahalanobis one, which bounds no distance).
+    ///
+    /// A CAV's tracks remember every measurement since its trackers
+    /// started, so a CAV that comes within [`Config::perceiver_reach_m`]
+    /// at any tick must have been simulated since the first sensed tick:
+    /// the radius adds to the reach the largest closing distance of two
+    /// vehicles over the sensed time, `2 v_max T` with `v_max =
+    /// speed_limit_mps * car_speed_max_factor` (or the truck speed, if
+    /// larger) and `T = sensing_warmup_s + record_s` (opposite directions
+    /// close at twice the speed): 1610 m with the defaults.
+    pub fn perceiver_radius_m(&self) -> f64 {
+        if let Some(r) = self.study.perceiver_radius_m {
+            return r;
+        }
+        let Some(reach) = self.perceiver_reach_m() else {
+            return 0.0;
+        };
+        if self.world.mobility != world::Mobility::Builtin {
             return 0.0;
         }
         let w = &self.world;
         let v_max = (w.speed_limit_mps * w.car_speed_max_factor)
             .max(w.speed_limit_mps.min(w.truck_max_speed_mps) * (1.0 + 2.0 * w.truck_speed_sigma));
-        let closing = 2.0 * v_max * (w.sensing_warmup_s + w.record_s);
-        self.eval.max_distance_m.max(self.eval.region_m)
-            + self.sensing.range_m
-            + gate_m
-            + self.eval.match_threshold_m
-            + 10.0 * self.channel.gnss.sigma_m
-            + closing
+        reach + 2.0 * v_max * (w.sensing_warmup_s + w.record_s)
     }
 
     /// The configuration as JSON (for `summary.json`).
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
     }
+}
+
+/// Which CAVs a study run simulates besides the ego.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PerceiverSelection {
+    /// At each tick, the CAVs within this many metres of the ego (0: every
+    /// CAV).
+    Radius(f64),
+    /// For the whole run, the CAVs that come within this many metres of
+    /// the ego at some recorded tick ([`Config::perceiver_reach_m`]): the
+    /// run is known ahead, so this is exact with the smallest set.
+    Reach(f64),
 }
 
 /// Merges `src` into `dst`: tables recursively, everything else replaced.
@@ -335,6 +368,177 @@ mod tests {
         }
     }
 
+    /// Numeric leaves of `v` (arrays of numbers count as one key), dotted.
+    fn numeric_keys(v: &serde_json::Value, path: &str, out: &mut Vec<(String, bool)>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, x) in m {
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    numeric_keys(x, &p, out);
+                }
+            }
+            serde_json::Value::Number(n) => out.push((path.to_string(), n.is_f64())),
+            serde_json::Value::Array(a) if a.iter().any(|x| x.is_number() || x.is_array()) => {
+                out.push((path.to_string(), true))
+            }
+            _ => {}
+        }
+    }
+
+    /// One end of a documented range: a number (or ±inf) and whether it
+    /// is included; `None` for a bound named by another key.
+    fn bound(text: &str) -> Option<f64> {
+        match text.trim() {
+            "inf" => Some(f64::INFINITY),
+            "-inf" => Some(f64::NEG_INFINITY),
+            t => t.parse().ok(),
+        }
+    }
+
+    /// Values just outside a documented range (`[a, b]`, `(a, b)`, `{..}`)
+    /// as TOML literals; for integer keys integers only.
+    fn outside(range: &str, float: bool) -> Vec<String> {
+        let lit = |v: f64| {
+            if float {
+                format!("{v:e}")
+            } else {
+                format!("{}", v as i128)
+            }
+        };
+        let mut out = Vec::new();
+        if float {
+            out.push("nan".to_string());
+        }
+        if let Some(set) = range.strip_prefix('{').and_then(|r| r.strip_suffix('}')) {
+            let vals: Vec<f64> = set.split(',').filter_map(bound).collect();
+            for v in &vals {
+                for probe in [v - 1.0, v + 1.0] {
+                    if !vals.contains(&probe) {
+                        out.push(lit(probe));
+                    }
+                }
+            }
+            return out;
+        }
+        let (lo_incl, rest) = match range.chars().next() {
+            Some('[') => (true, &range[1..]),
+            Some('(') => (false, &range[1..]),
+            _ => panic!("range `{range}`: expected [ or ("),
+        };
+        let hi_incl = range.ends_with(']');
+        let inner = &rest[..rest.len() - 1];
+        let (lo, hi) = inner
+            .split_once(',')
+            .unwrap_or_else(|| panic!("range `{range}`"));
+        let step = |v: f64| if float { v.abs().max(1.0) * 1e-6 } else { 1.0 };
+        if let Some(v) = bound(lo) {
+            out.extend(match (v.is_infinite(), lo_incl) {
+                (true, _) => float.then(|| "-inf".to_string()),
+                (false, true) => Some(lit(v - step(v))),
+                (false, false) => Some(lit(v)),
+            });
+        }
+        if let Some(v) = bound(hi) {
+            out.extend(match (v.is_infinite(), hi_incl) {
+                (true, _) => float.then(|| "inf".to_string()),
+                (false, true) if float => Some(lit(v + step(v))),
+                (false, true) => Some(format!("{}", v as i128 + 1)),
+                (false, false) => Some(lit(v)),
+            });
+        }
+        out
+    }
+
+    /// Issue 17: every numeric key has a documented range (docs/config.md,
+    /// "Ranges of the numeric keys"), and a value just outside either end
+    /// is refused at load with the key's name in the error. A numeric key
+    /// missing from the table fails the test.
+    #[test]
+    fn every_numeric_key_has_a_checked_documented_range() {
+        let doc = include_str!("../../docs/config.md");
+        let table = doc
+            .split("## Ranges of the numeric keys")
+            .nth(1)
+            .expect("the ranges section of docs/config.md");
+        let mut ranges: Vec<(String, String)> = Vec::new();
+        for line in table.lines().filter(|l| l.starts_with("| `")) {
+            let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+            let key = cells[1].trim_matches('`').to_string();
+            let range = cells[2].split('`').nth(1).unwrap_or("").to_string();
+            ranges.push((key, range));
+        }
+        let mut keys = Vec::new();
+        numeric_keys(
+            &serde_json::to_value(Config::default()).unwrap(),
+            "",
+            &mut keys,
+        );
+        // Optional keys (absent by default).
+        keys.push(("study.perceiver_radius_m".into(), true));
+        keys.push(("channel.link.beta".into(), true));
+        keys.push(("sensing.mount_offsets".into(), true));
+        let mut probed = 0;
+        let mut failures = Vec::new();
+        for (key, float) in &keys {
+            let range = ranges
+                .iter()
+                .find(|(k, _)| k == key)
+                .map(|(_, r)| r.clone())
+                .unwrap_or_else(|| panic!("{key}: no range in docs/config.md"));
+            if !(range.starts_with('[') || range.starts_with('(') || range.starts_with('{')) {
+                // list keys: described in words, probed below
+                continue;
+            }
+            let leaf = key.split_once('.').map(|(_, r)| r).unwrap_or(key);
+            for value in outside(&range, *float) {
+                let set = format!("{key}={value}");
+                match Config::load(None, std::slice::from_ref(&set)) {
+                    Ok(_) => failures.push(format!("{set}: accepted, outside {range}")),
+                    Err(e) if !format!("{e:#}").contains(leaf) => {
+                        failures.push(format!("{set}: the error does not name the key: {e:#}"))
+                    }
+                    Err(_) => {}
+                }
+                probed += 1;
+            }
+        }
+        assert!(failures.is_empty(), "{}", failures.join("\n"));
+        assert!(probed > 250, "{probed} probes");
+        for (key, _) in &ranges {
+            assert!(
+                keys.iter().any(|(k, _)| k == key),
+                "{key}: documented but no such numeric key"
+            );
+        }
+        // The list keys, element by element.
+        for (set, leaf) in [
+            (
+                "sensing.mount_offsets=[[0.0, nan], [0, 0], [0, 0], [0, 0], [0, 0]]",
+                "mount_offsets",
+            ),
+            ("sensing.mount_offsets=[[0.0, 0.0]]", "mount_offsets"),
+            (
+                "channel.link.cv2x.bler=[1.0, 0.9, 0.7, 0.4, 0.13, 0.045, 0.017, 0.007, 0.001, 0.001, 1.5]",
+                "bler",
+            ),
+            (
+                "channel.link.cv2x.bler_sinr_db=[0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 18.0]",
+                "bler_sinr_db",
+            ),
+            (
+                "channel.link.cv2x.bler_sinr_db=[0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.05]",
+                "bler_sinr_db",
+            ),
+        ] {
+            let e = format!("{:#}", Config::load(None, &[set.to_string()]).unwrap_err());
+            assert!(e.contains(leaf), "{set}: {e}");
+        }
+    }
+
     #[test]
     fn seeds_cover_all_of_u64_through_toml() {
         for seed in [0, 1, i64::MAX as u64, i64::MAX as u64 + 1, u64::MAX] {
@@ -388,7 +592,7 @@ mod tests {
         assert_eq!(set.perceiver_radius_m(), 900.0);
         let fcd = Config {
             world: world::WorldConfig {
-                mobility: "fcd:trace.xml".into(),
+                mobility: world::Mobility::Fcd("trace.xml".into()),
                 ..Default::default()
             },
             ..Config::default()
@@ -419,7 +623,7 @@ mod tests {
         .unwrap();
         assert_eq!(c.fusion.gate_m, 4.5);
         assert_eq!(c.study.runs, 7);
-        assert_eq!(c.fusion.association, "hungarian");
+        assert_eq!(c.fusion.association, fusion::config::Association::Hungarian);
     }
 
     #[test]
@@ -431,9 +635,51 @@ mod tests {
         let e = Config::load(None, &["fusion.gate_m=abc".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("fusion.gate_m"), "{e:#}");
         let e = Config::load(None, &["study.scenarios=[\"V9\"]".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("V9"), "{e:#}");
+        let e = format!("{e:#}");
+        assert!(e.contains("V9") && e.contains("study.scenarios"), "{e}");
+        for id in ["O1", "O2", "V1", "V2", "V3", "V4"] {
+            assert!(e.contains(id), "the valid scenarios are listed: {e}");
+        }
+        let e = Config::load(None, &["study.noise=[\"mid\"]".into()]).unwrap_err();
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("mid") && e.contains("low") && e.contains("high"),
+            "{e}"
+        );
+        let e = Config::load(None, &["study.noise=[\"none\"]".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("not a study label"), "{e:#}");
+        let c = Config::load(None, &["study.scenarios=[\"v3\", \"O1\"]".into()]).unwrap();
+        assert_eq!(c.study.scenarios, [Scenario::V3, Scenario::O1]);
         let e = Config::load(None, &["nokey".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("KEY=VALUE"), "{e:#}");
+    }
+
+    /// The sensing and world variants are enums read with the
+    /// configuration: a bad name is an error naming the key, the value and
+    /// the valid names; the benchmark baselines are not keys.
+    #[test]
+    fn bad_variant_names_list_the_valid_ones() {
+        for (set, want) in [
+            ("sensing.noise=medium", "`none`, `low`, `high`"),
+            ("sensing.visibility=bogus", "center, corner, fraction:F"),
+            ("sensing.filter_motion=absolute", "`ground-velocity`"),
+            ("world.mobility=carla", "builtin, sumo, fcd:PATH"),
+            ("sensing.occluder_index=brute-force", "unknown field"),
+            ("world.leader_search=naive", "unknown field"),
+        ] {
+            let (key, value) = set.split_once('=').unwrap();
+            let e = format!("{:#}", Config::load(None, &[set.into()]).unwrap_err());
+            let names_value = want == "unknown field" || e.contains(value);
+            assert!(
+                e.contains(key) && names_value && e.contains(want),
+                "{set}: {e}"
+            );
+        }
+        let c = Config::load(None, &["sensing.visibility=\"fraction:0.5\"".into()]).unwrap();
+        assert_eq!(
+            c.sensing.visibility,
+            sensing::VisibilityRuleKind::Fraction(0.5)
+        );
     }
 
     #[test]

@@ -10,6 +10,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use stage_runtime::Clock;
+
+use crate::scenario::{NoiseLevel, Scenario};
 use stage_runtime::deploy::DeployRequest;
 
 /// Largest `max_restarts` accepted.
@@ -74,7 +76,9 @@ pub struct StageSpec {
     pub backoff_ms: u64,
     /// A stage whose inputs of its next tick have arrived and that
     /// finishes no tick for this long is hung, ms (1..=3600000; default
-    /// the fleet's `health_timeout_ms`). Not for the world (no marker).
+    /// the fleet's `health_timeout_ms`). The world, which publishes no
+    /// marker, is hung when no stage finishes a tick for its timeout while
+    /// none has its inputs (real time; docs/pipeline.md).
     pub health_timeout_ms: Option<u64>,
     /// Deployment rehearsal: cores the process may run on (empty: any).
     /// Every sensing shard gets the same set.
@@ -135,9 +139,9 @@ impl StageSpec {
 #[serde(deny_unknown_fields, default)]
 pub struct Fleet {
     /// Scenario id (O1, O2, V1..V4).
-    pub scenario: String,
+    pub scenario: Scenario,
     /// Noise label (low, high).
-    pub noise: String,
+    pub noise: NoiseLevel,
     /// Run seed (default: `study.seed` of the configuration).
     pub seed: Option<u64>,
     /// Recorded ticks (sets `world.record_s = ticks / 10`); default: the
@@ -169,8 +173,8 @@ pub struct Fleet {
 impl Default for Fleet {
     fn default() -> Self {
         Fleet {
-            scenario: "V4".into(),
-            noise: "high".into(),
+            scenario: Scenario::V4,
+            noise: NoiseLevel::High,
             seed: None,
             ticks: None,
             clock: Clock::Lockstep,
@@ -219,6 +223,7 @@ impl Fleet {
 
     /// [`Fleet::validate`] for a machine of `cpus` cores.
     pub fn validate_on(&self, cpus: usize) -> Result<()> {
+        self.noise.as_label().context("fleet: noise")?;
         for (name, s) in &self.stages {
             if !STAGES.contains(&name.as_str()) {
                 bail!(
@@ -266,11 +271,6 @@ impl Fleet {
                 format!("stages.{name}.health_timeout_ms"),
                 s.health_timeout_ms,
             )?;
-            if name == "world" && s.health_timeout_ms.is_some() {
-                bail!(
-                    "fleet: stages.world.health_timeout_ms: the world publishes no completion marker; a stalled world is caught by timeout_ms"
-                );
-            }
         }
         if !(1..=MAX_TIMEOUT_MS).contains(&self.timeout_ms) {
             bail!(
@@ -315,6 +315,48 @@ impl Fleet {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 17: every numeric key of the fleet file is range-checked,
+    /// 0 for `timeout_ms` / `health_timeout_ms` included, with the key and
+    /// the value in the error (table of docs/config.md's last paragraph).
+    #[test]
+    fn every_numeric_fleet_key_is_range_checked() {
+        for (text, key) in [
+            ("timeout_ms = 0", "timeout_ms = 0"),
+            ("timeout_ms = 86400001", "timeout_ms = 86400001"),
+            ("health_timeout_ms = 0", "health_timeout_ms = 0"),
+            ("health_timeout_ms = 3600001", "health_timeout_ms = 3600001"),
+            ("grace_ms = 86400001", "grace_ms = 86400001"),
+            ("shards = 0", "shards = 0"),
+            ("shards = 9", "shards = 9"),
+            ("ticks = 0", "ticks = 0"),
+            (
+                "[stages.fusion]\nhealth_timeout_ms = 0",
+                "stages.fusion.health_timeout_ms = 0",
+            ),
+            (
+                "[stages.fusion]\nmax_restarts = 101",
+                "stages.fusion.max_restarts = 101",
+            ),
+            (
+                "[stages.fusion]\nbackoff_ms = 60001",
+                "stages.fusion.backoff_ms = 60001",
+            ),
+            (
+                "[stages.fusion]\nsched_fifo_priority = 0",
+                "sched_fifo_priority",
+            ),
+            (
+                "[stages.fusion]\nsched_fifo_priority = 100",
+                "sched_fifo_priority",
+            ),
+        ] {
+            let f: Fleet = toml::from_str(text).unwrap();
+            let e = format!("{:#}", f.validate_on(4).unwrap_err());
+            assert!(e.contains(key), "{text}: {e}");
+        }
+        Fleet::default().validate_on(4).unwrap();
+    }
 
     #[test]
     fn parse_defaults_and_errors() {

@@ -1,28 +1,13 @@
-//! The `v2xfuse` command: one subcommand per capability. Each subcommand
-//! lives in its own module under `cmd/`, parses its arguments with clap and
-//! calls into the stage libraries; errors are printed with their whole
-//! chain and turn into a non-zero exit code.
+//! The `v2xfuse` command: parses the command line and dispatches to the
+//! subcommand's module of the `launcher` library (`launcher::cmd`), which
+//! holds every capability; errors are printed with their whole chain and
+//! turn into a non-zero exit code.
 
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-mod campaign;
-mod cmd;
-mod config;
-mod figures;
-mod fleet;
-mod hlog;
-mod merge;
-mod orchestrate;
-mod outputs;
-mod paired;
-mod pipeline;
-mod scenario;
-mod shard;
-mod slurm;
-mod study;
-mod summary;
+use launcher::{cmd, orchestrate};
 
 /// V2X cooperative perception: simulate, fuse, evaluate.
 #[derive(Parser, Debug)]

@@ -26,7 +26,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use crate::campaign::{Plan, RunResult};
 use crate::cmd::sweep::{Variant, VariantResult};
 use crate::config::Config;
-use crate::shard::{Part, PartKind, Shard, config_digest, describe_runs, read_part};
+use crate::shard::{Part, PartKind, Shard, SweepPlot, config_digest, describe_runs, read_part};
 use crate::study::{fingerprint, first_difference};
 use crate::summary::{Provenance, Summary};
 
@@ -112,7 +112,11 @@ fn config_difference(a: &Part, b: &Part, ca: &[Config], cb: &[Config]) -> String
             .collect::<Vec<_>>()
     };
     if names(a) != names(b) {
-        return format!("variants {:?} vs {:?}", names(a), names(b));
+        return format!(
+            "variants {} vs {}",
+            plain_list(&names(a)),
+            plain_list(&names(b))
+        );
     }
     for ((va, vb), (x, y)) in a.variants.iter().zip(&b.variants).zip(ca.iter().zip(cb)) {
         let (fa, fb) = match (fingerprint(x), fingerprint(y)) {
@@ -127,11 +131,25 @@ fn config_difference(a: &Part, b: &Part, ca: &[Config], cb: &[Config]) -> String
             };
         }
         if va.sets != vb.sets {
-            return format!("variant `{}`: keys {:?} vs {:?}", va.name, va.sets, vb.sets);
+            return format!(
+                "variant `{}`: keys {} vs {}",
+                va.name,
+                plain_list(&va.sets),
+                plain_list(&vb.sets)
+            );
         }
     }
     if a.plot != b.plot {
-        return format!("the sweep's plot choice: {:?} vs {:?}", a.plot, b.plot);
+        let plot = |p: &Option<SweepPlot>| {
+            p.as_ref().map_or("none".to_string(), |p| {
+                format!("scenario {}, noise {}", p.scenario, p.noise)
+            })
+        };
+        return format!(
+            "the sweep's plot choice: {} vs {}",
+            plot(&a.plot),
+            plot(&b.plot)
+        );
     }
     "the configuration digest".into()
 }
@@ -403,9 +421,61 @@ pub fn merge_to(paths: &[PathBuf], out: &Path) -> Result<(Checked, Outcome)> {
     Ok((checked, outcome))
 }
 
+/// `a, b, c` in backquotes (`(none)` if empty): a list for a message.
+fn plain_list(items: &[String]) -> String {
+    if items.is_empty() {
+        return "(none)".into();
+    }
+    items
+        .iter()
+        .map(|s| format!("`{s}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 17: plain words, not Rust debug text, where two parts differ.
+    #[test]
+    fn part_differences_are_in_plain_words() {
+        let part = |names: &[&str], plot: Option<SweepPlot>| Part {
+            format: crate::shard::PART_FORMAT.into(),
+            version: crate::shard::PART_VERSION,
+            kind: PartKind::Sweep,
+            shard: Shard::new(0, 1).unwrap(),
+            runs: 1,
+            run_indices: vec![0],
+            config_digest: String::new(),
+            plot,
+            v2xfuse_version: String::new(),
+            jobs: 1,
+            elapsed_s: 0.0,
+            variants: names
+                .iter()
+                .map(|n| crate::shard::PartVariant {
+                    name: n.to_string(),
+                    sets: vec![],
+                    config: serde_json::Value::Null,
+                    stages: vec![],
+                    v2x: vec![],
+                    rows: vec![],
+                })
+                .collect(),
+        };
+        let d = config_difference(&part(&["a"], None), &part(&["a", "b"], None), &[], &[]);
+        assert_eq!(d, "variants `a` vs `a`, `b`");
+        let plot = SweepPlot {
+            scenario: "V4".into(),
+            noise: "high".into(),
+        };
+        let d = config_difference(&part(&["a"], None), &part(&["a"], Some(plot)), &[], &[]);
+        assert_eq!(
+            d,
+            "the sweep's plot choice: none vs scenario V4, noise high"
+        );
+    }
     use crate::shard::{ShardVariant, SweepPlot, run_part, write_part};
 
     fn cfg(extra: &[&str]) -> Config {

@@ -233,6 +233,11 @@ fn interrupt(g: &mut RunGuard, signal: transport::Termination, grace: Duration) 
     })
 }
 
+/// One run of the fleet under the iceoryx2 prefix `run`: checks the
+/// fleet, prepares `out`, creates the run's services, starts the stages
+/// downstream first and waits for their readiness, starts the world,
+/// supervises the ticks, stops in order and builds the summary from the
+/// eval process's accumulators.
 fn run_with(
     cfg: &Config,
     scenario: Scenario,
@@ -243,225 +248,42 @@ fn run_with(
 ) -> Result<ProcessRun> {
     let cfg = single_scenario_config(cfg, scenario, label);
     let plan = Plan::new(&cfg)?;
-    if fleet.clock == stage_runtime::Clock::Lockstep
-        && let Some((name, s)) = fleet
-            .stages
-            .iter()
-            .find(|(_, s)| s.restart != Restart::Never)
-    {
-        bail!(
-            "fleet: stages.{name}.restart = \"{}\" needs clock = \"realtime\": in lockstep every stage waits for the tick the restarted one lost",
-            s.restart.name()
-        );
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    for sub in ["logs", "latency", "stats"] {
-        let d = out.join(sub);
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d)?;
-    }
-    let _ = std::fs::remove_file(out.join("eval-accumulators.json"));
-    let cfg_path = out.join("config.toml");
-    std::fs::write(
-        &cfg_path,
-        toml::to_string(&cfg).context("serialising the config")?,
-    )
-    .with_context(|| format!("writing {}", cfg_path.display()))?;
-    let total = cfg.world.total_ticks();
-    let first = cfg.world.first_recorded_tick();
-    let shards = fleet.shards;
-    let noise = NoiseLevel::for_scenario(scenario, label).name();
-
-    // SIGINT/SIGTERM become a flag read by `poll` (ordered stop).
-    let ep = Endpoint::new_handling_termination(&run, "launcher")?;
-    let topology = Topology::create(&ep, shards)?;
-    let t = Topics::new(&run.prefix);
-    let mut watch: Vec<(String, Stage, u32)> = (0..shards)
-        .map(|i| (format!("sensing-{i}"), Stage::Sensing, i))
-        .collect();
-    watch.extend([
-        ("channel".to_string(), Stage::Channel, 0),
-        ("fusion".to_string(), Stage::Fusion, 0),
-        ("eval".to_string(), Stage::Eval, 0),
-    ]);
-    let mut subs = Vec::new();
-    for (_, s, i) in &watch {
-        subs.push(open::<TickDone>(&ep, &t.done(*s, *i))?.subscriber()?);
-    }
-    let control = open::<TickDone>(&ep, &t.control())?.publisher(None)?;
-    let mut g = RunGuard {
-        run: run.clone(),
-        procs: Vec::new(),
-        ep: Some(ep),
-        topology: Some(topology),
-        subs,
-        control: Some(control),
-        watch_names: watch.iter().map(|w| w.0.clone()).collect(),
-        policies: crate::fleet::STAGES
-            .iter()
-            .map(|st| (st.to_string(), fleet.stage(st)))
-            .collect(),
-        restarts: Restarts::default(),
+    check_restart_clock(fleet)?;
+    let cfg_path = prepare_out(out, &cfg)?;
+    let watch = watched(fleet.shards);
+    let mut g = open_run(&run, fleet, &watch)?;
+    let launch = Launch {
+        fleet,
+        run: &run,
+        out,
+        cfg_path: &cfg_path,
+        scenario,
+        noise: NoiseLevel::for_scenario(scenario, label),
+        first_recorded_tick: cfg.world.first_recorded_tick(),
     };
-
-    let common = |stage: &str| -> Vec<String> {
-        let mut a = vec![
-            "--prefix".into(),
-            run.prefix.clone(),
-            "--iox-root".into(),
-            run.root.to_string_lossy().into_owned(),
-            "--config".into(),
-            cfg_path.to_string_lossy().into_owned(),
-            "--scenario".into(),
-            scenario.id().into(),
-            "--noise".into(),
-            noise.into(),
-            "--clock".into(),
-            fleet.clock.name().into(),
-            "--shards".into(),
-            shards.to_string(),
-            "--out".into(),
-            out.to_string_lossy().into_owned(),
-        ];
-        if stage == "eval" {
-            a.extend(["--first-recorded-tick".into(), first.to_string()]);
-        }
-        a
-    };
-    let spawn = |g: &mut RunGuard, stage: &str, name: &str, extra: &[String]| -> Result<()> {
-        let exe = stage_exe(fleet, stage)?;
-        let log = out.join("logs").join(format!("{name}.log"));
-        let spec = fleet.stage(stage);
-        let mut args = common(stage);
-        args.extend(spec.deploy_args());
-        args.extend(extra.iter().cloned());
-        args.extend(spec.args.iter().cloned());
-        let child = start_child(&exe, &args, &run, &log)
-            .with_context(|| format!("starting stage {name}"))?;
-        g.procs.push(Proc {
-            name: name.to_string(),
-            stage: stage.to_string(),
-            child,
-            log,
-            exe,
-            args,
-            restarts: 0,
-        });
-        Ok(())
-    };
-
-    let timeout = Duration::from_millis(fleet.timeout_ms);
-    // Downstream first, so every subscriber exists before its publisher sends.
-    spawn(&mut g, "eval", "eval", &[])?;
-    spawn(&mut g, "fusion", "fusion", &[])?;
-    spawn(&mut g, "channel", "channel", &[])?;
-    for i in 0..shards {
-        spawn(
-            &mut g,
-            "sensing",
-            &format!("sensing-{i}"),
-            &["--shard".into(), format!("{i}/{shards}")],
-        )?;
-    }
     let waiter = Waiter::new(false)?;
-    let grace = Duration::from_millis(fleet.grace_ms);
-    let mut ready = vec![false; watch.len()];
-    let mut last: Vec<Option<u64>> = vec![None; watch.len()];
-    let mut last_eval: Option<u64> = None;
-    let started = Instant::now();
-    while !ready.iter().all(|r| *r) {
-        poll(
-            &mut g,
-            &waiter,
-            grace,
-            &mut ready,
-            &mut last,
-            &mut last_eval,
-        )?;
-        if started.elapsed() > timeout {
-            let missing: Vec<&str> = watch
-                .iter()
-                .zip(&ready)
-                .filter(|(_, r)| !**r)
-                .map(|(w, _)| w.0.as_str())
-                .collect();
-            bail!("stages not ready after {timeout:?}: {}", missing.join(", "));
-        }
-    }
+    let mut sv = Supervisor {
+        waiter,
+        grace: Duration::from_millis(fleet.grace_ms),
+        timeout: Duration::from_millis(fleet.timeout_ms),
+        ready: vec![false; watch.len()],
+        last: vec![None; watch.len()],
+        last_eval: None,
+        watch,
+    };
+    launch.start_downstream(&mut g)?;
+    sv.wait_ready(&mut g)?;
     let wall_start = std::time::SystemTime::now();
-    spawn(&mut g, "world", "world", &[])?;
+    launch.spawn(&mut g, "world", "world", &[])?;
     let run_started = Instant::now();
-    let mut last_progress = Instant::now();
-    let mut seen = None;
-    let mut health = Health::new(&watch, fleet);
-    while last_eval.map(|k| k + 1) != Some(total) {
-        poll(
-            &mut g,
-            &waiter,
-            grace,
-            &mut ready,
-            &mut last,
-            &mut last_eval,
-        )?;
-        for (i, w) in watch.iter().enumerate() {
-            if let Some(at) = g.restarts.started.remove(&w.0) {
-                health.restarted(i, at);
-            }
-        }
-        if let Some((i, hung)) = health.check(&watch, &last, total, Instant::now()) {
-            let j = g.procs.iter().position(|p| p.name == watch[i].0);
-            let spec = fleet.stage(watch[i].1.name());
-            let done = j.map_or(0, |j| g.procs[j].restarts);
-            match (j, may_restart(&spec, false, done)) {
-                (Some(j), Ok(())) => {
-                    restart(&mut g, j, &hung, &last)?;
-                    g.restarts.started.remove(&watch[i].0);
-                    health.restarted(i, Instant::now());
-                }
-                (_, Err(why)) => bail!(
-                    "{hung}; {why}; last tick finished per stage: {}; see the logs in {}",
-                    per_stage(&watch, &last),
-                    out.join("logs").display()
-                ),
-                (None, Ok(())) => bail!("{hung}"),
-            }
-        }
-        if last_eval != seen {
-            seen = last_eval;
-            last_progress = Instant::now();
-        }
-        if last_progress.elapsed() > timeout {
-            // Which stage stalled: the last tick each one finished (a hung
-            // stage and everything downstream of it stop at the same tick;
-            // the logs say which one stopped first).
-            let eval_done = last_eval.map_or("none".to_string(), |t| format!("tick {t}"));
-            bail!(
-                "no progress for {} ms: eval finished {eval_done} of {total} ticks; last tick finished per stage: {}; see the logs in {}",
-                timeout.as_millis(),
-                per_stage(&watch, &last),
-                out.join("logs").display()
-            );
-        }
-    }
+    sv.supervise(&mut g, fleet, out, cfg.world.total_ticks())?;
     let elapsed = run_started.elapsed();
-    stop_all(&mut g, grace)?;
+    stop_all(&mut g, sv.grace)?;
     let supervision = supervision_report(&g.restarts, out)?;
-
-    let acc_path = out.join("eval-accumulators.json");
-    let text = std::fs::read_to_string(&acc_path)
-        .with_context(|| format!("reading {}", acc_path.display()))?;
-    let acc: EvalOutput =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", acc_path.display()))?;
-    let mut result = RunResult::empty(&plan);
-    result.runs = 1;
-    result.stages[0] = acc.scenario_acc;
-    if let (Some(slot), Some(v)) = (result.v2x.first_mut(), acc.v2x_acc) {
-        *slot = v;
-    }
-    let mut summary = result.summary(&plan, &cfg);
+    let mut summary = summary_of(out, &plan, &cfg)?;
     summary.provenance = Provenance {
         version: env!("CARGO_PKG_VERSION").to_string(),
-        jobs: 4 + shards,
+        jobs: 4 + fleet.shards,
         elapsed_s: elapsed.as_secs_f64(),
         mode: "processes".into(),
         supervision,
@@ -475,6 +297,327 @@ fn run_with(
             length: elapsed,
         },
     })
+}
+
+/// A restart policy needs the real-time clock: in lockstep every stage
+/// waits for the tick the restarted one lost.
+fn check_restart_clock(fleet: &Fleet) -> Result<()> {
+    if fleet.clock == stage_runtime::Clock::Lockstep
+        && let Some((name, s)) = fleet
+            .stages
+            .iter()
+            .find(|(_, s)| s.restart != Restart::Never)
+    {
+        bail!(
+            "fleet: stages.{name}.restart = \"{}\" needs clock = \"realtime\": in lockstep every stage waits for the tick the restarted one lost",
+            s.restart.name()
+        );
+    }
+    Ok(())
+}
+
+/// Empties `out`'s `logs`, `latency` and `stats`, removes an earlier
+/// run's accumulators and writes the run's configuration
+/// (`out/config.toml`, which every stage reads); returns its path.
+fn prepare_out(out: &Path, cfg: &Config) -> Result<PathBuf> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for sub in ["logs", "latency", "stats"] {
+        let d = out.join(sub);
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d)?;
+    }
+    let _ = std::fs::remove_file(out.join(eval::pipeline::EvalOutput::FILE));
+    let cfg_path = out.join("config.toml");
+    std::fs::write(
+        &cfg_path,
+        toml::to_string(cfg).context("serialising the config")?,
+    )
+    .with_context(|| format!("writing {}", cfg_path.display()))?;
+    Ok(cfg_path)
+}
+
+/// The stages whose completion markers the launcher watches: every
+/// sensing shard, channel, fusion, eval (process name, stage, shard).
+fn watched(shards: u32) -> Vec<(String, Stage, u32)> {
+    let mut watch: Vec<(String, Stage, u32)> = (0..shards)
+        .map(|i| (format!("sensing-{i}"), Stage::Sensing, i))
+        .collect();
+    watch.extend([
+        ("channel".to_string(), Stage::Channel, 0),
+        ("fusion".to_string(), Stage::Fusion, 0),
+        ("eval".to_string(), Stage::Eval, 0),
+    ]);
+    watch
+}
+
+/// The launcher's side of the run: its node (SIGINT/SIGTERM become a flag
+/// read by `poll`, for the ordered stop), every service pre-created, a
+/// subscriber to each watched stage's markers and the stop topic, in the
+/// guard that cleans up.
+fn open_run(run: &RunConfig, fleet: &Fleet, watch: &[(String, Stage, u32)]) -> Result<RunGuard> {
+    let ep = Endpoint::new_handling_termination(run, "launcher")?;
+    let topology = Topology::create(&ep, fleet.shards)?;
+    let t = Topics::new(&run.prefix);
+    let mut subs = Vec::new();
+    for (_, s, i) in watch {
+        subs.push(open::<TickDone>(&ep, &t.done(*s, *i))?.subscriber()?);
+    }
+    let control = open::<TickDone>(&ep, &t.control())?.publisher(None)?;
+    Ok(RunGuard {
+        run: run.clone(),
+        procs: Vec::new(),
+        ep: Some(ep),
+        topology: Some(topology),
+        subs,
+        control: Some(control),
+        watch_names: watch.iter().map(|w| w.0.clone()).collect(),
+        policies: crate::fleet::STAGES
+            .iter()
+            .map(|st| (st.to_string(), fleet.stage(st)))
+            .collect(),
+        restarts: Restarts::default(),
+    })
+}
+
+/// What every stage process is started with.
+struct Launch<'a> {
+    fleet: &'a Fleet,
+    run: &'a RunConfig,
+    out: &'a Path,
+    cfg_path: &'a Path,
+    scenario: Scenario,
+    /// The scenario's noise level (`none` without sensing error).
+    noise: NoiseLevel,
+    first_recorded_tick: u64,
+}
+
+impl Launch<'_> {
+    /// The common arguments of `stage` (`stage_runtime::StageArgs`).
+    fn common_args(&self, stage: &str) -> Vec<String> {
+        let mut a = vec![
+            "--prefix".into(),
+            self.run.prefix.clone(),
+            "--iox-root".into(),
+            self.run.root.to_string_lossy().into_owned(),
+            "--config".into(),
+            self.cfg_path.to_string_lossy().into_owned(),
+            "--scenario".into(),
+            self.scenario.id().into(),
+            "--noise".into(),
+            self.noise.name().into(),
+            "--clock".into(),
+            self.fleet.clock.name().into(),
+            "--shards".into(),
+            self.fleet.shards.to_string(),
+            "--out".into(),
+            self.out.to_string_lossy().into_owned(),
+        ];
+        if stage == "eval" {
+            a.extend([
+                "--first-recorded-tick".into(),
+                self.first_recorded_tick.to_string(),
+            ]);
+        }
+        a
+    }
+
+    /// Starts process `name` of `stage` with the common arguments, the
+    /// fleet's deployment knobs, `extra` and the fleet's own arguments.
+    fn spawn(&self, g: &mut RunGuard, stage: &str, name: &str, extra: &[String]) -> Result<()> {
+        let exe = stage_exe(self.fleet, stage)?;
+        let log = self.out.join("logs").join(format!("{name}.log"));
+        let spec = self.fleet.stage(stage);
+        let mut args = self.common_args(stage);
+        args.extend(spec.deploy_args());
+        args.extend(extra.iter().cloned());
+        args.extend(spec.args.iter().cloned());
+        let child = start_child(&exe, &args, self.run, &log)
+            .with_context(|| format!("starting stage {name}"))?;
+        g.procs.push(Proc {
+            name: name.to_string(),
+            stage: stage.to_string(),
+            child,
+            log,
+            exe,
+            args,
+            restarts: 0,
+        });
+        Ok(())
+    }
+
+    /// Starts every stage but the world, downstream first, so every
+    /// subscriber exists before its publisher sends.
+    fn start_downstream(&self, g: &mut RunGuard) -> Result<()> {
+        self.spawn(g, "eval", "eval", &[])?;
+        self.spawn(g, "fusion", "fusion", &[])?;
+        self.spawn(g, "channel", "channel", &[])?;
+        let shards = self.fleet.shards;
+        for i in 0..shards {
+            let shard = ["--shard".into(), format!("{i}/{shards}")];
+            self.spawn(g, "sensing", &format!("sensing-{i}"), &shard)?;
+        }
+        Ok(())
+    }
+}
+
+/// The launcher's view of the watched stages while the run goes on.
+struct Supervisor {
+    waiter: Waiter,
+    grace: Duration,
+    /// Longest wait for readiness, or for progress of eval.
+    timeout: Duration,
+    watch: Vec<(String, Stage, u32)>,
+    ready: Vec<bool>,
+    /// The last tick each watched stage finished.
+    last: Vec<Option<u64>>,
+    last_eval: Option<u64>,
+}
+
+impl Supervisor {
+    fn poll(&mut self, g: &mut RunGuard) -> Result<()> {
+        poll(
+            g,
+            &self.waiter,
+            self.grace,
+            &mut self.ready,
+            &mut self.last,
+            &mut self.last_eval,
+        )
+    }
+
+    /// Waits until every watched stage has published its readiness marker;
+    /// after `timeout`, fails naming those that have not.
+    fn wait_ready(&mut self, g: &mut RunGuard) -> Result<()> {
+        let started = Instant::now();
+        while !self.ready.iter().all(|r| *r) {
+            self.poll(g)?;
+            if started.elapsed() > self.timeout {
+                let missing: Vec<&str> = self
+                    .watch
+                    .iter()
+                    .zip(&self.ready)
+                    .filter(|(_, r)| !**r)
+                    .map(|(w, _)| w.0.as_str())
+                    .collect();
+                bail!(
+                    "stages not ready after {} ms: {}",
+                    self.timeout.as_millis(),
+                    missing.join(", ")
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Runs until eval has finished the last of `total` ticks: restarts
+    /// hung stages where their policy allows (else fails naming them), and
+    /// fails when eval makes no progress for `timeout`.
+    fn supervise(&mut self, g: &mut RunGuard, fleet: &Fleet, out: &Path, total: u64) -> Result<()> {
+        let mut last_progress = Instant::now();
+        let mut seen = None;
+        let mut health = Health::new(&self.watch, fleet);
+        // The world publishes no marker: it is hung when no stage finishes
+        // a tick for the world's health timeout while none of them has the
+        // inputs of its next tick (each waits for a frame).
+        let world_timeout = Duration::from_millis(fleet.health_timeout_ms("world"));
+        let mut last_marker = Instant::now();
+        let mut marks = self.last.clone();
+        while self.last_eval.map(|k| k + 1) != Some(total) {
+            self.poll(g)?;
+            if self.last != marks {
+                marks.clone_from(&self.last);
+                last_marker = Instant::now();
+            }
+            for (i, w) in self.watch.iter().enumerate() {
+                if let Some(at) = g.restarts.started.remove(&w.0) {
+                    health.restarted(i, at);
+                    last_marker = last_marker.max(at);
+                }
+            }
+            if let Some((i, hung)) = health.check(&self.watch, &self.last, total, Instant::now()) {
+                self.handle_hung(g, fleet, out, &mut health, i, &hung)?;
+            } else if health.all_wait_for_inputs() && last_marker.elapsed() >= world_timeout {
+                let after = self
+                    .last
+                    .iter()
+                    .flatten()
+                    .max()
+                    .map_or("before the first tick".to_string(), |t| {
+                        format!("after tick {t}")
+                    });
+                bail!(
+                    "stage world hung {after}: no stage finished a tick for {} ms \
+                     (health_timeout_ms of the world) while every stage waited for a frame; \
+                     last tick finished per stage: {}; see the logs in {}",
+                    world_timeout.as_millis(),
+                    per_stage(&self.watch, &self.last),
+                    out.join("logs").display()
+                );
+            }
+            if self.last_eval != seen {
+                seen = self.last_eval;
+                last_progress = Instant::now();
+            }
+            if last_progress.elapsed() > self.timeout {
+                // Which stage stalled: the last tick each one finished (a
+                // hung stage and everything downstream of it stop at the
+                // same tick; the logs say which one stopped first).
+                let eval_done = self
+                    .last_eval
+                    .map_or("none".to_string(), |t| format!("tick {t}"));
+                bail!(
+                    "no progress for {} ms: eval finished {eval_done} of {total} ticks; last tick finished per stage: {}; see the logs in {}",
+                    self.timeout.as_millis(),
+                    per_stage(&self.watch, &self.last),
+                    out.join("logs").display()
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Watched stage `i` is hung (`hung` says how): restart it if its
+    /// policy allows, else fail naming it and every stage's last tick.
+    fn handle_hung(
+        &self,
+        g: &mut RunGuard,
+        fleet: &Fleet,
+        out: &Path,
+        health: &mut Health,
+        i: usize,
+        hung: &str,
+    ) -> Result<()> {
+        let j = g.procs.iter().position(|p| p.name == self.watch[i].0);
+        let spec = fleet.stage(self.watch[i].1.name());
+        let done = j.map_or(0, |j| g.procs[j].restarts);
+        match (j, may_restart(&spec, false, done)) {
+            (Some(j), Ok(())) => {
+                restart(g, j, hung, &self.last)?;
+                g.restarts.started.remove(&self.watch[i].0);
+                health.restarted(i, Instant::now());
+                Ok(())
+            }
+            (_, Err(why)) => bail!(
+                "{hung}; {why}; last tick finished per stage: {}; see the logs in {}",
+                per_stage(&self.watch, &self.last),
+                out.join("logs").display()
+            ),
+            (None, Ok(())) => bail!("{hung}"),
+        }
+    }
+}
+
+/// The run's summary from the eval process's accumulators (the campaign's
+/// code, so the same schema and numbers as the in-process run).
+fn summary_of(out: &Path, plan: &Plan, cfg: &Config) -> Result<Summary> {
+    let acc = eval::pipeline::EvalOutput::read(out)?;
+    let mut result = RunResult::empty(plan);
+    result.runs = 1;
+    result.stages[0] = acc.scenario_acc;
+    if let (Some(slot), Some(v)) = (result.v2x.first_mut(), acc.v2x_acc) {
+        *slot = v;
+    }
+    Ok(result.summary(plan, cfg))
 }
 
 /// The restarts and lost ticks of a run, if any stage was restarted: also
@@ -539,6 +682,9 @@ pub(crate) struct Health {
     /// Per watched stage: since when the inputs of its next tick are
     /// known to have arrived (reset by each of its markers).
     waiting_since: Vec<Option<(u64, Instant)>>,
+    /// Lockstep clock: the world publishes tick `k` once eval finished
+    /// `k - 1`.
+    lockstep: bool,
 }
 
 impl Health {
@@ -550,18 +696,21 @@ impl Health {
         Health {
             timeout,
             waiting_since: vec![None; watch.len()],
+            lockstep: fleet.clock == stage_runtime::Clock::Lockstep,
         }
     }
 
     /// Whether the inputs of tick `k` of watched stage `i` are known to
     /// have arrived, from the markers of the others: a sensing shard's
     /// input is the world's frame (out once another stage finished tick
-    /// `k`, or in lockstep once eval finished `k - 1`); the channel's are
+    /// `k`, or in lockstep once eval finished `k - 1`: there a world that
+    /// stops looks like a hung shard); the channel's are
     /// every shard's outputs; fusion's the channel's and the shards';
     /// eval's fusion's. A stage whose producer is missing (hung,
     /// restarting) is not blamed: in real time it may skip ticks without
     /// output.
     fn inputs_arrived(
+        lockstep: bool,
         watch: &[(String, Stage, u32)],
         last: &[Option<u64>],
         i: usize,
@@ -572,13 +721,21 @@ impl Health {
         match watch[i].1 {
             Stage::Sensing => {
                 (0..watch.len()).any(|j| j != i && done(j))
-                    || (k > 0 && of(Stage::Eval).any(|j| last[j].is_some_and(|t| t + 1 >= k)))
+                    || (lockstep
+                        && k > 0
+                        && of(Stage::Eval).any(|j| last[j].is_some_and(|t| t + 1 >= k)))
             }
             Stage::Channel => of(Stage::Sensing).all(done),
             Stage::Fusion => of(Stage::Channel).all(done) && of(Stage::Sensing).all(done),
             Stage::Eval => of(Stage::Fusion).all(done),
             Stage::World => false,
         }
+    }
+
+    /// True if, at the last [`Health::check`], no watched stage had the
+    /// inputs of its next tick (every one waits for the world's frame).
+    pub(crate) fn all_wait_for_inputs(&self) -> bool {
+        self.waiting_since.iter().all(Option::is_none)
     }
 
     /// Watched stage `i` was restarted at `now`: it has a whole timeout
@@ -600,7 +757,7 @@ impl Health {
     ) -> Option<(usize, String)> {
         for i in 0..watch.len() {
             let k = last[i].map_or(0, |t| t + 1);
-            if k >= total || !Self::inputs_arrived(watch, last, i, k) {
+            if k >= total || !Self::inputs_arrived(self.lockstep, watch, last, i, k) {
                 self.waiting_since[i] = None;
                 continue;
             }
@@ -627,17 +784,6 @@ impl Health {
         }
         None
     }
-}
-
-/// The eval process's output file (see `services/eval/src/main.rs`).
-#[derive(serde::Deserialize)]
-struct EvalOutput {
-    #[allow(dead_code)]
-    scenario: String,
-    #[allow(dead_code)]
-    ticks: u64,
-    scenario_acc: eval::ScenarioAccumulator,
-    v2x_acc: Option<eval::V2xAccumulator>,
 }
 
 /// Waits up to 200 ms for markers, records readiness, the last tick each
@@ -854,7 +1000,7 @@ pub fn write_latency(
         let key = (order, format!("{stage}.{metric}"));
         let slot = merged.entry(key).or_insert_with(new_histogram);
         slot.add(&h)
-            .map_err(|e| anyhow!("merging {}: {e:?}", path.display()))?;
+            .map_err(|e| anyhow!("merging {}: {e}", path.display()))?;
     }
     let us = |v: u64| v as f64 / 1000.0;
     let mut stages = serde_json::Map::new();

@@ -34,8 +34,8 @@ const DEPTH: usize = 4;
 /// and `study.noise` narrowed to `scenario` and `label`.
 pub fn single_scenario_config(cfg: &Config, scenario: Scenario, label: NoiseLevel) -> Config {
     let mut c = cfg.clone();
-    c.study.scenarios = vec![scenario.id().to_string()];
-    c.study.noise = vec![label.name().to_string()];
+    c.study.scenarios = vec![scenario];
+    c.study.noise = vec![label];
     c.study.runs = 1;
     // The stage processes read the radius as a number.
     c.study.perceiver_radius_m = Some(cfg.perceiver_radius_m());
@@ -43,8 +43,8 @@ pub fn single_scenario_config(cfg: &Config, scenario: Scenario, label: NoiseLeve
 }
 
 /// One run of `scenario` at `label` with run seed `cfg.study.seed`, in one
-/// process; `threaded` runs each stage on its own thread.
-#[allow(dead_code)] // called by `v2xfuse run --in-process`
+/// process (`v2xfuse run --in-process`); `threaded` runs each stage on its
+/// own thread (`--threads`).
 pub fn run_in_process(
     cfg: &Config,
     scenario: Scenario,
@@ -98,7 +98,7 @@ fn run_threaded(
 
     let mut sensing = {
         let mut scfg = cfg.sensing.clone();
-        scfg.noise = level.name().to_string();
+        scfg.noise = level.into();
         let raw = cfg.channel.cpm.content == channel::config::Content::Raw;
         SensingStage::new(
             &scfg,

@@ -1,80 +1,16 @@
 //! The scenarios of docs/model.md §6 and the noise levels of §2.
 
 use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
 
-/// A scenario of docs/model.md §6.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Scenario {
-    /// Onboard only, no sensing error.
-    O1,
-    /// Onboard only, sensing error.
-    O2,
-    /// Onboard + V2X, no error at all.
-    V1,
-    /// + sensing error.
-    V2,
-    /// + packet loss.
-    V3,
-    /// + GNSS error.
-    V4,
-}
+/// A scenario of docs/model.md §6: the one definition, shared with the
+/// stage processes.
+pub use v2x_common::scenario::Scenario;
 
-impl Scenario {
-    /// All scenarios in table order.
-    pub const ALL: [Scenario; 6] = [
-        Scenario::O1,
-        Scenario::O2,
-        Scenario::V1,
-        Scenario::V2,
-        Scenario::V3,
-        Scenario::V4,
-    ];
-
-    /// The id as in docs/model.md §6.
-    pub fn id(self) -> &'static str {
-        match self {
-            Scenario::O1 => "O1",
-            Scenario::O2 => "O2",
-            Scenario::V1 => "V1",
-            Scenario::V2 => "V2",
-            Scenario::V3 => "V3",
-            Scenario::V4 => "V4",
-        }
-    }
-
-    /// Parses an id (case-insensitive).
-    pub fn from_id(s: &str) -> Result<Scenario> {
-        for sc in Scenario::ALL {
-            if sc.id().eq_ignore_ascii_case(s.trim()) {
-                return Ok(sc);
-            }
-        }
-        bail!("unknown scenario `{s}`: expected one of O1, O2, V1, V2, V3, V4")
-    }
-
-    /// Sensing error on (docs/model.md §6).
-    pub fn sensing_error(self) -> bool {
-        !matches!(self, Scenario::O1 | Scenario::V1)
-    }
-
-    /// CPMs are fused.
-    pub fn uses_v2x(self) -> bool {
-        !matches!(self, Scenario::O1 | Scenario::O2)
-    }
-
-    /// Packet losses on (the configured link model; otherwise ideal).
-    pub fn packet_loss(self) -> bool {
-        matches!(self, Scenario::V3 | Scenario::V4)
-    }
-
-    /// GNSS error on (the configured GNSS model; otherwise exact fixes).
-    pub fn gnss_error(self) -> bool {
-        matches!(self, Scenario::V4)
-    }
-}
-
-/// Sensing noise level (docs/model.md §2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// Sensing noise level (docs/model.md §2); in files its name (`none`,
+/// `low`, `high`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum NoiseLevel {
     /// No sensing error.
     None,
@@ -94,16 +30,14 @@ impl NoiseLevel {
         }
     }
 
-    /// Parses `low` or `high` (the study's labels).
-    pub fn from_name(s: &str) -> Result<NoiseLevel> {
-        match s.trim() {
-            "low" => Ok(NoiseLevel::Low),
-            "high" => Ok(NoiseLevel::High),
-            "none" => bail!(
+    /// `self` if it is a study label (`low`, `high`); `none` is not one.
+    pub fn as_label(self) -> Result<NoiseLevel> {
+        if self == NoiseLevel::None {
+            bail!(
                 "noise level `none` is not a study label: O1 and V1 are the scenarios without sensing error; use low, high"
-            ),
-            other => bail!("unknown noise level `{other}`: expected low or high"),
+            );
         }
+        Ok(self)
     }
 
     /// The noise level a scenario uses under the study label `label`.
@@ -116,37 +50,24 @@ impl NoiseLevel {
     }
 }
 
+impl From<NoiseLevel> for sensing::NoiseModel {
+    /// The sensing stage's noise model of the level (`sensing.noise`).
+    fn from(level: NoiseLevel) -> sensing::NoiseModel {
+        match level {
+            NoiseLevel::None => sensing::NoiseModel::None,
+            NoiseLevel::Low => sensing::NoiseModel::Low,
+            NoiseLevel::High => sensing::NoiseModel::High,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn table_of_model_section_6() {
+    fn noise_labels() {
         use Scenario::*;
-        let t: Vec<(bool, bool, bool, bool)> = Scenario::ALL
-            .iter()
-            .map(|s| {
-                (
-                    s.sensing_error(),
-                    s.uses_v2x(),
-                    s.packet_loss(),
-                    s.gnss_error(),
-                )
-            })
-            .collect();
-        assert_eq!(
-            t,
-            vec![
-                (false, false, false, false),
-                (true, false, false, false),
-                (false, true, false, false),
-                (true, true, false, false),
-                (true, true, true, false),
-                (true, true, true, true),
-            ]
-        );
-        assert_eq!(Scenario::from_id("v3").unwrap(), V3);
-        assert!(Scenario::from_id("V7").is_err());
         assert_eq!(
             NoiseLevel::for_scenario(O1, NoiseLevel::High),
             NoiseLevel::None
@@ -155,5 +76,11 @@ mod tests {
             NoiseLevel::for_scenario(V4, NoiseLevel::High),
             NoiseLevel::High
         );
+        let e = NoiseLevel::None.as_label().unwrap_err().to_string();
+        assert!(
+            e.contains("not a study label") && e.contains("low, high"),
+            "{e}"
+        );
+        assert_eq!(NoiseLevel::Low.as_label().unwrap(), NoiseLevel::Low);
     }
 }

@@ -30,9 +30,9 @@ use anyhow::{Context, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::campaign::{Plan, RunResult, run_one};
+use crate::campaign::{Plan, RunResult};
 use crate::config::Config;
-use crate::study::{Progress, RunRows, effective_jobs, fingerprint};
+use crate::study::{Progress, RunRows, effective_jobs, fingerprint, run_on_workers};
 
 /// Name of the partial result in a shard's output directory.
 pub const PART_FILE: &str = "part.json";
@@ -199,8 +199,16 @@ pub fn config_digest(
         "plot": plot,
     });
     let text = serde_json::to_vec(&canon).context("serialising the configuration")?;
-    let hash = Sha256::digest(&text);
-    Ok(hash.iter().map(|b| format!("{b:02x}")).collect())
+    Ok(sha256_hex(&text))
+}
+
+/// The SHA-256 of `bytes` as 64 lower-case hex digits (the digests of
+/// `part.json` and of the study checkpoint).
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// The accumulators and per-run rows of one variant's share of runs.
@@ -229,50 +237,25 @@ pub fn run_runs(
     let next = AtomicU64::new(0);
     let done = AtomicU64::new(0);
     let total = Mutex::new((RunResult::empty(plan), Vec::new()));
-    let first_error: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     progress(0, n);
-    std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            scope.spawn(|| {
-                loop {
-                    if first_error.lock().map(|e| e.is_some()).unwrap_or(true) {
-                        return;
-                    }
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&run) = runs.get(k as usize) else {
-                        return;
-                    };
-                    let seed = v2x_common::rng::run_seed(cfg.study.seed, run);
-                    match run_one(plan, run, seed) {
-                        Ok(result) => {
-                            let row = row_of.map(|f| f(&result));
-                            if let Ok(mut t) = total.lock() {
-                                // Exact integer sums: the order of merging
-                                // does not change them.
-                                t.0.merge(&result);
-                                if let Some(row) = row {
-                                    t.1.push((run, row));
-                                }
-                            }
-                            progress(done.fetch_add(1, Ordering::Relaxed) + 1, n);
-                        }
-                        Err(e) => {
-                            if let Ok(mut slot) = first_error.lock() {
-                                slot.get_or_insert(e.context(format!("run {run} (seed {seed})")));
-                            }
-                            return;
-                        }
-                    }
-                }
-            });
+    let next_run = || {
+        let k = next.fetch_add(1, Ordering::Relaxed);
+        runs.get(k as usize).copied()
+    };
+    run_on_workers(plan, cfg.study.seed, jobs, next_run, |run, result| {
+        let row = row_of.map(|f| f(&result));
+        let mut t = total
+            .lock()
+            .map_err(|_| anyhow!("a worker thread panicked"))?;
+        // Exact integer sums: the order of merging does not change them.
+        t.0.merge(&result);
+        if let Some(row) = row {
+            t.1.push((run, row));
         }
-    });
-    if let Some(e) = first_error
-        .into_inner()
-        .map_err(|_| anyhow!("a worker thread panicked"))?
-    {
-        return Err(e);
-    }
+        drop(t);
+        progress(done.fetch_add(1, Ordering::Relaxed) + 1, n);
+        Ok(())
+    })?;
     let (total, mut rows) = total
         .into_inner()
         .map_err(|_| anyhow!("a worker thread panicked"))?;

@@ -12,6 +12,14 @@
 //! study started from one merges runs k.. onto it. The merge is exact
 //! (integer accumulators) and in the same order, so a resumed study gives
 //! the same numbers as an uninterrupted one.
+//!
+//! Integrity: a checkpoint carries two SHA-256 digests
+//! ([`CheckpointDigest`]): one of its own contents (everything in it but
+//! the digest of the contents) and one of the result-defining
+//! configuration it was made with. [`load_checkpoint`] recomputes both and
+//! refuses a checkpoint whose contents do not match (edited or damaged: a
+//! resume would give wrong numbers) or whose configuration is not the
+//! current one (naming the first key that differs).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -29,8 +37,21 @@ use crate::summary::{Provenance, Summary};
 /// Progress callback: (runs done, runs total).
 pub type Progress<'a> = &'a (dyn Fn(u64, u64) + Sync);
 
-/// Checkpoint format version.
-const CHECKPOINT_VERSION: u32 = 1;
+/// Checkpoint format version (2: with [`CheckpointDigest`]).
+const CHECKPOINT_VERSION: u32 = 2;
+
+/// The digests of a checkpoint (SHA-256, 64 hex digits each).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointDigest {
+    /// Of the checkpoint's JSON as this build writes it, with this field
+    /// empty: any edit of a value (accumulators, rows, run count,
+    /// configuration, the other digest) changes it.
+    pub contents_sha256: String,
+    /// Of the result-defining configuration ([`Checkpoint::config`]); the
+    /// same text as the configuration digest of a shard's `part.json`.
+    pub config_sha256: String,
+}
 
 /// The checkpoint of a study: its result-defining configuration and the
 /// accumulators of runs `0..merged`.
@@ -53,6 +74,35 @@ pub struct Checkpoint {
     /// exactly (NaN included). Empty for a plain study, and then not written.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rows: Vec<Vec<u64>>,
+    /// Digests of the contents and of the configuration (absent in a
+    /// version 1 file, which is refused by its version).
+    #[serde(default)]
+    pub digest: CheckpointDigest,
+}
+
+impl Checkpoint {
+    /// The SHA-256 of the contents: the JSON of `self` with
+    /// `digest.contents_sha256` empty.
+    fn contents_digest(&self) -> Result<String> {
+        let mut c = self.clone();
+        c.digest.contents_sha256.clear();
+        let text = serde_json::to_vec(&c).context("serialising the checkpoint")?;
+        Ok(crate::shard::sha256_hex(&text))
+    }
+
+    /// Fills both digests (the configuration's from `config`).
+    fn seal(mut self) -> Result<Checkpoint> {
+        self.digest.config_sha256 = config_sha256(&self.config)?;
+        self.digest.contents_sha256 = self.contents_digest()?;
+        Ok(self)
+    }
+}
+
+/// The SHA-256 of a result-defining configuration ([`fingerprint`]).
+fn config_sha256(fp: &serde_json::Value) -> Result<String> {
+    // serde_json's maps are ordered by key: the text is canonical.
+    let text = serde_json::to_vec(fp).context("serialising the configuration")?;
+    Ok(crate::shard::sha256_hex(&text))
 }
 
 /// A function of one run's accumulators, kept per run in run order (see
@@ -119,7 +169,11 @@ pub(crate) fn first_difference(
                 };
                 match (x.get(k), y.get(k)) {
                     (Some(u), Some(w)) => first_difference(u, w, &p),
-                    (u, w) => Some(format!("{p}: {u:?} vs {w:?}")),
+                    (u, w) => {
+                        let show =
+                            |v: Option<&Value>| v.map_or("absent".to_string(), Value::to_string);
+                        Some(format!("{p}: {} vs {}", show(u), show(w)))
+                    }
                 }
             })
         }
@@ -129,7 +183,8 @@ pub(crate) fn first_difference(
 }
 
 /// Reads the checkpoint at `path` for a study of `cfg`: `Ok(None)` if there
-/// is none; an error naming the key if it was made with another
+/// is none; an error naming the file if its contents do not match their
+/// digest (edited or damaged), naming the key if it was made with another
 /// configuration, or if it holds more runs than `study.runs`.
 pub fn load_checkpoint(cfg: &Config, path: &Path) -> Result<Option<Checkpoint>> {
     let text = match std::fs::read_to_string(path) {
@@ -146,8 +201,27 @@ pub fn load_checkpoint(cfg: &Config, path: &Path) -> Result<Option<Checkpoint>> 
             cp.version
         );
     }
+    let found = cp.contents_digest()?;
+    if found != cp.digest.contents_sha256 {
+        bail!(
+            "{}: the checkpoint's contents do not match their digest (contents_sha256 {}, \
+             computed {found}): the file was edited or damaged, and resuming from it would give \
+             wrong numbers; start afresh without --resume",
+            path.display(),
+            cp.digest.contents_sha256
+        );
+    }
     let want = fingerprint(cfg)?;
-    if let Some(d) = first_difference(&cp.config, &want, "") {
+    if config_sha256(&cp.config)? != cp.digest.config_sha256 {
+        bail!(
+            "{}: the checkpoint's configuration does not match its config_sha256; \
+             start afresh without --resume",
+            path.display()
+        );
+    }
+    if config_sha256(&want)? != cp.digest.config_sha256 {
+        let d = first_difference(&cp.config, &want, "")
+            .unwrap_or_else(|| "the configuration digests differ".to_string());
         bail!(
             "{}: the checkpoint was made with another configuration ({d}; checkpoint vs now); \
              resume with the same config or start afresh without --resume",
@@ -243,7 +317,9 @@ pub fn run_study_rows(
                 .iter()
                 .map(|r| r.iter().map(|v| v.to_bits()).collect())
                 .collect(),
-        };
+            digest: CheckpointDigest::default(),
+        }
+        .seal()?;
         let text = serde_json::to_vec(&cp).context("serialising the checkpoint")?;
         v2x_common::atomic::write_atomic(path, &text)
             .with_context(|| format!("writing {}", path.display()))
@@ -261,75 +337,41 @@ pub fn run_study_rows(
         Vec<Vec<f64>>,
     );
     let pending: Mutex<Pending> = Mutex::new((start, BTreeMap::new(), total0, rows0));
-    let first_error: Mutex<Option<anyhow::Error>> = Mutex::new(None);
 
-    std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            scope.spawn(|| {
-                loop {
-                    if first_error.lock().map(|e| e.is_some()).unwrap_or(true) {
-                        return;
-                    }
-                    let run = next.fetch_add(1, Ordering::Relaxed);
-                    if run >= runs {
-                        return;
-                    }
-                    let seed = v2x_common::rng::run_seed(cfg.study.seed, run);
-                    match run_one(&plan, run, seed) {
-                        Ok(result) => {
-                            let row = row_of.map(|f| f(&result)).unwrap_or_default();
-                            if let Ok(mut guard) = pending.lock() {
-                                let (
-                                    ref mut next_merge,
-                                    ref mut waiting,
-                                    ref mut total,
-                                    ref mut rows,
-                                ) = *guard;
-                                waiting.insert(run, (result, row));
-                                let before = *next_merge;
-                                while let Some((r, row)) = waiting.remove(next_merge) {
-                                    total.merge(&r);
-                                    if row_of.is_some() {
-                                        rows.push(row);
-                                    }
-                                    *next_merge += 1;
-                                }
-                                let due = last_write
-                                    .lock()
-                                    .map(|t| t.elapsed() >= every)
-                                    .unwrap_or(false);
-                                if *next_merge > before && due {
-                                    if let Err(e) = write_checkpoint(*next_merge, total, rows)
-                                        && let Ok(mut slot) = first_error.lock()
-                                    {
-                                        slot.get_or_insert(e);
-                                    }
-                                    if let Ok(mut t) = last_write.lock() {
-                                        *t = Instant::now();
-                                    }
-                                }
-                            }
-                            let d = done.fetch_add(1, Ordering::Relaxed) + 1;
-                            progress(d, runs);
-                        }
-                        Err(e) => {
-                            if let Ok(mut slot) = first_error.lock() {
-                                slot.get_or_insert(e.context(format!("run {run} (seed {seed})")));
-                            }
-                            return;
-                        }
-                    }
-                }
-            });
+    let next_run = || {
+        let run = next.fetch_add(1, Ordering::Relaxed);
+        (run < runs).then_some(run)
+    };
+    run_on_workers(&plan, cfg.study.seed, jobs, next_run, |run, result| {
+        let row = row_of.map(|f| f(&result)).unwrap_or_default();
+        let mut guard = pending
+            .lock()
+            .map_err(|_| anyhow!("a worker thread panicked"))?;
+        let (ref mut next_merge, ref mut waiting, ref mut total, ref mut rows) = *guard;
+        waiting.insert(run, (result, row));
+        let before = *next_merge;
+        while let Some((r, row)) = waiting.remove(next_merge) {
+            total.merge(&r);
+            if row_of.is_some() {
+                rows.push(row);
+            }
+            *next_merge += 1;
         }
-    });
-
-    if let Some(e) = first_error
-        .into_inner()
-        .map_err(|_| anyhow!("worker panicked"))?
-    {
-        return Err(e);
-    }
+        let due = last_write
+            .lock()
+            .map(|t| t.elapsed() >= every)
+            .unwrap_or(false);
+        if *next_merge > before && due {
+            let written = write_checkpoint(*next_merge, total, rows);
+            if let Ok(mut t) = last_write.lock() {
+                *t = Instant::now();
+            }
+            written?;
+        }
+        drop(guard);
+        progress(done.fetch_add(1, Ordering::Relaxed) + 1, runs);
+        Ok(())
+    })?;
     let (merged_runs, waiting, total, rows) = pending
         .into_inner()
         .map_err(|_| anyhow!("a worker thread panicked"))?;
@@ -349,6 +391,53 @@ pub fn run_study_rows(
     Ok((summary, rows, total))
 }
 
+/// Runs the campaign's runs on `jobs` worker threads: each worker takes
+/// the next run from `next_run` (None: no more), runs it with its seed
+/// (`v2x_common::rng::run_seed(seed, run)`) and hands the result to
+/// `on_result(run, result)` on its own thread. The first error, of a run
+/// (named with its seed) or of `on_result`, stops every worker before its
+/// next run and is returned.
+pub(crate) fn run_on_workers(
+    plan: &Plan,
+    seed: u64,
+    jobs: u32,
+    next_run: impl Fn() -> Option<u64> + Sync,
+    on_result: impl Fn(u64, RunResult) -> Result<()> + Sync,
+) -> Result<()> {
+    let first_error: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let fail = |e: anyhow::Error| {
+        if let Ok(mut slot) = first_error.lock() {
+            slot.get_or_insert(e);
+        }
+    };
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| {
+                while first_error.lock().is_ok_and(|e| e.is_none()) {
+                    let Some(run) = next_run() else {
+                        return;
+                    };
+                    let seed = v2x_common::rng::run_seed(seed, run);
+                    let done = run_one(plan, run, seed)
+                        .map_err(|e| e.context(format!("run {run} (seed {seed})")))
+                        .and_then(|result| on_result(run, result));
+                    if let Err(e) = done {
+                        fail(e);
+                        return;
+                    }
+                }
+            });
+        }
+    });
+    match first_error
+        .into_inner()
+        .map_err(|_| anyhow!("a worker thread panicked"))?
+    {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
 /// `jobs = 0` means one worker per core.
 pub fn effective_jobs(jobs: u32) -> u32 {
     if jobs > 0 {
@@ -357,5 +446,152 @@ pub fn effective_jobs(jobs: u32) -> u32 {
         std::thread::available_parallelism()
             .map(|n| n.get() as u32)
             .unwrap_or(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small(extra: &[&str]) -> Config {
+        let mut sets: Vec<String> = [
+            "world.record_s=1.0",
+            "study.checkpoint_s=0",
+            "study.runs=3",
+            "study.seed=5",
+            "study.scenarios=[\"O2\"]",
+            "study.noise=[\"high\"]",
+            "study.jobs=1",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        sets.extend(extra.iter().map(|s| s.to_string()));
+        Config::load(None, &sets).unwrap()
+    }
+
+    /// Issue 17: a well-formed but edited checkpoint resumed to wrong
+    /// numbers with exit 0. Now one edited number is refused naming the
+    /// file and the cause; another configuration is refused naming the key;
+    /// a checkpoint sealed again after the edit is read as written (so the
+    /// refusal is the digest's doing, and a resume really starts from the
+    /// stored accumulators: their runs counted twice change the numbers).
+    #[test]
+    fn edited_checkpoint_is_refused_and_config_change_named() {
+        let d = tempfile::tempdir().unwrap();
+        let path = checkpoint_path(d.path());
+        let mut two = small(&[]);
+        two.study.runs = 2;
+        run_study_with(
+            &two,
+            &|_, _| {},
+            StudyOptions {
+                checkpoint: Some(path.clone()),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let cfg = small(&[]);
+        let cp = load_checkpoint(&cfg, &path).unwrap().unwrap();
+        assert_eq!(cp.merged, 2);
+        assert_eq!(cp.digest.contents_sha256.len(), 64);
+        assert_eq!(
+            cp.digest.config_sha256,
+            config_sha256(&fingerprint(&cfg).unwrap()).unwrap()
+        );
+
+        // One number edited in place (the first positive count of the file).
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["merged"] = serde_json::Value::from(1u64);
+        let edited = d.path().join("edited");
+        std::fs::create_dir_all(&edited).unwrap();
+        std::fs::write(checkpoint_path(&edited), v.to_string()).unwrap();
+        let e = format!(
+            "{:#}",
+            load_checkpoint(&cfg, &checkpoint_path(&edited)).unwrap_err()
+        );
+        assert!(
+            e.contains(&checkpoint_path(&edited).display().to_string())
+                && e.contains("edited or damaged")
+                && e.contains("contents_sha256"),
+            "{e}"
+        );
+        // An accumulator edited: refused the same way.
+        let mut w: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let first_number = find_positive_int(&mut w["stages"]).expect("a count in the stages");
+        *first_number = serde_json::Value::from(first_number.as_u64().unwrap() + 1);
+        std::fs::write(checkpoint_path(&edited), w.to_string()).unwrap();
+        let e = format!(
+            "{:#}",
+            load_checkpoint(&cfg, &checkpoint_path(&edited)).unwrap_err()
+        );
+        assert!(e.contains("edited or damaged"), "{e}");
+
+        // Another configuration: named, not called an edit.
+        let other = small(&["fusion.gate_m=4"]);
+        let e = format!("{:#}", load_checkpoint(&other, &path).unwrap_err());
+        assert!(
+            e.contains("another configuration") && e.contains("fusion.gate_m: 5.0 vs 4.0"),
+            "{e}"
+        );
+        assert!(!e.contains("Some(") && !e.contains("Number("), "{e}");
+
+        // Edited, then sealed again: accepted, and resuming counts runs 0..1
+        // twice, so the numbers differ from the uninterrupted study's.
+        let mut resealed = cp.clone();
+        resealed.merged = 1;
+        let resealed = resealed.seal().unwrap();
+        let whole = run_study_with(&cfg, &|_, _| {}, StudyOptions::default()).unwrap();
+        let from_cp = run_study_with(
+            &cfg,
+            &|_, _| {},
+            StudyOptions {
+                resume: Some(cp),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!(from_cp.results, whole.results);
+        let doubled = run_study_with(
+            &cfg,
+            &|_, _| {},
+            StudyOptions {
+                resume: Some(resealed),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_ne!(doubled.results, whole.results);
+
+        // A version 1 file (no digests): refused by its version.
+        v["version"] = serde_json::Value::from(1u64);
+        std::fs::write(checkpoint_path(&edited), v.to_string()).unwrap();
+        let e = format!(
+            "{:#}",
+            load_checkpoint(&cfg, &checkpoint_path(&edited)).unwrap_err()
+        );
+        assert!(e.contains("checkpoint version 1"), "{e}");
+    }
+
+    /// Issue 17: a key present on one side only reads "absent", not
+    /// `None` / `Some(Number(..))`.
+    #[test]
+    fn first_difference_in_plain_words() {
+        let a = serde_json::json!({"fusion": {"gate_m": 5.0, "extra": 1}});
+        let b = serde_json::json!({"fusion": {"gate_m": 5.0}});
+        assert_eq!(
+            first_difference(&a, &b, "").unwrap(),
+            "fusion.extra: 1 vs absent"
+        );
+    }
+
+    fn find_positive_int(v: &mut serde_json::Value) -> Option<&mut serde_json::Value> {
+        match v {
+            serde_json::Value::Number(n) if n.as_u64().is_some_and(|k| k > 0) => Some(v),
+            serde_json::Value::Array(a) => a.iter_mut().find_map(find_positive_int),
+            serde_json::Value::Object(o) => o.values_mut().find_map(find_positive_int),
+            _ => None,
+        }
     }
 }

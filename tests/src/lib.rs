@@ -120,6 +120,28 @@ pub fn check_stage_cli(exe: &str) {
     );
 }
 
+/// Pids of live processes whose command line mentions `prefix` (the stage
+/// processes get `--prefix <prefix>`).
+pub fn processes_with(prefix: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return pids;
+    };
+    for e in dir.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        // Zombies have an empty command line; a live stage has its args.
+        if String::from_utf8_lossy(&cmd).contains(prefix) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
 /// The pid of a live child of `parent` whose executable name is `name`.
 pub fn child_named(parent: u32, name: &str) -> Option<u32> {
     for e in std::fs::read_dir("/proc").ok()?.flatten() {

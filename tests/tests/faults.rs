@@ -8,7 +8,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use e2e_tests::{child_named, read_json, v2xfuse, v2xfuse_ok};
+use e2e_tests::{child_named, processes_with, read_json, v2xfuse, v2xfuse_ok};
 
 /// The run's iceoryx2 prefix, from the launcher's output.
 fn prefix_in(text: &str) -> String {
@@ -17,28 +17,6 @@ fn prefix_in(text: &str) -> String {
         .and_then(|p| p.split_whitespace().next())
         .map(|p| p.trim_end_matches([',', ';', ')']).to_string())
         .unwrap_or_else(|| panic!("no prefix in {text}"))
-}
-
-/// Pids of live processes whose command line mentions `prefix` (the stage
-/// processes get `--prefix <prefix>`).
-fn processes_with(prefix: &str) -> Vec<u32> {
-    let mut pids = Vec::new();
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return pids;
-    };
-    for e in dir.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        // Zombies have an empty command line; a live stage has its args.
-        if String::from_utf8_lossy(&cmd).contains(prefix) {
-            pids.push(pid);
-        }
-    }
-    pids
 }
 
 /// No process of the run is left (allowing the kernel a moment to finish

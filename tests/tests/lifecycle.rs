@@ -12,28 +12,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use e2e_tests::{ChildGuard, bin, child_named, read_json, v2xfuse, v2xfuse_ok};
-
-/// Pids of live processes whose command line mentions `prefix` (the stage
-/// processes get `--prefix <prefix>`).
-fn processes_with(prefix: &str) -> Vec<u32> {
-    let mut pids = Vec::new();
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return pids;
-    };
-    for e in dir.flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        if String::from_utf8_lossy(&cmd).contains(prefix) {
-            pids.push(pid);
-        }
-    }
-    pids
-}
+use e2e_tests::{ChildGuard, bin, child_named, processes_with, read_json, v2xfuse, v2xfuse_ok};
 
 /// Waits up to `within` for no process and no file of the run to remain,
 /// then asserts it.
@@ -233,6 +212,22 @@ fn sigstop_of_a_middle_stage_in_real_time_is_reported_within_its_health_timeout(
         err.contains("no tick finished for 1000 ms (health_timeout_ms)"),
         "{err}"
     );
+    assert!(took < Duration::from_millis(1000 + 1500), "{took:?}: {err}");
+}
+
+#[test]
+fn sigstop_of_the_world_in_real_time_is_reported_within_its_health_timeout() {
+    // The world stops: no stage gets a frame, so none is blamed; the
+    // launcher names the world once no stage finished a tick for the
+    // world's health timeout, not when the 30 s run would end (nor after
+    // `timeout_ms`, 60 s).
+    let (err, took, _) = hung_realtime("health_timeout_ms = 1000\n", Some("v2xfuse-world"));
+    assert!(err.contains("stage world hung after tick"), "{err}");
+    assert!(
+        err.contains("no stage finished a tick for 1000 ms (health_timeout_ms of the world)"),
+        "{err}"
+    );
+    assert!(!err.contains("stage sensing-0 hung"), "{err}");
     assert!(took < Duration::from_millis(1000 + 1500), "{took:?}: {err}");
 }
 
@@ -480,4 +475,41 @@ fn inputs_the_fleet_cannot_honour_are_refused_in_plain_words() {
     ]);
     let s = read_json(&o.join("summary.json"));
     assert_eq!(s["seed"].as_u64(), Some(u64::MAX), "{}", s["seed"]);
+}
+
+/// Issue 17: a command refused at configuration leaves no `--out` behind
+/// (`run` created it, with a lock and a FAILED marker, before reading its
+/// configuration), and an existing run directory is not touched.
+#[test]
+fn a_refused_configuration_creates_no_output_directory() {
+    let d = tempfile::tempdir().unwrap();
+    for (cmd, extra) in [
+        ("run", vec!["--set", "world.lanes=3"]),
+        ("run", vec!["--set", "fusion.gate_m=0"]),
+        ("study", vec!["--set", "world.lanes=3"]),
+        ("study", vec!["--scenarios", "V9"]),
+        ("sweep", vec!["--vary", "world.lanes=3,5"]),
+    ] {
+        let out = d.path().join(format!("{cmd}-{}", extra.join("-")));
+        let o = out.to_str().unwrap();
+        let mut args = vec![cmd, "--out", o];
+        args.extend(extra.iter().copied());
+        let res = v2xfuse(&args);
+        let err = String::from_utf8_lossy(&res.stderr).into_owned();
+        assert!(!res.status.success(), "{args:?} succeeded");
+        assert!(!err.is_empty(), "{args:?}: no message");
+        assert!(!out.exists(), "{args:?} left {}", out.display());
+    }
+    // An earlier run's directory: a refused run leaves it as it was.
+    let out = d.path().join("earlier");
+    let o = out.to_str().unwrap();
+    v2xfuse_ok(&["run", "--ticks", "2", "--out", o]);
+    let before = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    let res = v2xfuse(&["run", "--ticks", "2", "--out", o, "--set", "world.lanes=3"]);
+    assert!(!res.status.success());
+    assert_eq!(
+        std::fs::read_to_string(out.join("summary.json")).unwrap(),
+        before
+    );
+    assert!(!out.join("FAILED").exists());
 }

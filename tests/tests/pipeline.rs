@@ -32,6 +32,22 @@ fn run(out: &Path, extra: &[&str]) -> (serde_json::Value, String) {
     (read_json(&out.join("summary.json")), stdout)
 }
 
+/// The in-process run of `v2xfuse run`'s default fleet (V4, high noise)
+/// through the launcher library, with the configuration `--ticks` and
+/// `--seed` give; `threaded`: a thread per stage.
+fn in_process(ticks: u64, seed: u64, threaded: bool) -> serde_json::Value {
+    let sets = [
+        format!("study.seed={seed}"),
+        format!("world.record_s={:?}", ticks as f64 / 10.0),
+    ];
+    let cfg = launcher::config::Config::load(None, &sets).unwrap();
+    let fleet = launcher::fleet::Fleet::default();
+    let s =
+        launcher::pipeline::run_in_process(&cfg, fleet.scenario, fleet.noise, threaded).unwrap();
+    assert_eq!(s.runs, 1);
+    serde_json::to_value(&s).unwrap()
+}
+
 /// Results and V2X statistics (the numbers; config and provenance differ).
 fn numbers(s: &serde_json::Value) -> (serde_json::Value, serde_json::Value) {
     (s["results"].clone(), s["v2x"].clone())
@@ -42,11 +58,13 @@ fn lockstep_processes_equal_in_process_and_leave_nothing() {
     let d = tempfile::tempdir().unwrap();
     let common = ["--ticks", "150", "--seed", "11"];
     let (multi, stdout) = run(&d.path().join("multi"), &common);
-    let mut inproc = common.to_vec();
-    inproc.push("--in-process");
-    let (single, _) = run(&d.path().join("single"), &inproc);
+    let single = in_process(150, 11, false);
     assert_eq!(multi["runs"], 1);
     assert_eq!(numbers(&multi), numbers(&single));
+    // A thread per stage (`--in-process --threads`): the same numbers.
+    let threaded = in_process(150, 11, true);
+    assert_eq!(threaded["provenance"]["mode"], "threads");
+    assert_eq!(numbers(&threaded), numbers(&single));
     assert_eq!(multi["provenance"]["mode"], "processes");
     assert_clean(&prefix_of(&stdout));
     // Two shards give the same numbers too (order-independent merge).
@@ -235,8 +253,5 @@ fn eight_shards_equal_in_process() {
     eight.extend(["--shards", "8"]);
     let (multi, stdout) = run(&d.path().join("eight"), &eight);
     assert_clean(&prefix_of(&stdout));
-    let mut inproc = common.to_vec();
-    inproc.push("--in-process");
-    let (single, _) = run(&d.path().join("single"), &inproc);
-    assert_eq!(numbers(&multi), numbers(&single));
+    assert_eq!(numbers(&multi), numbers(&in_process(20, 4, false)));
 }

@@ -228,10 +228,11 @@ fn interrupted_study_resumes_to_the_same_numbers() {
     assert!(!res.status.success());
     assert!(err.contains("study.seed"), "{err}");
     assert!(cp_path.exists());
-    // A copy whose accumulators are kept but whose run count says 0: if
-    // resuming really starts from the stored accumulators, those runs are
-    // then counted twice and the numbers differ (so the test below can
-    // fail).
+    // A copy whose accumulators are kept but whose run count says 0 (a
+    // well-formed but edited checkpoint: resuming from it would count those
+    // runs twice): refused by its digest, naming the file (issue 17; the
+    // unit test `edited_checkpoint_is_refused_and_config_change_named`
+    // shows that the same edit sealed again does change the numbers).
     let tampered = d.path().join("tampered");
     std::fs::create_dir_all(&tampered).unwrap();
     let mut cp: Value = read_json(&cp_path);
@@ -258,9 +259,17 @@ fn interrupted_study_resumes_to_the_same_numbers() {
     let t = tampered.to_str().unwrap();
     let mut tam = vec!["study", "--quiet", "--resume", "--out", t];
     tam.extend_from_slice(&args);
-    e2e_tests::v2xfuse_ok(&tam);
-    let doubled = read_json(&tampered.join("summary.json"));
-    assert_ne!(doubled["results"], whole["results"]);
+    let res = e2e_tests::v2xfuse(&tam);
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(
+        !res.status.success(),
+        "an edited checkpoint was resumed: {err}"
+    );
+    assert!(
+        err.contains("checkpoint.json") && err.contains("edited or damaged"),
+        "{err}"
+    );
+    assert!(!tampered.join("summary.json").exists());
 }
 
 /// Every number of `value`, with its path (for the comparisons below).
@@ -281,12 +290,14 @@ fn numbers(v: &Value, path: String, out: &mut Vec<(String, f64)>) {
     }
 }
 
-/// Issue 18: the derived perceiver radius (`study.perceiver_radius_m`
-/// absent) changes no region metric against simulating every CAV
-/// (radius 0): every number of `results` and `v2x` within 1e-6, the
-/// localisation error included (its population is the evaluated region).
+/// Issue 18: the default perceiver selection (`study.perceiver_radius_m`
+/// absent: the CAVs that come within `Config::perceiver_reach_m` of the
+/// ego at a recorded tick) changes no region metric against simulating
+/// every CAV (radius 0): every number of `results` and `v2x` within 1e-6,
+/// the localisation error included (its population is the evaluated
+/// region).
 #[test]
-fn derived_perceiver_radius_changes_no_metric() {
+fn default_perceiver_selection_changes_no_metric() {
     let d = tempfile::tempdir().unwrap();
     let args = ["--runs", "3", "--seed", "5"];
     let derived = study(&d.path().join("derived"), &args);
@@ -308,7 +319,7 @@ fn derived_perceiver_radius_changes_no_metric() {
             assert_eq!(pa, pb);
             assert!(
                 (x - y).abs() <= 1e-6 * x.abs().max(1.0),
-                "{pa}: {x} with the derived radius, {y} with every CAV"
+                "{pa}: {x} with the default selection, {y} with every CAV"
             );
         }
     }

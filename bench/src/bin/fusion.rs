@@ -44,8 +44,9 @@ use rand::Rng;
 use v2x_common::rng::{Stream, stream_rng};
 
 use bench::fusion_frame::study_frame;
-use fusion::config::{CandidateSearch, GateKind};
+use fusion::config::{Association, FuserKind, GateKind};
 use fusion::gate::{AssocItem, Gate, PairScratch, TrackClass, candidate_pairs};
+use fusion::testing::CandidateSearch;
 use fusion::{EgoInput, Fusion, FusionConfig};
 
 const LANES: [f64; 4] = [-5.25, -1.75, 1.75, 5.25];
@@ -316,11 +317,16 @@ fn before_after(frames: &[Frame], out: &mut FusedList) {
         );
     };
     let mut cases: Vec<(String, FusionConfig)> = Vec::new();
-    for fu in ["ci", "ci-det", "fast-ci", "weighted-average"] {
+    for fu in [
+        FuserKind::Ci,
+        FuserKind::CiDet,
+        FuserKind::FastCi,
+        FuserKind::WeightedAverage,
+    ] {
         cases.push((
             format!("fuse_ego greedy + {fu}"),
             FusionConfig {
-                fusion: fu.into(),
+                fusion: fu,
                 ..Default::default()
             },
         ));
@@ -328,7 +334,7 @@ fn before_after(frames: &[Frame], out: &mut FusedList) {
     cases.push((
         "fuse_ego greedy + ci (mahalanobis)".into(),
         FusionConfig {
-            gate: "mahalanobis".into(),
+            gate: GateKind::Mahalanobis,
             ..Default::default()
         },
     ));
@@ -500,11 +506,12 @@ fn study_target(out: &mut FusedList) {
 fn robust_config() -> FusionConfig {
     let parts = std::env::var("ROBUST_PARTS").unwrap_or_default();
     let mut p = parts.split(',').filter(|s| !s.is_empty());
+    let bad = "ROBUST_PARTS: a gate, an association and a fusion name";
     FusionConfig {
-        gate: p.next().unwrap_or("mahalanobis4").into(),
+        gate: p.next().unwrap_or("mahalanobis4").parse().expect(bad),
         gate_floor_m: 5.0,
-        association: p.next().unwrap_or("greedy-consistent").into(),
-        fusion: p.next().unwrap_or("split-ci").into(),
+        association: p.next().unwrap_or("greedy-consistent").parse().expect(bad),
+        fusion: p.next().unwrap_or("split-ci").parse().expect(bad),
         ..Default::default()
     }
 }
@@ -635,7 +642,7 @@ fn own_study() {
             continue;
         }
         let scfg = sensing::SensingConfig {
-            noise: noise.into(),
+            noise: noise.parse().expect("a noise model name"),
             ..Default::default()
         };
         let mut w = world::World::new(&wcfg, 1).expect("world");
@@ -815,8 +822,8 @@ fn main() {
         "\n{:<11} {:<17} {:>9} {:>9} {:>9} {:>9}",
         "association", "fusion", "p50 us", "p99 us", "max us", "clusters"
     );
-    for assoc in fusion::assoc::NAMES {
-        for fu in fusion::fuser::NAMES {
+    for assoc in Association::NAMES {
+        for fu in FuserKind::NAMES {
             if only
                 .as_deref()
                 .is_some_and(|o| o != format!("{assoc}/{fu}"))
@@ -824,8 +831,8 @@ fn main() {
                 continue;
             }
             let cfg = FusionConfig {
-                association: assoc.into(),
-                fusion: fu.into(),
+                association: assoc.parse().expect("a valid name"),
+                fusion: fu.parse().expect("a valid name"),
                 ..Default::default()
             };
             let (h, cl) = time_fusion(&cfg, &frames, &mut out);
@@ -844,7 +851,7 @@ fn main() {
         return;
     }
     let cfg = FusionConfig {
-        gate: "mahalanobis".into(),
+        gate: GateKind::Mahalanobis,
         ..Default::default()
     };
     let (h, cl) = time_fusion(&cfg, &frames, &mut out);
@@ -859,11 +866,10 @@ fn main() {
     );
 
     // Whole frame, greedy + ci, with the all-pairs search.
-    let base = FusionConfig {
-        candidates: "all-pairs".into(),
-        ..Default::default()
-    };
-    let (hb, _) = time_fusion(&base, &frames, &mut out);
+    let all_pairs = Fusion::new(&FusionConfig::default())
+        .expect("valid")
+        .with_candidate_search(CandidateSearch::AllPairs);
+    let (hb, _) = time_fusion_on(all_pairs, &frames, &mut out);
     let (hs, _) = time_fusion(&FusionConfig::default(), &frames, &mut out);
     println!(
         "\ngreedy + ci frame: sweep p50 {:.1} us, all-pairs p50 {:.1} us, ratio all-pairs/sweep {:.1}x",

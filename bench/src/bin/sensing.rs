@@ -1,10 +1,12 @@
 //! Sensing for the full fleet per tick (docs/model.md §2-§3): visibility, noise
 //! and tracking for every perceiving vehicle (~150 x 5 sensors), with the
 //! sorted-x occluder index against a brute-force scan of every vehicle in
-//! the same run, and the noise + tracking step (`SensingShard::step_into`)
-//! against the original implementation kept as
-//! `sensing::shard::reference::ReferenceShard` (BTreeMap of nalgebra 4x4
-//! filters, one ChaCha8 refill per draw) on the same frames and visibility.
+//! the same run (`sensing::testing::brute_force_engine`), and the noise +
+//! tracking step (`SensingShard::step_into`) against the original
+//! implementation kept as `sensing::testing::ReferenceShard` (BTreeMap of
+//! nalgebra 4x4 filters, one ChaCha8 refill per draw) on the same frames
+//! and visibility. The baselines are the crate's `testing` API, not
+//! configuration keys.
 //!
 //! Frames: a synthetic road (300 vehicles on 4 lanes over 5 km, 60 veh/km,
 //! 10 % trucks, 50 % CAVs, moved at constant speed), and the recorded
@@ -16,8 +18,10 @@ use std::time::{Duration, Instant};
 
 use ipc_types::{FLAG_CAV, FLAG_EGO, FLAG_TRUCK, GroundTruthFrame, TICK_S, VehicleState};
 use rand::Rng;
-use sensing::shard::reference::ReferenceShard;
-use sensing::{SensingConfig, SensingShard, ShardSpec, Visibility, all_perceivers};
+use sensing::testing::{ReferenceShard, brute_force_engine};
+use sensing::{
+    SensingConfig, SensingShard, ShardSpec, Visibility, VisibilityEngine, all_perceivers,
+};
 use v2x_common::rng::{Stream, stream_rng};
 
 /// 300 vehicles on 4 lanes of a 5 km road, tick `tick` of constant motion.
@@ -68,25 +72,67 @@ struct Timing {
     checksum: f64,
 }
 
-fn run(cfg: &SensingConfig, frames: &[Box<GroundTruthFrame>]) -> Timing {
-    run_with(cfg, frames, false)
+/// The occluder lookups timed: the sorted-x index and the brute-force
+/// baseline.
+#[derive(Clone, Copy, PartialEq)]
+enum Index {
+    SortedX,
+    BruteForce,
 }
 
-/// One pass over `frames`; `reference` times the original shard.
-fn run_with(cfg: &SensingConfig, frames: &[Box<GroundTruthFrame>], reference: bool) -> Timing {
-    let mut shard = SensingShard::new(cfg, 7, ShardSpec::ALL).expect("valid config");
-    let mut refshard = ReferenceShard::new(cfg, 7, ShardSpec::ALL).expect("valid config");
+impl Index {
+    fn name(self) -> &'static str {
+        match self {
+            Index::SortedX => "sorted-x",
+            Index::BruteForce => "brute-force",
+        }
+    }
+
+    fn engine(self, cfg: &SensingConfig) -> VisibilityEngine {
+        match self {
+            Index::SortedX => VisibilityEngine::new(cfg),
+            Index::BruteForce => brute_force_engine(cfg),
+        }
+        .expect("valid config")
+    }
+}
+
+/// The noise + tracking step timed: the current shard or the original
+/// implementation.
+enum Shard {
+    Current(Box<SensingShard>),
+    Reference(ReferenceShard),
+}
+
+/// One pass over `frames` with the occluder lookup `index`; `reference`
+/// times the original shard.
+fn run(
+    cfg: &SensingConfig,
+    frames: &[Box<GroundTruthFrame>],
+    index: Index,
+    reference: bool,
+) -> Timing {
+    let mut shard = if reference {
+        Shard::Reference(ReferenceShard::new(cfg, 7, ShardSpec::ALL).expect("valid config"))
+    } else {
+        Shard::Current(Box::new(
+            SensingShard::new(cfg, 7, ShardSpec::ALL).expect("valid config"),
+        ))
+    };
+    let mut engine = index.engine(cfg);
+    let mut vis = Visibility::default();
     let mut t = Timing::default();
     let mut out = Vec::new();
     for gt in frames {
         let perceivers = all_perceivers(gt);
         let a = Instant::now();
-        let vis = Visibility::compute(cfg, gt, &perceivers).expect("perceivers are in the frame");
+        engine
+            .compute_into(gt, &perceivers, &mut vis)
+            .expect("perceivers are in the frame");
         let b = Instant::now();
-        if reference {
-            refshard.step_into(gt, &vis, &mut out);
-        } else {
-            shard.step_into(gt, &vis, &mut out);
+        match &mut shard {
+            Shard::Current(s) => s.step_into(gt, &vis, &mut out),
+            Shard::Reference(s) => s.step_into(gt, &vis, &mut out),
         }
         let c = Instant::now();
         t.vis += b - a;
@@ -113,21 +159,18 @@ fn report(name: &str, cfg: &SensingConfig, frames: &[Box<GroundTruthFrame>]) {
         frames.len()
     );
     let mut results = Vec::new();
-    for index in ["sorted-x", "brute-force"] {
-        let c = SensingConfig {
-            occluder_index: index.into(),
-            ..cfg.clone()
-        };
-        let t = run(&c, frames);
+    for index in [Index::SortedX, Index::BruteForce] {
+        let t = run(cfg, frames, index, false);
         let per_tick = (t.vis + t.step) / t.ticks;
         let perceivers = t.perceivers as f64 / t.ticks as f64;
         println!(
-            "  {index:<12} per tick {:8.3} ms (visibility {:8.3} ms, noise+tracking {:6.3} ms)  per perceiver {:7.1} us  [{perceivers:.0} perceivers x {} sensors, {:.0} tracks/tick]",
+            "  {:<12} per tick {:8.3} ms (visibility {:8.3} ms, noise+tracking {:6.3} ms)  per perceiver {:7.1} us  [{perceivers:.0} perceivers x {} sensors, {:.0} tracks/tick]",
+            index.name(),
             ms(per_tick),
             ms(t.vis / t.ticks),
             ms(t.step / t.ticks),
             per_tick.as_secs_f64() * 1e6 / perceivers,
-            c.sensors,
+            cfg.sensors,
             t.tracks as f64 / t.ticks as f64,
         );
         results.push(t);
@@ -144,8 +187,8 @@ fn report(name: &str, cfg: &SensingConfig, frames: &[Box<GroundTruthFrame>]) {
     // one, alternated, best of 3 each (robust to a shared, loaded machine)
     let (mut rs, mut fs) = (Duration::MAX, Duration::MAX);
     for _ in 0..3 {
-        let r = run_with(cfg, frames, true);
-        let o = run_with(cfg, frames, false);
+        let r = run(cfg, frames, Index::SortedX, true);
+        let o = run(cfg, frames, Index::SortedX, false);
         assert_eq!(
             r.tracks, o.tracks,
             "reference and optimised give the same tracks"
@@ -187,7 +230,7 @@ fn main() {
     }
     for rule in ["corner", "fraction:0.5"] {
         let c = SensingConfig {
-            visibility: rule.into(),
+            visibility: rule.parse().expect("a visibility rule"),
             ..base.clone()
         };
         report("synthetic 300 vehicles", &c, &frames[..frames.len().min(5)]);

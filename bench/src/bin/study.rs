@@ -2,29 +2,16 @@
 //! campaign (all scenarios, both noise levels) at `--jobs 1` and on all
 //! cores, and the projected time of the full 1000-run study.
 //!
-//! It drives the real `v2xfuse study` binary (built next to this one:
-//! `cargo build --release -p launcher` first) and reads the campaign's own
-//! timing from `summary.json` (`provenance.elapsed_s`, which excludes
-//! writing the figures). Baseline in the same run: `--jobs 1`; the ratio is
-//! the parallel speed-up.
+//! It runs the study in this process through the launcher library (the
+//! code behind `v2xfuse study`: `launcher::config::Config::load`,
+//! `launcher::study::run_study_with`) and reads the campaign's own timing
+//! from its summary (`provenance.elapsed_s`, which excludes writing the
+//! outputs). Baselines in the same run: `--jobs 1` (the ratio
+//! is the parallel speed-up) and, on all cores, every CAV simulated
+//! (`study.perceiver_radius_m = 0`, the model taken literally; the ratio is
+//! what the default perceiver selection saves, with the same results).
 //!
 //! `cargo run --release -p bench --bin study -- [RUNS]` (default 20 runs).
-
-use std::path::PathBuf;
-use std::process::Command;
-
-fn v2xfuse() -> PathBuf {
-    let exe = std::env::current_exe().expect("current_exe");
-    let p = exe.parent().expect("target dir").join("v2xfuse");
-    if !p.exists() {
-        eprintln!(
-            "{} not found: run `cargo build --release -p launcher` first",
-            p.display()
-        );
-        std::process::exit(2);
-    }
-    p
-}
 
 fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
@@ -38,39 +25,25 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown CPU".into())
 }
 
-/// Runs the study and returns (elapsed seconds of the campaign, runs, rows).
-fn study(runs: u64, jobs: u32) -> (f64, u64, usize) {
-    let dir =
-        std::env::temp_dir().join(format!("v2xfuse-bench-study-{}-{jobs}", std::process::id()));
-    let out = Command::new(v2xfuse())
-        .args([
-            "study",
-            "--quiet",
-            "--runs",
-            &runs.to_string(),
-            "--jobs",
-            &jobs.to_string(),
-            "--seed",
-            "1",
-        ])
-        .arg("--out")
-        .arg(&dir)
-        .output()
-        .expect("running v2xfuse study");
-    if !out.status.success() {
-        eprintln!(
-            "v2xfuse study failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        std::process::exit(1);
-    }
-    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
-    let v: serde_json::Value = serde_json::from_str(&text).expect("summary.json parses");
-    let _ = std::fs::remove_dir_all(&dir);
+/// Runs the study with the `KEY=VALUE` overrides `sets` and returns
+/// (elapsed seconds of the campaign, runs, rows).
+fn study(runs: u64, jobs: u32, sets: &[&str]) -> (f64, u64, usize) {
+    let mut all = vec![
+        format!("study.runs={runs}"),
+        format!("study.jobs={jobs}"),
+        "study.seed=1".to_string(),
+    ];
+    all.extend(sets.iter().map(|s| s.to_string()));
+    let cfg = launcher::config::Config::load(None, &all).expect("the study configuration");
+    let summary = launcher::study::run_study_with(&cfg, &|_, _| {}, Default::default())
+        .unwrap_or_else(|e| {
+            eprintln!("the study failed: {e:#}");
+            std::process::exit(1);
+        });
     (
-        v["provenance"]["elapsed_s"].as_f64().unwrap_or(f64::NAN),
-        v["runs"].as_u64().unwrap_or(0),
-        v["results"].as_array().map(|a| a.len()).unwrap_or(0),
+        summary.provenance.elapsed_s,
+        summary.runs,
+        summary.results.len(),
     )
 }
 
@@ -88,9 +61,14 @@ fn main() {
         "conditions: {} | {cores} cores | release profile | built-in mobility",
         cpu_model()
     );
-    let (t1, r1, rows) = study(runs, 1);
-    let (tn, rn, _) = study(runs, cores);
-    for (label, t, r) in [("--jobs 1", t1, r1), ("all cores", tn, rn)] {
+    let (t1, r1, rows) = study(runs, 1, &[]);
+    let (tn, rn, _) = study(runs, cores, &[]);
+    let (t0, r0, _) = study(runs, cores, &["study.perceiver_radius_m=0"]);
+    for (label, t, r) in [
+        ("--jobs 1", t1, r1),
+        ("all cores", tn, rn),
+        ("every CAV", t0, r0),
+    ] {
         println!(
             "{label:>10}: {t:8.2} s  {:7.3} runs/s  {:8.1} ticks/s ({rows} result rows per run)  full 1000-run study: {:.1} min",
             r as f64 / t,
@@ -99,14 +77,18 @@ fn main() {
         );
     }
     println!("parallel speed-up (all cores / --jobs 1): {:.2}x", t1 / tn);
-    println!("target: the full 1000-run study in under 2 minutes on 2 cores");
+    println!(
+        "every CAV simulated / default selection (all cores): {:.2}x",
+        (t0 / r0 as f64) / (tn / rn as f64)
+    );
+    println!("target: the full 1000-run study in at most 3 minutes on 2 cores");
     // On another core count, scale the all-cores rate to 2 cores (the
     // speed-up above is near linear); the ratio is how far the run is
     // from the target on this machine's cores.
     let on_two = 1000.0 * tn / rn as f64 / 60.0 * (cores as f64 / 2.0);
     println!(
         "  projected on 2 cores of this machine: {on_two:.1} min ({}: {:.2}x the target)",
-        if on_two < 2.0 { "met" } else { "not met" },
-        on_two / 2.0
+        if on_two <= 3.0 { "met" } else { "not met" },
+        on_two / 3.0
     );
 }

@@ -28,9 +28,15 @@ pub fn run(args: Args) -> Result<()> {
     );
     if cfg.study.perceiver_radius_m.is_none() {
         // A comment, so that a copied file keeps deriving it.
+        // The comment says what the two pipelines simulate.
+        let study = match cfg.perceiver_reach_m() {
+            Some(r) => format!("the CAVs that come within {r} m of the ego at a recorded tick"),
+            None => "every CAV".into(),
+        };
         println!(
-            "\n# study.perceiver_radius_m is derived from the keys above: {} m \
-             (see docs/config.md)",
+            "\n# study.perceiver_radius_m is absent: a study simulates {study}; \
+             `v2xfuse run` the CAVs within {} m at each tick (0: every CAV; \
+             see docs/config.md)",
             cfg.perceiver_radius_m()
         );
     }

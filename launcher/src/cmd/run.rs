@@ -35,6 +35,10 @@ pub struct Args {
     /// Run the same stages in this process instead (comparison baseline).
     #[arg(long)]
     pub in_process: bool,
+    /// With `--in-process`: each stage on its own thread, passing the
+    /// messages over bounded crossbeam channels (same numbers).
+    #[arg(long, requires = "in_process")]
+    pub threads: bool,
     /// Sensing shards (overrides the fleet file).
     #[arg(long)]
     pub shards: Option<u32>,
@@ -128,12 +132,15 @@ pub fn claim_out(out: &Path, force: bool) -> Result<std::fs::File> {
     Ok(file)
 }
 
-/// Runs the command. A failed run leaves `FAILED` (the error) in `--out`
-/// and none of an earlier run's results.
+/// Runs the command. A fleet file or configuration that is refused
+/// touches nothing (`--out` is not even created); a run that fails later
+/// leaves `FAILED` (the error) in `--out` and none of an earlier run's
+/// results.
 pub fn run(args: Args) -> Result<()> {
     let out = args.out.clone();
+    let prepared = prepare(&args)?;
     let _lock = claim_out(&out, args.force)?;
-    let result = run_claimed(args);
+    let result = run_claimed(args, prepared);
     if let Err(e) = &result {
         let text = format!("{e:#}\n");
         let _ = v2x_common::atomic::write_atomic(&out.join(FAILED), text.as_bytes());
@@ -141,7 +148,10 @@ pub fn run(args: Args) -> Result<()> {
     result
 }
 
-fn run_claimed(args: Args) -> Result<()> {
+/// The checked fleet, configuration, scenario and noise label of a run.
+type Prepared = (Fleet, Config, Scenario, NoiseLevel);
+
+fn prepare(args: &Args) -> Result<Prepared> {
     let mut fleet = match &args.fleet {
         Some(p) => Fleet::read(p)?,
         None => Fleet::default(),
@@ -169,12 +179,15 @@ fn run_claimed(args: Args) -> Result<()> {
         cfg.world.record_s = t as f64 / 10.0;
     }
     cfg.validate()?;
-    let scenario = Scenario::from_id(&fleet.scenario)?;
-    let label = NoiseLevel::from_name(&fleet.noise)?;
+    let (scenario, label) = (fleet.scenario, fleet.noise);
+    Ok((fleet, cfg, scenario, label))
+}
+
+fn run_claimed(args: Args, (fleet, cfg, scenario, label): Prepared) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let summary = if args.in_process {
-        crate::pipeline::run_in_process(&cfg, scenario, label, false)?
+        crate::pipeline::run_in_process(&cfg, scenario, label, args.threads)?
     } else {
         let r = crate::orchestrate::run_processes(&cfg, scenario, label, &fleet, &args.out)?;
         let lat = crate::orchestrate::write_latency(&args.out, fleet.clock, r.window)?;

@@ -46,7 +46,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => File::default(),
     };
     if let Some(v) = &args.visibility {
-        file.sensing.visibility = v.clone();
+        file.sensing.visibility = sensing::VisibilityRuleKind::parse(v).context("--visibility")?;
     }
     let report = sensing::report::ego_visibility_report(&file.world, &file.sensing, args.seed)
         .with_context(|| format!("sensing report for seed {}", args.seed))?;

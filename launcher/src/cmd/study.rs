@@ -164,9 +164,7 @@ pub fn run(args: Args) -> Result<()> {
         cfg.study.out.display()
     );
     if summary.runs < 1000 {
-        eprintln!(
-            "(the study used more than 1000 runs: `v2xfuse study --runs 1000` for the full size)"
-        );
+        eprintln!("(the full study has 1000 runs: `v2xfuse study --runs 1000`)");
     }
     print_table(&summary);
     Ok(())

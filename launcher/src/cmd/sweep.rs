@@ -598,6 +598,7 @@ const HEADLINE: [&str; 8] = [
     "cpms/object",
 ];
 
+/// Prints the comparison of the variants as a table on stdout.
 pub fn print_table(results: &[VariantResult], rows: &[Compared]) {
     let w = results
         .iter()
@@ -878,7 +879,10 @@ mod tests {
             ..Default::default()
         };
         let c = configs(&spec, &v).unwrap();
-        assert_eq!(c[1].sensing.filter_motion, "ground-velocity");
+        assert_eq!(
+            c[1].sensing.filter_motion,
+            sensing::FilterMotion::GroundVelocity
+        );
         assert_eq!(c[1].world.idm_car.time_gap_s, 0.6);
         std::fs::write(&p, "[[variant]]\nname = \"a b\"\n").unwrap();
         assert!(format!("{:#}", variants_file(&p).unwrap_err()).contains("a b"));

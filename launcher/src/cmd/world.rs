@@ -54,7 +54,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         None => WorldConfig::default(),
     };
-    cfg.mobility = args.mobility.clone();
+    cfg.mobility = args.mobility.parse().context("--mobility")?;
     if let Some(s) = &args.car_size {
         cfg.sumo.car_size = Size::parse(s).context("--car-size")?;
     }

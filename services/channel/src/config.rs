@@ -2,66 +2,38 @@
 //! its nested `[channel.cpm]`, `[channel.gnss]` and `[channel.link]`
 //! sections (`[channel.link.cv2x]` for the radio constants of CV2X.md §2).
 //!
-//! Defaults are docs/model.md §4 and CV2X.md §2. Named variants are kebab-case
-//! strings in the file, parsed by each enum's `from_name` (whose error lists
-//! the valid names), so a config that deserialises never holds an unknown
-//! name.
+//! Defaults are docs/model.md §4 and CV2X.md §2. Named variants are serde
+//! enums, written as kebab-case names in the file; an unknown name fails
+//! deserialisation with a message that lists the valid names, so a config
+//! that deserialises never holds an unknown name.
 
 use serde::{Deserialize, Serialize};
 
 use crate::cv2x::Cv2xParams;
 use crate::error::{ChannelError, check};
 
-/// Declares a string-named enum: `from_name`, `name`, `NAMES`, and serde as
-/// the name string.
+/// Declares a named enum: serde reads and writes it as the variant's
+/// name (an unknown name is an error that lists the valid ones), `name`
+/// gives the name back (`Display` too).
 macro_rules! named_enum {
     (
         $(#[$meta:meta])*
-        $ty:ident, key = $key:literal, {
+        $ty:ident, {
             $( $(#[$vmeta:meta])* $variant:ident => $name:literal ),+ $(,)?
         }
     ) => {
         $(#[$meta])*
         #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-        #[serde(try_from = "String", into = "String")]
         pub enum $ty {
-            $( $(#[$vmeta])* $variant ),+
+            $( $(#[$vmeta])* #[serde(rename = $name)] $variant ),+
         }
 
         impl $ty {
-            /// The valid names, comma separated (for error messages).
-            pub const NAMES: &'static str = concat!($($name, ", "),+);
-
-            /// Parses a configuration name; the error lists the valid names.
-            pub fn from_name(name: &str) -> Result<Self, ChannelError> {
-                match name {
-                    $( $name => Ok($ty::$variant), )+
-                    _ => Err(ChannelError::UnknownName {
-                        key: $key,
-                        name: name.to_string(),
-                        valid: Self::NAMES.trim_end_matches(", "),
-                    }),
-                }
-            }
-
             /// The configuration name.
             pub fn name(self) -> &'static str {
                 match self {
                     $( $ty::$variant => $name, )+
                 }
-            }
-        }
-
-        impl TryFrom<String> for $ty {
-            type Error = ChannelError;
-            fn try_from(s: String) -> Result<Self, ChannelError> {
-                Self::from_name(&s)
-            }
-        }
-
-        impl From<$ty> for String {
-            fn from(v: $ty) -> String {
-                v.name().to_string()
             }
         }
 
@@ -75,7 +47,7 @@ macro_rules! named_enum {
 
 named_enum! {
     /// CPM object inclusion rule (docs/model.md §4.1).
-    Inclusion, key = "channel.cpm.inclusion", {
+    Inclusion, {
         /// Every perceived object, every CPM (SAE J3224; the study).
         All => "all",
         /// ETSI TS 103 324 dynamic inclusion rules (new, moved, speed or
@@ -86,7 +58,7 @@ named_enum! {
 
 named_enum! {
     /// CPM content (docs/model.md §4.1).
-    Content, key = "channel.cpm.content", {
+    Content, {
         /// The CAV's own fused view: one virtual sensor at the receiver.
         Fused => "fused",
         /// Each sensor's tracks unfused, tagged by `sub_source`.
@@ -96,7 +68,7 @@ named_enum! {
 
 named_enum! {
     /// What to do when more objects qualify than a CPM can carry.
-    OverflowRule, key = "channel.cpm.overflow", {
+    OverflowRule, {
         /// Keep the objects nearest to the transmitter; the rest are counted
         /// in `Cpm::overflow` (and left pending under `etsi`).
         NearestFirst => "nearest-first",
@@ -105,7 +77,7 @@ named_enum! {
 
 named_enum! {
     /// GNSS error model (docs/model.md §4.2).
-    GnssKind, key = "channel.gnss.model", {
+    GnssKind, {
         /// Exact fixes.
         None => "none",
         /// Independent Gaussian error per vehicle, axis and tick (the study).
@@ -118,7 +90,7 @@ named_enum! {
 
 named_enum! {
     /// Packet delivery model (docs/model.md §4.3).
-    LinkKind, key = "channel.link.model", {
+    LinkKind, {
         /// Every CPM arrives (scenarios without packet loss).
         Ideal => "ideal",
         /// Every CPM arrives with the one probability `fixed_pdr`.
@@ -130,7 +102,7 @@ named_enum! {
 
 named_enum! {
     /// Which density is the beta of the C-V2X model (CV2X.md §2).
-    BetaSource, key = "channel.link.beta_source", {
+    BetaSource, {
         /// All vehicles per metre of road (0.06 veh/m in the study).
         Density => "density",
         /// Transmitting vehicles (CAVs) per metre of road only.
@@ -391,10 +363,28 @@ mod tests {
         assert_eq!(c.gnss.model, GnssKind::GaussMarkov);
         assert_eq!(c.link.model, LinkKind::FixedPdr);
         assert_eq!(c.link.beta, Some(0.1));
-        let e = LinkKind::from_name("cv2x").unwrap_err().to_string();
-        assert!(e.contains("ideal, fixed-pdr, cv2x-mode4"), "{e}");
-        let bad: Result<ChannelConfig, _> = toml::from_str("[link]\nmodel = \"lte\"\n");
-        assert!(bad.unwrap_err().to_string().contains("cv2x-mode4"));
+        for (section, key, valid) in [
+            ("link", "model", &["ideal", "fixed-pdr", "cv2x-mode4"][..]),
+            ("link", "beta_source", &["density", "transmitters"][..]),
+            ("gnss", "model", &["none", "iid", "gauss-markov"][..]),
+            ("cpm", "inclusion", &["all", "etsi"][..]),
+            ("cpm", "content", &["fused", "raw"][..]),
+            ("cpm", "overflow", &["nearest-first"][..]),
+        ] {
+            let text = format!("[{section}]\n{key} = \"lte\"\n");
+            let e = toml::from_str::<ChannelConfig>(&text)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("lte"), "{e}");
+            for name in valid {
+                assert!(e.contains(&format!("`{name}`")), "{section}.{key}: {e}");
+            }
+        }
+        assert_eq!(LinkKind::Cv2xMode4.to_string(), "cv2x-mode4");
+        assert_eq!(
+            toml::to_string(&c).unwrap().matches("gauss-markov").count(),
+            1
+        );
         let unknown: Result<ChannelConfig, _> = toml::from_str("[link]\nspeed = 1\n");
         assert!(unknown.is_err());
     }

@@ -228,7 +228,13 @@ impl Cv2xParams {
                 "knots that are multiples of db_step",
             )?;
         }
-        for &b in self.bler.iter().chain([self.bler_above].iter()) {
+        check(
+            "channel.link.cv2x.bler_above",
+            self.bler_above,
+            (0.0..=1.0).contains(&self.bler_above),
+            "a probability in 0..=1",
+        )?;
+        for &b in self.bler.iter() {
             check(
                 "channel.link.cv2x.bler",
                 b,

@@ -5,16 +5,6 @@
 /// names the key, the value found and what is allowed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ChannelError {
-    /// A named variant (model, rule) is not one of the known names.
-    #[error("{key} = {name:?} is not a known name; valid names: {valid}")]
-    UnknownName {
-        /// Configuration key, e.g. `channel.link.model`.
-        key: &'static str,
-        /// The name found.
-        name: String,
-        /// The valid names, comma separated.
-        valid: &'static str,
-    },
     /// A numeric value is outside its allowed range.
     #[error("{key} = {value} is out of range: expected {expected}")]
     OutOfRange {

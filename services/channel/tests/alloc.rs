@@ -74,7 +74,7 @@ fn steady_state_channel_allocates_nothing() {
     for (name, kind, gnss, inclusion, content) in cases {
         let seed = 5;
         let scfg = SensingConfig {
-            noise: "high".into(),
+            noise: sensing::NoiseModel::High,
             ..Default::default()
         };
         let raw = content == Content::Raw;

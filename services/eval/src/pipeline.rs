@@ -33,6 +33,44 @@ pub struct EvalTick<'a> {
     pub uses_v2x: bool,
 }
 
+/// What the eval stage process writes at its end
+/// (`<out>/`[`EvalOutput::FILE`]) and the launcher reads back to build
+/// `summary.json` with the campaign's code.
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+pub struct EvalOutput {
+    /// The run's scenario.
+    pub scenario: v2x_common::scenario::Scenario,
+    /// Ticks received (warm-up included).
+    pub ticks: u64,
+    /// Scenario metrics.
+    pub scenario_acc: ScenarioAccumulator,
+    /// V2X statistics (V2X scenarios).
+    pub v2x_acc: Option<V2xAccumulator>,
+}
+
+impl EvalOutput {
+    /// The file name in the process's output directory.
+    pub const FILE: &'static str = "eval-accumulators.json";
+
+    /// Writes `<dir>/`[`EvalOutput::FILE`] atomically.
+    pub fn write(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+        use anyhow::Context;
+        let p = dir.join(Self::FILE);
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        v2x_common::atomic::write_atomic(&p, &serde_json::to_vec(self)?)
+            .with_context(|| format!("writing {}", p.display()))
+    }
+
+    /// Reads `<dir>/`[`EvalOutput::FILE`].
+    pub fn read(dir: &std::path::Path) -> anyhow::Result<EvalOutput> {
+        use anyhow::Context;
+        let p = dir.join(Self::FILE);
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+    }
+}
+
 /// Metrics of one scenario.
 #[derive(Default)]
 pub struct EvalStage {

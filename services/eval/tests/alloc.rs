@@ -50,7 +50,7 @@ fn steady_state_eval_allocates_nothing() {
     let ecfg = eval::EvalConfig::default();
     let seed = 11;
     let scfg = SensingConfig {
-        noise: "high".into(),
+        noise: sensing::NoiseModel::High,
         ..Default::default()
     };
     let mut world = world::World::new(&wcfg, seed).unwrap();

@@ -20,10 +20,10 @@ pub const CHI2_4DF_P1EM4: f64 = 23.5127;
 pub struct FusionConfig {
     /// Fusion frame (docs/model.md §5.1): `absolute` (road frame, default) or
     /// `ego-relative` (relative to the ego's GNSS fix).
-    pub frame: String,
+    pub frame: FrameKind,
     /// Association algorithm (docs/model.md §5.2): `greedy` (default),
-    /// `hungarian`, `auction`.
-    pub association: String,
+    /// `hungarian`, `auction`, `greedy-consistent`.
+    pub association: Association,
     /// Gate kind: `euclidean` (distance under `gate_m`, default),
     /// `mahalanobis` (squared Mahalanobis distance of the position
     /// difference under the pair's summed position covariance below
@@ -31,7 +31,7 @@ pub struct FusionConfig {
     /// difference, position and velocity, under the summed covariances plus
     /// the GNSS term of `gate_gnss`, below `mahalanobis4_threshold`; see
     /// docs/fusion.md, "The 4-D gate").
-    pub gate: String,
+    pub gate: GateKind,
     /// Euclidean gate G, metres (docs/model.md §5.2: 5 m).
     pub gate_m: f64,
     /// Mahalanobis gate threshold on d^2: chi-square with 2 degrees of
@@ -44,7 +44,7 @@ pub struct FusionConfig {
     /// pair's covariance sum, 2 sigma^2 (one GNSS variance per fix):
     /// `none`, `cross-reference` (default: only when the two tracks were
     /// placed with different reference positions) or `all` (every pair).
-    pub gate_gnss: String,
+    pub gate_gnss: GnssTerm,
     /// `mahalanobis4`: only pairs closer than this (Euclidean, m) are
     /// candidates.
     pub candidate_radius_m: f64,
@@ -56,9 +56,6 @@ pub struct FusionConfig {
     /// than this passes whatever its covariances say (robustness against
     /// overconfident covariances); 0 = off (default).
     pub gate_floor_m: f64,
-    /// Candidate-pair search: `sweep` (sort along x, default) or
-    /// `all-pairs` (every pair; benchmark baseline and test oracle only).
-    pub candidates: String,
     /// Track-to-track fusion (docs/model.md §5.3): `ci` (covariance intersection
     /// minimising the trace of the position block, default), `ci-full-trace`
     /// (minimising the full-state trace), `ci-det` (minimising the
@@ -66,7 +63,7 @@ pub struct FusionConfig {
     /// `weighted-average` (information form, independent errors assumed),
     /// `split-ci` (CI within each reference position, split CI across
     /// them with the GNSS error independent; docs/fusion.md).
-    pub fusion: String,
+    pub fusion: FuserKind,
     /// Inflate aligned covariances by the GNSS variance of the fixes used to
     /// place them (docs/model.md §5.1: off by default).
     pub gnss_inflation: bool,
@@ -81,10 +78,10 @@ pub struct FusionConfig {
     /// tick k describes tick k, timestamps ignored) or `timestamp` (an input
     /// older than the tick by more than `late_tolerance_s` is late and
     /// handled by `late_policy`).
-    pub temporal: String,
+    pub temporal: Temporal,
     /// What to do with a late input under `temporal = "timestamp"`: `drop`
     /// or `predict` (default: constant-velocity prediction to the tick).
-    pub late_policy: String,
+    pub late_policy: LatePolicy,
     /// Tolerance of the lateness check, seconds.
     pub late_tolerance_s: f64,
     /// Process pipeline, `temporal = "timestamp"` with `late_policy =
@@ -101,7 +98,7 @@ pub struct FusionConfig {
     /// Non-positive-definite input covariance: `repair` (default: eigenvalues
     /// clamped to `repair_min_eigenvalue`, counted) or `reject` (track
     /// dropped, counted).
-    pub non_pd: String,
+    pub non_pd: NonPdPolicy,
     /// Smallest eigenvalue after repair.
     pub repair_min_eigenvalue: f64,
     /// Largest accepted variance (diagonal entry) of an input covariance;
@@ -120,28 +117,27 @@ pub struct FusionConfig {
 impl Default for FusionConfig {
     fn default() -> Self {
         FusionConfig {
-            frame: "absolute".into(),
-            association: "greedy".into(),
-            gate: "euclidean".into(),
+            frame: FrameKind::Absolute,
+            association: Association::Greedy,
+            gate: GateKind::Euclidean,
             gate_m: 5.0,
             mahalanobis_threshold: CHI2_2DF_P99,
             mahalanobis4_threshold: CHI2_4DF_P1EM4,
-            gate_gnss: "cross-reference".into(),
+            gate_gnss: GnssTerm::CrossReference,
             candidate_radius_m: 30.0,
             gate_position_variance_floor: 1.0,
             gate_floor_m: 0.0,
-            candidates: "sweep".into(),
-            fusion: "ci".into(),
+            fusion: FuserKind::Ci,
             gnss_inflation: false,
             cam: false,
             cam_velocity_variance: 1e4,
-            temporal: "ideal".into(),
-            late_policy: "predict".into(),
+            temporal: Temporal::Ideal,
+            late_policy: LatePolicy::Predict,
             late_tolerance_s: 1e-6,
             late_max_age_s: 0.5,
             predict_q: 1.0,
             covariance_floor: 1e-4,
-            non_pd: "repair".into(),
+            non_pd: NonPdPolicy::Repair,
             repair_min_eigenvalue: 1e-6,
             max_variance: 1e10,
             max_abs_state: 1e7,
@@ -151,180 +147,159 @@ impl Default for FusionConfig {
     }
 }
 
-/// Fusion frame (docs/model.md §5.1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FrameKind {
-    /// Road frame.
-    Absolute,
-    /// Relative to the ego's GNSS fix.
-    EgoRelative,
+/// A configuration enum whose TOML names are its serde names (kebab-case
+/// of the variants): `NAMES` in variant order (test `names_are_the_serde_names`),
+/// `as_str`, `Display` and `FromStr` (the error names the key and lists the
+/// valid names).
+macro_rules! named_enum {
+    ($(#[$m:meta])* $name:ident, $key:literal, { $($(#[$vm:meta])* $var:ident = $text:literal,)+ }) => {
+        $(#[$m])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+        #[serde(rename_all = "kebab-case")]
+        pub enum $name {
+            $($(#[$vm])* $var,)+
+        }
+
+        impl $name {
+            /// Every variant, in declaration order.
+            pub const ALL: &'static [$name] = &[$($name::$var,)+];
+            /// The configuration names, in declaration order.
+            pub const NAMES: &'static [&'static str] = &[$($text,)+];
+            /// The configuration key this enum is the value of.
+            pub const KEY: &'static str = $key;
+
+            /// The configuration name.
+            pub fn as_str(self) -> &'static str {
+                Self::NAMES[self as usize]
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+
+        impl std::str::FromStr for $name {
+            type Err = FusionError;
+            fn from_str(s: &str) -> Result<Self, FusionError> {
+                use serde::de::IntoDeserializer;
+                let de: serde::de::value::StrDeserializer<'_, serde::de::value::Error> =
+                    s.into_deserializer();
+                Self::deserialize(de).map_err(|_| FusionError::UnknownName {
+                    key: $key,
+                    value: s.to_string(),
+                    valid: Self::NAMES.join(", "),
+                })
+            }
+        }
+    };
 }
 
-/// Gate kind (docs/model.md §5.2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GateKind {
-    /// Euclidean distance.
-    Euclidean,
-    /// Squared Mahalanobis distance (chi-square, 2 df).
-    Mahalanobis,
-    /// Squared Mahalanobis distance of the full state (chi-square, 4 df).
-    Mahalanobis4,
-}
+named_enum!(
+    /// Fusion frame (docs/model.md §5.1), `fusion.frame`.
+    FrameKind, "fusion.frame", {
+        /// Road frame.
+        Absolute = "absolute",
+        /// Relative to the ego's GNSS fix.
+        EgoRelative = "ego-relative",
+    }
+);
 
-/// GNSS term of the `mahalanobis4` gate (`fusion.gate_gnss`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GnssTerm {
-    /// No GNSS term.
-    None,
-    /// 2 sigma^2 when the tracks have different reference positions.
-    CrossReference,
-    /// 2 sigma^2 for every pair.
-    All,
-}
+named_enum!(
+    /// Association algorithm (docs/model.md §5.2), `fusion.association`.
+    Association, "fusion.association", {
+        /// Greedy with merging (docs/model.md §5.2).
+        Greedy = "greedy",
+        /// Source-by-source optimal assignment, Kuhn-Munkres.
+        Hungarian = "hungarian",
+        /// Source-by-source optimal assignment, auction.
+        Auction = "auction",
+        /// Greedy with representative consistency.
+        GreedyConsistent = "greedy-consistent",
+    }
+);
 
-impl GnssTerm {
-    /// Parses a `gate_gnss` name.
-    pub fn from_name(s: &str) -> Result<Self, FusionError> {
-        pick(
-            "fusion.gate_gnss",
-            s,
-            &[
-                ("none", GnssTerm::None),
-                ("cross-reference", GnssTerm::CrossReference),
-                ("all", GnssTerm::All),
-            ],
-        )
+impl Association {
+    /// Works on track pairs alone, so with any gate (the sequential
+    /// assignments compare tracks with cluster centroids, which have no
+    /// velocity for the `mahalanobis4` gate).
+    pub fn pairwise(self) -> bool {
+        matches!(self, Association::Greedy | Association::GreedyConsistent)
     }
 }
 
-/// Candidate pair search.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CandidateSearch {
-    /// Sort along x and sweep a window.
-    Sweep,
-    /// Every pair (baseline, oracle).
-    AllPairs,
-}
+named_enum!(
+    /// Gate kind (docs/model.md §5.2), `fusion.gate`.
+    GateKind, "fusion.gate", {
+        /// Euclidean distance.
+        Euclidean = "euclidean",
+        /// Squared Mahalanobis distance (chi-square, 2 df).
+        Mahalanobis = "mahalanobis",
+        /// Squared Mahalanobis distance of the full state (chi-square, 4 df).
+        Mahalanobis4 = "mahalanobis4",
+    }
+);
 
-/// Temporal alignment (docs/model.md §5.1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Temporal {
-    /// Ideal: timestamps ignored.
-    Ideal,
-    /// Timestamps checked against the tick.
-    Timestamp,
-}
+named_enum!(
+    /// GNSS term of the `mahalanobis4` gate, `fusion.gate_gnss`.
+    GnssTerm, "fusion.gate_gnss", {
+        /// No GNSS term.
+        None = "none",
+        /// 2 sigma^2 when the tracks have different reference positions.
+        CrossReference = "cross-reference",
+        /// 2 sigma^2 for every pair.
+        All = "all",
+    }
+);
 
-/// Late-input policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LatePolicy {
-    /// Drop the late input.
-    Drop,
-    /// Predict it to the tick (constant velocity).
-    Predict,
-}
+named_enum!(
+    /// Track-to-track fusion rule (docs/model.md §5.3), `fusion.fusion`.
+    FuserKind, "fusion.fusion", {
+        /// CI minimising the trace of the position block.
+        Ci = "ci",
+        /// CI minimising the full-state trace.
+        CiFullTrace = "ci-full-trace",
+        /// CI minimising the determinant.
+        CiDet = "ci-det",
+        /// Weights from inverse position traces.
+        FastCi = "fast-ci",
+        /// Information form, independent errors assumed.
+        WeightedAverage = "weighted-average",
+        /// CI within each reference position, split CI across them.
+        SplitCi = "split-ci",
+    }
+);
 
-/// Non-positive-definite covariance policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NonPdPolicy {
-    /// Clamp eigenvalues.
-    Repair,
-    /// Drop the track.
-    Reject,
-}
+named_enum!(
+    /// Temporal alignment (docs/model.md §5.1), `fusion.temporal`.
+    Temporal, "fusion.temporal", {
+        /// Ideal: timestamps ignored.
+        Ideal = "ideal",
+        /// Timestamps checked against the tick.
+        Timestamp = "timestamp",
+    }
+);
 
-fn pick<T: Copy>(
-    key: &'static str,
-    value: &str,
-    table: &[(&'static str, T)],
-) -> Result<T, FusionError> {
-    table
-        .iter()
-        .find(|(n, _)| *n == value)
-        .map(|(_, v)| *v)
-        .ok_or_else(|| FusionError::UnknownName {
-            key,
-            value: value.to_string(),
-            valid: table.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
-        })
-}
+named_enum!(
+    /// Late-input policy, `fusion.late_policy`.
+    LatePolicy, "fusion.late_policy", {
+        /// Drop the late input.
+        Drop = "drop",
+        /// Predict it to the tick (constant velocity).
+        Predict = "predict",
+    }
+);
 
-impl FrameKind {
-    /// Parses a frame name.
-    pub fn from_name(s: &str) -> Result<Self, FusionError> {
-        pick(
-            "fusion.frame",
-            s,
-            &[
-                ("absolute", FrameKind::Absolute),
-                ("ego-relative", FrameKind::EgoRelative),
-            ],
-        )
+named_enum!(
+    /// Non-positive-definite covariance policy, `fusion.non_pd`.
+    NonPdPolicy, "fusion.non_pd", {
+        /// Clamp eigenvalues.
+        Repair = "repair",
+        /// Drop the track.
+        Reject = "reject",
     }
-}
-impl GateKind {
-    /// Parses a gate name.
-    pub fn from_name(s: &str) -> Result<Self, FusionError> {
-        pick(
-            "fusion.gate",
-            s,
-            &[
-                ("euclidean", GateKind::Euclidean),
-                ("mahalanobis", GateKind::Mahalanobis),
-                ("mahalanobis4", GateKind::Mahalanobis4),
-            ],
-        )
-    }
-}
-impl CandidateSearch {
-    /// Parses a candidate search name.
-    pub fn from_name(s: &str) -> Result<Self, FusionError> {
-        pick(
-            "fusion.candidates",
-            s,
-            &[
-                ("sweep", CandidateSearch::Sweep),
-                ("all-pairs", CandidateSearch::AllPairs),
-            ],
-        )
-    }
-}
-impl Temporal {
-    /// Parses a temporal alignment name.
-    pub fn from_name(s: &str) -> Result<Self, FusionError> {
-        pick(
-            "fusion.temporal",
-            s,
-            &[
-                ("ideal", Temporal::Ideal),
-                ("timestamp", Temporal::Timestamp),
-            ],
-        )
-    }
-}
-impl LatePolicy {
-    /// Parses a late policy name.
-    pub fn from_name(s: &str) -> Result<Self, FusionError> {
-        pick(
-            "fusion.late_policy",
-            s,
-            &[("drop", LatePolicy::Drop), ("predict", LatePolicy::Predict)],
-        )
-    }
-}
-impl NonPdPolicy {
-    /// Parses a non-PD policy name.
-    pub fn from_name(s: &str) -> Result<Self, FusionError> {
-        pick(
-            "fusion.non_pd",
-            s,
-            &[
-                ("repair", NonPdPolicy::Repair),
-                ("reject", NonPdPolicy::Reject),
-            ],
-        )
-    }
-}
+);
 
 fn positive(key: &'static str, v: f64) -> Result<(), FusionError> {
     if v.is_finite() && v > 0.0 {
@@ -350,28 +325,35 @@ fn non_negative(key: &'static str, v: f64) -> Result<(), FusionError> {
     }
 }
 
+/// Largest gate distance accepted, m (`gate_m`, `candidate_radius_m`,
+/// `gate_floor_m`).
+pub const MAX_GATE_M: f64 = 100_000.0;
+
 impl FusionConfig {
     /// Checks every key; the error names the key, the value and the limit.
     pub fn validate(&self) -> Result<(), FusionError> {
-        FrameKind::from_name(&self.frame)?;
-        crate::assoc::from_name(&self.association)?;
-        let gate = GateKind::from_name(&self.gate)?;
-        GnssTerm::from_name(&self.gate_gnss)?;
-        if gate == GateKind::Mahalanobis4
-            && !crate::assoc::PAIR_NAMES.contains(&self.association.as_str())
-        {
+        if self.gate == GateKind::Mahalanobis4 && !self.association.pairwise() {
             return Err(FusionError::InvalidValue {
                 key: "fusion.association",
-                value: self.association.clone(),
+                value: self.association.to_string(),
                 expected: "greedy or greedy-consistent with gate = \"mahalanobis4\" (the sequential assignments compare tracks with cluster centroids, which have no velocity)",
             });
         }
-        CandidateSearch::from_name(&self.candidates)?;
-        crate::fuser::from_name(&self.fusion, self)?;
-        Temporal::from_name(&self.temporal)?;
-        LatePolicy::from_name(&self.late_policy)?;
-        NonPdPolicy::from_name(&self.non_pd)?;
         positive("fusion.gate_m", self.gate_m)?;
+        // Distances beyond 100 km (the longest road) gate nothing more.
+        for (key, v) in [
+            ("fusion.gate_m", self.gate_m),
+            ("fusion.candidate_radius_m", self.candidate_radius_m),
+            ("fusion.gate_floor_m", self.gate_floor_m),
+        ] {
+            if v > MAX_GATE_M {
+                return Err(FusionError::InvalidValue {
+                    key,
+                    value: v.to_string(),
+                    expected: "at most 100000 m",
+                });
+            }
+        }
         positive("fusion.mahalanobis_threshold", self.mahalanobis_threshold)?;
         positive("fusion.mahalanobis4_threshold", self.mahalanobis4_threshold)?;
         positive("fusion.candidate_radius_m", self.candidate_radius_m)?;
@@ -416,22 +398,83 @@ mod tests {
         let c = FusionConfig::default();
         c.validate().unwrap();
         let s = toml::to_string(&c).unwrap();
+        assert!(s.contains("association = \"greedy\""), "{s}");
+        assert!(s.contains("gate_gnss = \"cross-reference\""), "{s}");
         let back: FusionConfig = toml::from_str(&s).unwrap();
         assert_eq!(back, c);
         let partial: FusionConfig = toml::from_str("association = \"auction\"").unwrap();
-        assert_eq!(partial.association, "auction");
+        assert_eq!(partial.association, Association::Auction);
         assert_eq!(partial.gate_m, 5.0);
         assert!(toml::from_str::<FusionConfig>("gate_metres = 3").is_err());
+        // the benchmark baseline's search is not a user key
+        assert!(toml::from_str::<FusionConfig>("candidates = \"all-pairs\"").is_err());
+    }
+
+    /// Every name is the serde name of its variant (both ways), and each
+    /// enum's `FromStr` agrees.
+    #[test]
+    fn names_are_the_serde_names() {
+        fn check<T>(all: &[T], names: &[&str])
+        where
+            T: Copy + PartialEq + std::fmt::Debug + Serialize + serde::de::DeserializeOwned,
+            T: std::str::FromStr<Err = FusionError> + std::fmt::Display,
+        {
+            assert_eq!(all.len(), names.len());
+            for (v, n) in all.iter().zip(names) {
+                let json = serde_json::to_string(v).unwrap();
+                assert_eq!(json, format!("\"{n}\""));
+                let back: T = serde_json::from_str(&json).unwrap();
+                assert_eq!(back, *v);
+                assert_eq!(n.parse::<T>().unwrap(), *v);
+                assert_eq!(v.to_string(), *n);
+            }
+        }
+        check(FrameKind::ALL, FrameKind::NAMES);
+        check(Association::ALL, Association::NAMES);
+        check(GateKind::ALL, GateKind::NAMES);
+        check(GnssTerm::ALL, GnssTerm::NAMES);
+        check(FuserKind::ALL, FuserKind::NAMES);
+        check(Temporal::ALL, Temporal::NAMES);
+        check(LatePolicy::ALL, LatePolicy::NAMES);
+        check(NonPdPolicy::ALL, NonPdPolicy::NAMES);
+    }
+
+    /// A bad name is refused with the value and every valid name, from a
+    /// TOML file (serde) and from a string (`FromStr`, the command line).
+    #[test]
+    fn bad_names_list_the_valid_names() {
+        let e = toml::from_str::<FusionConfig>("association = \"nearest\"")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("association") && e.contains("nearest"), "{e}");
+        for n in Association::NAMES {
+            assert!(e.contains(n), "{e}");
+        }
+        let e = toml::from_str::<FusionConfig>("fusion = \"kalman\"")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("kalman") && e.contains("ci-det") && e.contains("split-ci"),
+            "{e}"
+        );
+        let e = toml::from_str::<FusionConfig>("gate_gnss = \"some\"")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("some") && e.contains("cross-reference"), "{e}");
+        let e = "kalman".parse::<FuserKind>().unwrap_err().to_string();
+        assert!(e.contains("fusion.fusion") && e.contains("kalman"), "{e}");
+        for n in FuserKind::NAMES {
+            assert!(e.contains(n), "{e}");
+        }
+        let e = "sideways".parse::<GateKind>().unwrap_err().to_string();
+        assert!(
+            e.contains("fusion.gate") && e.contains("euclidean, mahalanobis, mahalanobis4"),
+            "{e}"
+        );
     }
 
     #[test]
     fn bad_values_name_key() {
-        let c = FusionConfig {
-            association: "nearest".into(),
-            ..Default::default()
-        };
-        let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("fusion.association") && e.contains("greedy") && e.contains("nearest"));
         let c = FusionConfig {
             gate_m: -1.0,
             ..Default::default()
@@ -442,11 +485,6 @@ mod tests {
                 .to_string()
                 .contains("fusion.gate_m")
         );
-        let c = FusionConfig {
-            fusion: "kalman".into(),
-            ..Default::default()
-        };
-        assert!(c.validate().unwrap_err().to_string().contains("ci-det"));
     }
 
     #[test]
@@ -465,28 +503,19 @@ mod tests {
     #[test]
     fn robust_keys_validate() {
         let c = FusionConfig {
-            gate_gnss: "some".into(),
+            gate: GateKind::Mahalanobis4,
+            association: Association::Hungarian,
             ..Default::default()
         };
         let e = c.validate().unwrap_err().to_string();
         assert!(
-            e.contains("fusion.gate_gnss") && e.contains("cross-reference") && e.contains("some")
+            e.contains("fusion.association") && e.contains("hungarian"),
+            "{e}"
         );
         let c = FusionConfig {
-            gate: "mahalanobis4".into(),
-            association: "hungarian".into(),
-            ..Default::default()
-        };
-        assert!(
-            c.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("fusion.association")
-        );
-        let c = FusionConfig {
-            gate: "mahalanobis4".into(),
-            association: "greedy-consistent".into(),
-            fusion: "split-ci".into(),
+            gate: GateKind::Mahalanobis4,
+            association: Association::GreedyConsistent,
+            fusion: FuserKind::SplitCi,
             ..Default::default()
         };
         c.validate().unwrap();

@@ -2,10 +2,21 @@
 //!
 //! Candidate pairs come from a sweep along x (the road is long and thin): the
 //! tracks are sorted by x once and each track is compared only with the
-//! tracks ahead of it inside the gate's reach along x. The all-pairs search is
-//! kept as the benchmark baseline and the test oracle.
+//! tracks ahead of it inside the gate's reach along x. The all-pairs search
+//! (the benchmark baseline and test oracle) exists only in the crate's tests
+//! and with the `testing` feature.
 
-use crate::config::{CandidateSearch, GateKind, GnssTerm};
+use crate::config::{GateKind, GnssTerm};
+
+/// Candidate pair search.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CandidateSearch {
+    /// Sort along x and sweep a window (the stage's search).
+    Sweep,
+    /// Every pair: benchmark baseline and test oracle.
+    #[cfg(any(test, feature = "testing"))]
+    AllPairs,
+}
 
 /// What a track is, for the self-report rule of docs/model.md §5.1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -287,7 +298,6 @@ pub fn admissible(a: &AssocItem, b: &AssocItem) -> bool {
 /// Reusable buffers of [`candidate_pairs`].
 #[derive(Debug, Default, Clone)]
 pub struct PairScratch {
-    order: Vec<(f64, u32)>,
     keys: Vec<u128>,
     sorted: Vec<AssocItem>,
     compact: Vec<SweepItem>,
@@ -311,7 +321,6 @@ pub(crate) fn room<T>(v: &mut Vec<T>, n: usize) {
 impl PairScratch {
     /// Room for a search on `m` items (see [`room`]).
     pub(crate) fn presize(&mut self, m: usize) {
-        room(&mut self.order, m);
         room(&mut self.keys, m);
         room(&mut self.sorted, m);
         room(&mut self.compact, m);
@@ -427,51 +436,31 @@ pub fn candidate_pairs_grouped(
     room(groups, items.len() + 1);
     groups.push(0);
     match search {
-        CandidateSearch::AllPairs => all_pairs(items, gate, out),
         CandidateSearch::Sweep => sweep_pairs(items, gate, scratch, out, groups),
+        #[cfg(any(test, feature = "testing"))]
+        CandidateSearch::AllPairs => all_pairs(items, gate, out),
     }
     if *groups.last().unwrap_or(&0) != out.len() as u32 {
         groups.push(out.len() as u32);
     }
 }
 
-/// The previous implementation of [`candidate_pairs`] (same pair set), kept
-/// as the benchmark baseline and test oracle.
-#[doc(hidden)]
-pub fn candidate_pairs_reference(
-    items: &[AssocItem],
-    gate: &Gate,
-    search: CandidateSearch,
-    scratch: &mut PairScratch,
-    out: &mut Vec<Pair>,
-) {
-    out.clear();
-    match search {
-        CandidateSearch::AllPairs => all_pairs(items, gate, out),
-        CandidateSearch::Sweep => sweep_pairs_reference(items, gate, scratch, out),
-    }
-}
-
-fn push_if(items: &[AssocItem], gate: &Gate, i: usize, j: usize, out: &mut Vec<Pair>) {
-    let (a, b) = (&items[i], &items[j]);
-    if !admissible(a, b) {
-        return;
-    }
-    if let Some(cost) = gate.cost_items(a, b) {
-        let (lo, hi) = if i < j { (i, j) } else { (j, i) };
-        out.push(Pair {
-            cost,
-            a: lo as u32,
-            b: hi as u32,
-        });
-    }
-}
-
-/// The n^2 baseline.
+/// The n^2 baseline (tests and the `testing` feature).
+#[cfg(any(test, feature = "testing"))]
 pub fn all_pairs(items: &[AssocItem], gate: &Gate, out: &mut Vec<Pair>) {
     for i in 0..items.len() {
         for j in (i + 1)..items.len() {
-            push_if(items, gate, i, j, out);
+            let (a, b) = (&items[i], &items[j]);
+            if !admissible(a, b) {
+                continue;
+            }
+            if let Some(cost) = gate.cost_items(a, b) {
+                out.push(Pair {
+                    cost,
+                    a: i as u32,
+                    b: j as u32,
+                });
+            }
         }
     }
 }
@@ -573,6 +562,16 @@ const CLASS_OTHER: u8 = 0;
 const CLASS_CPM: u8 = 1;
 const CLASS_EGO: u8 = 2;
 
+/// The class of a track as the sweeps compare it.
+#[inline]
+fn sweep_class(c: TrackClass) -> u8 {
+    match c {
+        TrackClass::Cpm => CLASS_CPM,
+        TrackClass::Ego => CLASS_EGO,
+        _ => CLASS_OTHER,
+    }
+}
+
 /// The Euclidean case of [`sweep_pairs`] on the sorted keys in
 /// `scratch.keys`: the same pairs with the same costs, groups and order,
 /// from a compact copy of the sorted tracks (x, y, source, index, class
@@ -591,11 +590,7 @@ fn sweep_euclidean(
     sorted.extend(scratch.keys.iter().map(|&k| {
         let i = k as u32;
         let it = &items[i as usize];
-        let class = match it.class {
-            TrackClass::Cpm => CLASS_CPM,
-            TrackClass::Ego => CLASS_EGO,
-            _ => CLASS_OTHER,
-        };
+        let class = sweep_class(it.class);
         ego |= class == CLASS_EGO;
         SweepItem {
             x: it.pos[0],
@@ -684,11 +679,7 @@ fn sweep_m4(
     sorted.extend(scratch.keys.iter().map(|&k| {
         let i = k as u32;
         let it = &items[i as usize];
-        let class = match it.class {
-            TrackClass::Cpm => CLASS_CPM,
-            TrackClass::Ego => CLASS_EGO,
-            _ => CLASS_OTHER,
-        };
+        let class = sweep_class(it.class);
         ego |= class == CLASS_EGO;
         SweepItem4 {
             s: [it.pos[0], it.pos[1], it.vel[0], it.vel[1]],
@@ -708,6 +699,24 @@ fn sweep_m4(
     // (a relative margin keeps the early rejection clear of the rounding
     // of the full form at the threshold)
     let t = m4.threshold * (1.0 + 1e-9);
+    // Each track's reach along x: beyond sqrt(t (P_a,xx + max P_xx + g))
+    // (floored variances, the largest GNSS term) the early rejection below
+    // refuses every partner, so the scan stops there (at least the
+    // Euclidean floor, at most the candidate radius; a relative margin
+    // covers the rounding of the square root).
+    let max_v0 = sorted.iter().fold(0.0f64, |m, it| m.max(it.var[0]));
+    let g_max = match m4.gnss {
+        GnssTerm::None => 0.0,
+        _ => 2.0 * m4.gnss_var,
+    };
+    let reach = |v0: f64| {
+        let x = (t * (v0 + max_v0 + g_max)).sqrt() * (1.0 + 1e-12);
+        if x.is_nan() {
+            r
+        } else {
+            x.max(m4.floor_m).min(r)
+        }
+    };
     let n = sorted.len();
     let mut max_q = 0usize;
     for p in 0..n {
@@ -715,9 +724,10 @@ fn sweep_m4(
             groups.push(out.len() as u32);
         }
         let a = sorted[p];
+        let ra = reach(a.var[0]);
         for (q, b) in sorted.iter().enumerate().skip(p + 1) {
             let dx = b.s[0] - a.s[0];
-            if dx >= r {
+            if dx >= ra {
                 break;
             }
             if a.source == b.source
@@ -782,34 +792,6 @@ fn sweep_m4(
                 out.push(Pair { cost, a: lo, b: hi });
                 max_q = max_q.max(q);
             }
-        }
-    }
-}
-
-fn sweep_pairs_reference(
-    items: &[AssocItem],
-    gate: &Gate,
-    scratch: &mut PairScratch,
-    out: &mut Vec<Pair>,
-) {
-    let order = &mut scratch.order;
-    order.clear();
-    order.extend(
-        items
-            .iter()
-            .enumerate()
-            .map(|(i, it)| (it.pos[0], i as u32)),
-    );
-    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    let max_pxx = items.iter().fold(0.0f64, |m, it| m.max(it.pos_cov[0]));
-    for p in 0..order.len() {
-        let (xi, i) = order[p];
-        let reach = gate.x_reach(items[i as usize].pos_cov[0], max_pxx);
-        for &(xj, j) in &order[p + 1..] {
-            if xj - xi >= reach {
-                break;
-            }
-            push_if(items, gate, i as usize, j as usize, out);
         }
     }
 }
@@ -1102,13 +1084,28 @@ mod tests {
                 track4([x, y], [v, 0.0], 0.5 + 4.0 * unit(&mut s), 0.5, k % 7)
             })
             .collect();
-        let g = gate4(GnssTerm::CrossReference, 4.0);
-        let (mut a, mut b) = (Vec::new(), Vec::new());
         let mut sc = PairScratch::default();
-        candidate_pairs(&items, &g, CandidateSearch::Sweep, &mut sc, &mut a);
-        candidate_pairs(&items, &g, CandidateSearch::AllPairs, &mut sc, &mut b);
-        assert!(!a.is_empty());
-        assert_eq!(sorted(a), sorted(b));
+        // The per-track reach along x: narrow tracks (reach set by the
+        // widest one), a wide track, no GNSS term, the Euclidean floor above
+        // the reach of the narrowest tracks.
+        let mut with_wide = items.clone();
+        with_wide[17].cov[0] = 300.0;
+        with_wide[17].pos_cov[0] = 300.0;
+        let mut floored = gate4(GnssTerm::None, 0.0);
+        floored.m4.floor_m = 8.0;
+        for (items, g) in [
+            (&items, gate4(GnssTerm::CrossReference, 4.0)),
+            (&items, gate4(GnssTerm::All, 4.0)),
+            (&items, floored),
+            (&with_wide, gate4(GnssTerm::CrossReference, 4.0)),
+            (&with_wide, floored),
+        ] {
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            candidate_pairs(items, &g, CandidateSearch::Sweep, &mut sc, &mut a);
+            candidate_pairs(items, &g, CandidateSearch::AllPairs, &mut sc, &mut b);
+            assert!(!a.is_empty());
+            assert_eq!(sorted(a), sorted(b));
+        }
     }
 
     #[test]

@@ -112,6 +112,8 @@ pub fn parse_frame(text: &str) -> Result<Frame, JsonError> {
         .as_array()
         .ok_or_else(|| field_err("top level", "sources", "expected an array"))?;
     let mut sources = Vec::with_capacity(srcs.len());
+    // Duplicate checks in O(1) per id (a frame may hold 10^5 tracks).
+    let mut source_ids = std::collections::HashSet::new();
     for (si, sv) in srcs.iter().enumerate() {
         let loc0 = format!("sources[{si}]");
         let so = sv
@@ -124,17 +126,19 @@ pub fn parse_frame(text: &str) -> Result<Frame, JsonError> {
             Some("onboard") => SourceKind::OnboardSensor,
             Some("cpm") => SourceKind::Cpm,
             other => {
+                let found = match (other, so.get("kind")) {
+                    (Some(k), _) => format!("\"{k}\""),
+                    (None, Some(v)) => v.to_string(),
+                    (None, None) => "nothing (the field is missing)".to_string(),
+                };
                 return Err(field_err(
                     &loc,
                     "kind",
-                    format!("expected \"onboard\" or \"cpm\", found {other:?}"),
+                    format!("expected \"onboard\" or \"cpm\", found {found}"),
                 ));
             }
         };
-        if sources
-            .iter()
-            .any(|s: &Source| s.kind == kind && s.id == id)
-        {
+        if !source_ids.insert((kind as u32, id)) {
             return Err(field_err(
                 &loc,
                 "id",
@@ -147,6 +151,7 @@ pub fn parse_frame(text: &str) -> Result<Frame, JsonError> {
             .as_array()
             .ok_or_else(|| field_err(&loc, "tracks", "expected an array"))?;
         let mut tracks: Vec<SourceTrack> = Vec::with_capacity(tv.len());
+        let mut track_ids = std::collections::HashSet::with_capacity(tv.len());
         for (ti, t) in tv.iter().enumerate() {
             let tloc0 = format!("{loc}, tracks[{ti}]");
             let to = t
@@ -155,7 +160,7 @@ pub fn parse_frame(text: &str) -> Result<Frame, JsonError> {
             check_keys(to, &tloc0, &["id", "x", "y", "vx", "vy", "cov"])?;
             let tid = get_u32(to, &tloc0, "id")?;
             let tloc = format!("{loc}, tracks[{ti}] (id {tid})");
-            if tracks.iter().any(|x| x.id == tid) {
+            if !track_ids.insert(tid) {
                 return Err(field_err(
                     &tloc,
                     "id",

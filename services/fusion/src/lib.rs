@@ -5,18 +5,23 @@
 //!
 //! Module map:
 //! - [`config`]: [`FusionConfig`] (TOML section `[fusion]`) and the named
-//!   variants;
-//! - [`stage`]: [`Fusion`], the stage: alignment (§5.1), canonical ordering,
-//!   self-report removal, calls into association and fusion, output in the
-//!   ipc-types messages;
+//!   variants as serde enums; it depends on no algorithm;
+//! - [`stage`]: [`Fusion`], the stage: intake (validation, alignment
+//!   §5.1, canonical ordering), association driving (self-report removal,
+//!   calls into association and fusion), output in the ipc-types messages;
 //! - [`gate`]: the gate (Euclidean / Mahalanobis / 4-D Mahalanobis) and
 //!   the candidate-pair sweep along x;
-//! - [`assoc`]: the [`Associator`] trait and its registry (`greedy`,
-//!   `hungarian`, `auction`, `greedy-consistent`);
-//! - [`fuser`]: the [`Fuser`] trait and its registry (`ci`, `ci-full-trace`,
-//!   `ci-det`, `fast-ci`, `weighted-average`, `split-ci`);
+//! - [`assoc`]: the [`Associator`] trait, its algorithms (`greedy`,
+//!   `hungarian`, `auction`, `greedy-consistent`) and [`assoc::build`] from
+//!   [`config::Association`];
+//! - [`fuser`]: the [`Fuser`] trait, its rules (`ci`, `ci-full-trace`,
+//!   `ci-det`, `fast-ci`, `weighted-average`, `split-ci`) and
+//!   [`fuser::build`] from [`config::FuserKind`];
 //! - [`linalg`]: 4x4 symmetric matrix helpers;
-//! - [`json`]: the JSON frame format of `v2xfuse fuse`.
+//! - [`json`]: the JSON frame format of `v2xfuse fuse`;
+//! - `testing` (feature `testing`, and the crate's tests): the plain
+//!   reference implementations and the all-pairs baseline, for the
+//!   equivalence tests and the benchmarks.
 //!
 //! Canonical order: before association every track is ordered by its
 //! source key (kind, source id, sub-source) and track id, and every
@@ -39,6 +44,8 @@ pub mod json;
 pub mod linalg;
 pub mod pipeline;
 pub mod stage;
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
 
 pub use assoc::Associator;
 pub use config::FusionConfig;

@@ -8,39 +8,36 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use clap::Parser;
+use fusion::config::{Association, FuserKind, LatePolicy, Temporal};
 use fusion::pipeline::FusionStage;
 use stage_runtime::StageArgs;
 use stage_runtime::config::FullConfig;
 use stage_runtime::fusion_process::LateUse;
 
-/// The fusion stage process.
-#[derive(Parser, Debug)]
-#[command(
-    name = "v2xfuse-fusion",
-    version,
-    about = "v2xfuse fusion stage process (the ego's)"
-)]
-struct Args {
-    #[command(flatten)]
-    common: StageArgs,
+/// The fusion process's own arguments.
+#[derive(clap::Args, Debug)]
+struct FusionArgs {
     /// Association algorithm, overriding `fusion.association`.
     #[arg(long)]
-    association: Option<String>,
+    association: Option<Association>,
     /// Fusion rule, overriding `fusion.fusion`.
     #[arg(long)]
-    fuser: Option<String>,
+    fuser: Option<FuserKind>,
 }
 
 #[global_allocator]
 static ALLOC: stage_runtime::alloc::CountingAllocator = stage_runtime::alloc::CountingAllocator;
 
 fn main() -> ExitCode {
-    stage_runtime::stage::exit(run(Args::parse()))
+    stage_runtime::stage_main(
+        "v2xfuse-fusion",
+        "v2xfuse fusion stage process (the ego's)",
+        run,
+    )
 }
 
-fn run(args: Args) -> Result<()> {
-    let cfg = FullConfig::read(&args.common.config)?;
+fn run(common: StageArgs, args: FusionArgs) -> Result<()> {
+    let cfg = FullConfig::read(&common.config)?;
     let mut fcfg: fusion::FusionConfig = cfg.section("fusion")?;
     if let Some(a) = args.association {
         fcfg.association = a;
@@ -53,10 +50,10 @@ fn run(args: Args) -> Result<()> {
     // Late inputs reach the step only where it predicts them (docs/model.md
     // §5.1); otherwise the loop drops them.
     let late = LateUse {
-        keep: fcfg.temporal == "timestamp" && fcfg.late_policy == "predict",
+        keep: fcfg.temporal == Temporal::Timestamp && fcfg.late_policy == LatePolicy::Predict,
         max_age_ticks: (fcfg.late_max_age_s / ipc_types::TICK_S + 1e-9).floor() as u64,
     };
-    stage_runtime::fusion_process::run(args.common, late, |i, out| {
+    stage_runtime::fusion_process::run(common, late, |i, out| {
         stage.step(
             i.tick,
             i.sim_time_s,

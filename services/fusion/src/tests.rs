@@ -6,6 +6,8 @@ use ipc_types::{
     TruthLabels, Validate,
 };
 
+use crate::config::FuserKind;
+use crate::gate::CandidateSearch;
 use crate::*;
 
 fn track(id: u32, x: f64, y: f64, var: f64) -> Track {
@@ -86,7 +88,7 @@ fn ego_relative_frame() {
     let lists = [&*a];
     let cpms = [&*c];
     let cfg = FusionConfig {
-        frame: "ego-relative".into(),
+        frame: "ego-relative".parse().unwrap(),
         ..Default::default()
     };
     let mut f = Fusion::new(&cfg).unwrap();
@@ -118,9 +120,9 @@ fn self_reports_removed_with_ego_in_three_cpms() {
     let c3 = cpm(13, [1020.0, 1.75], &[track(7, -19.6, -3.6, 1.0)]);
     let lists = [&*onboard];
     let cpms = [&*c1, &*c2, &*c3];
-    for association in crate::assoc::NAMES {
+    for association in crate::config::Association::NAMES {
         let cfg = FusionConfig {
-            association: association.into(),
+            association: association.parse().unwrap(),
             ..Default::default()
         };
         let mut f = Fusion::new(&cfg).unwrap();
@@ -177,11 +179,11 @@ fn no_nan_on_bad_input() {
     let a = list(0, &bad);
     let b = list(1, &[track(1, 0.2, 0.0, 0.5)]);
     let lists = [&*a, &*b];
-    for fusion in crate::fuser::NAMES {
+    for fusion in crate::config::FuserKind::NAMES {
         for non_pd in ["repair", "reject"] {
             let cfg = FusionConfig {
-                fusion: fusion.into(),
-                non_pd: non_pd.into(),
+                fusion: fusion.parse().unwrap(),
+                non_pd: non_pd.parse().unwrap(),
                 ..Default::default()
             };
             let mut f = Fusion::new(&cfg).unwrap();
@@ -247,8 +249,8 @@ fn late_inputs_dropped_or_predicted() {
     let lists = [&*a];
     for (policy, count) in [("drop", 0u32), ("predict", 1)] {
         let cfg = FusionConfig {
-            temporal: "timestamp".into(),
-            late_policy: policy.into(),
+            temporal: "timestamp".parse().unwrap(),
+            late_policy: policy.parse().unwrap(),
             ..Default::default()
         };
         let mut f = Fusion::new(&cfg).unwrap();
@@ -415,8 +417,12 @@ fn close_to(a: &[f64], b: &[f64], tol: f64) -> bool {
 /// minimum a criterion tolerance of 1e-9 leaves the weights, hence the
 /// fused state, free at the order of its square root times the spread of
 /// the inputs (observed: 2e-7 m). The criterion itself is checked to 1e-9.
-fn tolerance_for(fusion: &str) -> f64 {
-    if fusion.starts_with("ci") { 1e-6 } else { 1e-9 }
+fn tolerance_for(fusion: FuserKind) -> f64 {
+    if fusion.as_str().starts_with("ci") {
+        1e-6
+    } else {
+        1e-9
+    }
 }
 
 fn assert_same_fused_to(a: &FusedList, b: &FusedList, what: &str, tol: f64) {
@@ -457,32 +463,38 @@ fn optimised_path_equals_reference() {
     let mut own_b = bytemuck::zeroed_box::<TrackList>();
     let (mut mem_a, mut mem_b) = (ClusterMembers::default(), ClusterMembers::default());
     let mut configs = Vec::new();
-    for assoc in crate::assoc::NAMES {
-        for fu in crate::fuser::NAMES {
+    for assoc in crate::config::Association::NAMES {
+        for fu in crate::config::FuserKind::NAMES {
             configs.push(FusionConfig {
-                association: assoc.into(),
-                fusion: fu.into(),
+                association: assoc.parse().unwrap(),
+                fusion: fu.parse().unwrap(),
                 ..Default::default()
             });
         }
     }
     configs.push(FusionConfig {
-        gate: "mahalanobis".into(),
+        gate: "mahalanobis".parse().unwrap(),
         ..Default::default()
     });
     configs.push(FusionConfig {
-        temporal: "timestamp".into(),
-        late_policy: "predict".into(),
+        temporal: "timestamp".parse().unwrap(),
+        late_policy: "predict".parse().unwrap(),
         cam: true,
         ..Default::default()
     });
     configs.push(FusionConfig {
-        frame: "ego-relative".into(),
-        candidates: "all-pairs".into(),
+        frame: "ego-relative".parse().unwrap(),
         ..Default::default()
     });
-    for cfg in &configs {
-        let mut a = Fusion::new(cfg).unwrap();
+    let n_configs = configs.len();
+    for (k, cfg) in configs.iter().enumerate() {
+        // the last one also on the all-pairs search
+        let search = if k + 1 == n_configs {
+            CandidateSearch::AllPairs
+        } else {
+            CandidateSearch::Sweep
+        };
+        let mut a = Fusion::new(cfg).unwrap().with_candidate_search(search);
         let mut b = Fusion::new_reference(cfg).unwrap();
         let what = format!("{} + {} ({})", cfg.association, cfg.fusion, cfg.gate);
         for f in &frames {
@@ -496,7 +508,7 @@ fn optimised_path_equals_reference() {
             a.fuse_ego(&inp, &mut out_a);
             b.fuse_ego(&inp, &mut out_b);
             assert!(out_a.count > 20, "{what}: realistic frame");
-            let tol = tolerance_for(&cfg.fusion);
+            let tol = tolerance_for(cfg.fusion);
             assert_same_fused_to(&out_a, &out_b, &what, tol);
             assert_eq!(a.last_reasons(), b.last_reasons(), "{what}: reasons");
             a.fuse_own_sensors_with_members(0, 10, 1.0, &onboard, &mut own_a, &mut mem_a);
@@ -638,7 +650,7 @@ fn identical_own_lists_equal_the_general_path() {
         }
         for assoc in ["greedy", "hungarian"] {
             let cfg = FusionConfig {
-                association: assoc.into(),
+                association: assoc.parse().unwrap(),
                 ..FusionConfig::default()
             };
             let mut fast = Fusion::new(&cfg).unwrap();
@@ -785,7 +797,7 @@ fn own_intake_memo_equals_add_track() {
         let refs: Vec<&TrackList> = lists.iter().map(|b| &**b).collect();
         for non_pd in ["repair", "reject"] {
             let cfg = FusionConfig {
-                non_pd: non_pd.into(),
+                non_pd: non_pd.parse().unwrap(),
                 ..FusionConfig::default()
             };
             let mut fast = Fusion::new(&cfg).unwrap();

@@ -46,7 +46,7 @@ fn steady_state_fusion_allocates_nothing() {
     for (name, fcfg) in [("default fusion", fusion::FusionConfig::default())] {
         let seed = 9;
         let scfg = SensingConfig {
-            noise: "high".into(),
+            noise: sensing::NoiseModel::High,
             ..Default::default()
         };
         let mut world = world::World::new(&wcfg, seed).unwrap();

@@ -3,6 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
+use clap::{Args, CommandFactory, FromArgMatches};
+use v2x_common::scenario::Scenario;
 
 /// How ticks advance (docs/model.md §8).
 #[derive(
@@ -40,9 +42,9 @@ pub struct StageArgs {
     /// The full effective configuration (TOML written by the launcher).
     #[arg(long)]
     pub config: PathBuf,
-    /// Scenario id (O1, O2, V1..V4).
+    /// Scenario id (O1, O2, V1..V4; case-insensitive).
     #[arg(long, default_value = "V4")]
-    pub scenario: String,
+    pub scenario: Scenario,
     /// Sensing noise of this run: none, low or high.
     #[arg(long, default_value = "high")]
     pub noise: String,
@@ -83,6 +85,40 @@ pub struct StageArgs {
     /// refused.
     #[arg(long)]
     pub mlockall: bool,
+}
+
+/// A stage that takes no arguments beyond [`StageArgs`].
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct NoArgs {}
+
+/// The command line of a stage process: [`StageArgs`] plus the stage's own
+/// arguments `X`.
+#[derive(Debug, clap::Parser)]
+struct StageCli<X: Args> {
+    #[command(flatten)]
+    common: StageArgs,
+    #[command(flatten)]
+    extra: X,
+}
+
+/// The `main` of a stage process: parses the command line of `name`
+/// (`--help` shows `about`; a bad argument prints clap's message and
+/// exits with status 2), runs `run` with the common and the stage's own
+/// arguments, and turns its result into the exit status
+/// ([`crate::stage::exit`]: the error chain on stderr, the run's files
+/// removed if the launcher is gone).
+pub fn stage_main<X: Args>(
+    name: &'static str,
+    about: &'static str,
+    run: impl FnOnce(StageArgs, X) -> Result<()>,
+) -> std::process::ExitCode {
+    let matches = StageCli::<X>::command()
+        .name(name)
+        .bin_name(name)
+        .about(about)
+        .get_matches();
+    let cli = StageCli::<X>::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    crate::stage::exit(run(cli.common, cli.extra))
 }
 
 /// What an injected fault does (see [`StageArgs::fault`]).
@@ -181,6 +217,7 @@ pub fn parse_shard(s: &str) -> Result<(u32, u32)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
 
     #[test]
     fn faults_parse_and_reject() {
@@ -202,6 +239,45 @@ mod tests {
             parse_fault("boom@3")
                 .unwrap_err()
                 .contains("crash, hang, garbage, lag")
+        );
+    }
+
+    #[test]
+    fn common_and_stage_arguments_parse_together() {
+        #[derive(Debug, clap::Args)]
+        struct Extra {
+            #[arg(long, default_value_t = 0)]
+            first_recorded_tick: u64,
+        }
+        let cli = StageCli::<Extra>::try_parse_from([
+            "v2xfuse-eval",
+            "--config",
+            "c.toml",
+            "--out",
+            "o",
+            "--scenario",
+            "v3",
+            "--first-recorded-tick",
+            "10",
+        ])
+        .unwrap();
+        assert_eq!(cli.common.scenario, Scenario::V3);
+        assert_eq!(cli.extra.first_recorded_tick, 10);
+        let e = StageCli::<NoArgs>::try_parse_from([
+            "v2xfuse-channel",
+            "--config",
+            "c.toml",
+            "--out",
+            "o",
+            "--scenario",
+            "V9",
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("V9") && e.contains(Scenario::IDS), "{e}");
+        assert!(
+            StageCli::<NoArgs>::try_parse_from(["x", "--config", "c", "--out", "o", "--bogus"])
+                .is_err()
         );
     }
 

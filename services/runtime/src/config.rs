@@ -87,61 +87,6 @@ impl FullConfig {
     }
 }
 
-/// The switches of a scenario (docs/model.md §6), mirroring the launcher's
-/// `Scenario` (a launcher test checks that the two agree).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ScenarioFlags {
-    /// The id (O1..V4).
-    pub id: &'static str,
-    /// CPMs are fused.
-    pub uses_v2x: bool,
-    /// Packet losses (the configured link; else ideal).
-    pub packet_loss: bool,
-    /// GNSS error (the configured GNSS model; else exact fixes).
-    pub gnss_error: bool,
-    /// Sensing error.
-    pub sensing_error: bool,
-}
-
-impl ScenarioFlags {
-    /// The six scenarios.
-    pub const ALL: [ScenarioFlags; 6] = [
-        ScenarioFlags::new("O1", false, false, false, false),
-        ScenarioFlags::new("O2", false, false, false, true),
-        ScenarioFlags::new("V1", true, false, false, false),
-        ScenarioFlags::new("V2", true, false, false, true),
-        ScenarioFlags::new("V3", true, true, false, true),
-        ScenarioFlags::new("V4", true, true, true, true),
-    ];
-
-    const fn new(
-        id: &'static str,
-        uses_v2x: bool,
-        packet_loss: bool,
-        gnss_error: bool,
-        sensing_error: bool,
-    ) -> ScenarioFlags {
-        ScenarioFlags {
-            id,
-            uses_v2x,
-            packet_loss,
-            gnss_error,
-            sensing_error,
-        }
-    }
-
-    /// By id, case-insensitive.
-    pub fn from_id(s: &str) -> Result<ScenarioFlags> {
-        Self::ALL
-            .iter()
-            .find(|f| f.id.eq_ignore_ascii_case(s.trim()))
-            .copied()
-            .ok_or_else(|| {
-                anyhow!("unknown scenario `{s}`: expected one of O1, O2, V1, V2, V3, V4")
-            })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -162,7 +107,5 @@ mod tests {
         }
         assert_eq!(c.section::<S>("study").unwrap().seed, 7);
         assert_eq!(c.section::<S>("absent").unwrap().seed, 0);
-        assert!(ScenarioFlags::from_id("v4").unwrap().gnss_error);
-        assert!(ScenarioFlags::from_id("V9").is_err());
     }
 }

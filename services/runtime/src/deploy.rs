@@ -186,10 +186,10 @@ pub fn apply_sched_fifo(priority: u32) -> KnobReport {
     }
     let mut me = Process::from_self();
     if let Err(e) = me.set_scheduler(Scheduler::Fifo) {
-        return KnobReport::refused(KNOB, requested, format!("sched_setscheduler: {e:?}"));
+        return KnobReport::refused(KNOB, requested, format!("sched_setscheduler: {e}"));
     }
     if let Err(e) = me.set_priority(fifo_level(priority)) {
-        return KnobReport::refused(KNOB, requested, format!("sched_setparam: {e:?}"));
+        return KnobReport::refused(KNOB, requested, format!("sched_setparam: {e}"));
     }
     match sched_of_self() {
         Some((1, p)) if p == priority => {

@@ -14,7 +14,10 @@ use anyhow::{Result, bail};
 use ipc_types::{Cpm, FusedList, GnssFix, GnssFixes, MAX_VEHICLES, SourceKind, Stage, TrackList};
 use transport::{Message, now_ns};
 
-use crate::inbox::{DoneInbox, Inbox, Input, Item};
+use v2x_common::reuse::recycle;
+
+use crate::gather::TickGate;
+use crate::inbox::{Inbox, Input, Item};
 use crate::stage::{StageRuntime, stamp};
 use crate::{StageArgs, topics};
 
@@ -112,17 +115,6 @@ where
     }
 }
 
-/// A vector emptied for reuse as a vector of another item type of the same
-/// size and alignment, typically the same references under a new lifetime:
-/// keeps the allocation of a per-tick `Vec<&T>` across ticks without unsafe
-/// code (the in-place `collect` of an empty iterator of same-layout items
-/// reuses the buffer; were the layouts different it would allocate, which
-/// the stage allocation test would catch).
-pub fn recycle<T, U>(mut v: Vec<T>) -> Vec<U> {
-    v.clear();
-    v.into_iter().map(|_| unreachable!()).collect()
-}
-
 /// Runs the fusion process loop with `step` until stopped; `late` says
 /// what becomes of late inputs. The inputs of a tick are read in place in
 /// shared memory and the fused list is written in place into its loan;
@@ -135,15 +127,13 @@ pub fn run(
     let mut rt = StageRuntime::start(Stage::Fusion, args)?;
     let t = rt.topics.clone();
     let shards = rt.args.shards;
-    let mut lists_in = Vec::new();
-    let mut sdone = Vec::new();
-    for i in 0..shards {
-        lists_in.push(Inbox::<TrackList>::open(&rt.ep, &t.ego_tracks(i))?);
-        sdone.push(DoneInbox::open(&rt.ep, &t.done(Stage::Sensing, i))?);
-    }
+    let mut lists_in = Inbox::<TrackList>::open_shards(&rt.ep, shards, |i| t.ego_tracks(i))?;
+    // Markers: the channel's (topic 0) and every shard's.
+    let channel_done = std::iter::once(t.done(Stage::Channel, 0));
+    let sensing_done = (0..shards).map(|i| t.done(Stage::Sensing, i));
+    let mut gate = TickGate::open(&rt.ep, channel_done.chain(sensing_done))?;
     let mut cpms_in = Inbox::<Cpm>::open(&rt.ep, &t.cpms())?;
     let mut gnss_in = Inbox::<GnssFixes>::open(&rt.ep, &t.gnss())?;
-    let mut cdone = DoneInbox::open(&rt.ep, &t.done(Stage::Channel, 0))?;
     let mut fused_pub =
         topics::open::<FusedList>(&rt.ep, &t.fused())?.quiet_publisher(Some(Stage::Fusion))?;
     cpms_in.keep_late(late.keep);
@@ -160,52 +150,24 @@ pub fn run(
     let mut cpm_store: Vec<&Cpm> = Vec::with_capacity(cap);
     rt.ready()?;
 
-    let mut next = 0u64;
-    loop {
-        let sched = pending_scheduled(&cdone, &sdone);
-        let deadline = rt.wait_deadline(sched);
-        if !rt.wait(deadline)? {
-            break;
-        }
-        // Markers first: a marker's data were queued before it was sent,
-        // so draining the data after the markers never misses any.
-        cdone.drain(next)?;
-        for d in sdone.iter_mut() {
-            d.drain(next)?;
-        }
+    while gate.wait(&mut rt, gate.marked_scheduled_ns(), |next| {
         cpms_in.drain(next)?;
         gnss_in.drain(next)?;
-        for l in lists_in.iter_mut() {
-            l.drain(next)?;
-        }
-        loop {
-            // The oldest tick any marker announces.
-            let tick = std::iter::once(cdone.first_tick())
-                .chain(sdone.iter().map(|d| d.first_tick()))
-                .flatten()
-                .min();
-            let Some(tick) = tick else { break };
-            let all = cdone.get(tick).is_some() && sdone.iter().all(|d| d.get(tick).is_some());
-            let sched = pending_scheduled(&cdone, &sdone);
-            if !all && !rt.past_deadline(sched) {
-                break;
-            }
-            next = tick + 1;
-            let reference = cdone
-                .get(tick)
-                .or_else(|| sdone.iter().find_map(|d| d.get(tick)))
-                .map(|d| (d.header, d.ego_id));
-            let Some((reference, ego_id)) = reference else {
+        lists_in
+            .iter_mut()
+            .try_for_each(|l| l.drain(next).map(drop))
+    })? {
+        // The oldest tick any marker announces.
+        while let Some(tick) = gate.first_marked() {
+            let Some(adm) = gate.admit(&rt, tick, gate.marked_scheduled_ns()) else {
                 break;
             };
-            let mut completed = cdone.received_ns(tick);
-            for d in &sdone {
-                completed = completed.max(d.received_ns(tick));
-            }
-            cdone.consume(tick);
-            for d in sdone.iter_mut() {
-                d.consume(tick);
-            }
+            // The channel's marker, else the first shard's.
+            let Some((reference, ego_id)) = gate.markers().next().map(|d| (d.header, d.ego_id))
+            else {
+                break;
+            };
+            let (all, completed) = (adm.complete, adm.completed_ns);
             let fix = gnss_in
                 .take(tick)
                 .first()
@@ -302,20 +264,11 @@ pub fn run(
     }
     rt.stats.late_inputs =
         cpms_in.late + gnss_in.late + lists_in.iter().map(|i| i.late).sum::<u64>();
-    let mut inputs: Vec<&dyn Input> = vec![&cpms_in, &gnss_in, &cdone];
+    let mut inputs: Vec<&dyn Input> = vec![&cpms_in, &gnss_in];
+    inputs.extend(gate.inputs());
     inputs.extend(lists_in.iter().map(|i| i as &dyn Input));
-    inputs.extend(sdone.iter().map(|i| i as &dyn Input));
     rt.write_reports(&inputs)?;
     Ok(())
-}
-
-fn pending_scheduled(c: &DoneInbox, s: &[DoneInbox]) -> u64 {
-    std::iter::once(c)
-        .chain(s.iter())
-        .filter_map(|d| d.first_tick().and_then(|t| d.get(t)))
-        .map(|d| d.header.scheduled_ns)
-        .min()
-        .unwrap_or(0)
 }
 
 #[cfg(test)]

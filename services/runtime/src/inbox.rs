@@ -74,6 +74,15 @@ impl<T: Message> Inbox<T> {
         })
     }
 
+    /// One inbox per sensing shard `0..shards`, of the topic `name(i)`.
+    pub fn open_shards(
+        ep: &Endpoint,
+        shards: u32,
+        name: impl Fn(u32) -> String,
+    ) -> Result<Vec<Inbox<T>>, TransportError> {
+        (0..shards).map(|i| Inbox::open(ep, &name(i))).collect()
+    }
+
     /// Keep late messages (still counted in `late`) for
     /// [`Inbox::take_late`] instead of dropping them.
     pub fn keep_late(&mut self, on: bool) {
@@ -162,6 +171,14 @@ impl<T: Message> Inbox<T> {
     /// The lowest tick held.
     pub fn first_tick(&self) -> Option<u64> {
         self.pending.iter().map(|r| r.header().tick).min()
+    }
+
+    /// The scheduled time of the lowest tick held (0 if none, or in
+    /// lockstep).
+    pub fn first_scheduled_ns(&self) -> u64 {
+        self.first_tick()
+            .and_then(|t| self.peek(t))
+            .map_or(0, |m| m.header().scheduled_ns)
     }
 
     /// The latest receive time among the messages of `tick`.

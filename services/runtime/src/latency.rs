@@ -92,7 +92,7 @@ impl LatencyRecorder {
     pub fn add(&mut self, metric: Metric, h: &Histogram<u64>) -> Result<()> {
         self.hist[metric as usize]
             .add(h)
-            .map_err(|e| anyhow::anyhow!("merging {} histogram: {e:?}", metric.name()))
+            .map_err(|e| anyhow::anyhow!("merging {} histogram: {e}", metric.name()))
     }
 
     /// The histogram of `metric`.
@@ -112,7 +112,7 @@ impl LatencyRecorder {
             let mut buf = Vec::new();
             V2Serializer::new()
                 .serialize(h, &mut buf)
-                .map_err(|e| anyhow::anyhow!("serialising histogram {name}.{}: {e:?}", m.name()))?;
+                .map_err(|e| anyhow::anyhow!("serialising histogram {name}.{}: {e}", m.name()))?;
             let p = dir.join(format!("{name}.{}.hdr", m.name()));
             std::fs::write(&p, &buf).with_context(|| format!("writing {}", p.display()))?;
             out.push(p);
@@ -126,7 +126,7 @@ pub fn read_histogram(path: &Path) -> Result<Histogram<u64>> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     Deserializer::new()
         .deserialize(&mut bytes.as_slice())
-        .map_err(|e| anyhow::anyhow!("decoding histogram {}: {e:?}", path.display()))
+        .map_err(|e| anyhow::anyhow!("decoding histogram {}: {e}", path.display()))
 }
 
 #[cfg(test)]

@@ -3,10 +3,15 @@
 //! stage step.
 //!
 //! Module map:
-//! - [`args`]: the common command line ([`StageArgs`]) and the [`Clock`].
+//! - [`args`]: the common command line ([`StageArgs`]), the [`Clock`], and
+//!   [`stage_main`], the `main` of every stage process (common plus the
+//!   stage's own arguments, exit status).
 //! - [`config`]: the full effective configuration (TOML written by the
 //!   launcher) from which each stage deserialises only its sections
-//!   ([`FullConfig`]), and the scenario switches ([`ScenarioFlags`]).
+//!   ([`FullConfig`]).
+//! - [`gather`]: [`TickGate`], the gathering of one tick's inputs (markers
+//!   first, stale ticks dropped, real-time deadlines) shared by the channel,
+//!   fusion and eval processes.
 //! - [`topics`]: the service name of every topic of a run and
 //!   [`topics::Topology`], which the launcher uses to pre-create them all.
 //! - [`inbox`]: [`Inbox`], the messages of one topic by tick, held in place
@@ -33,13 +38,15 @@ pub mod clock;
 pub mod config;
 pub mod deploy;
 pub mod fusion_process;
+pub mod gather;
 pub mod inbox;
 pub mod latency;
 pub mod stage;
 pub mod topics;
 
-pub use args::{Clock, Fault, FaultKind, StageArgs};
-pub use config::{FullConfig, ScenarioFlags};
+pub use args::{Clock, Fault, FaultKind, NoArgs, StageArgs, stage_main};
+pub use config::FullConfig;
+pub use gather::{Admitted, TickGate};
 pub use inbox::{DoneInbox, Inbox, Input, Item};
 pub use latency::{LatencyRecorder, Metric};
 pub use stage::{ALLOC_WARMUP_TICKS, InputStats, StageRuntime, StageStats, publish_used, stamp};

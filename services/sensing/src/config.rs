@@ -1,7 +1,9 @@
 //! The stage configuration ([`SensingConfig`], TOML section `[sensing]`) and
-//! its named variants ([`VisibilityRuleKind`], [`NoiseModel`],
-//! [`OccluderIndexKind`], [`FilterMotion`]), each parsed by one `from_name`
-//! registry function.
+//! its named variants: [`NoiseModel`] and [`FilterMotion`] are kebab-case
+//! serde enums (an unknown name is a deserialisation error that lists the
+//! valid ones); [`VisibilityRuleKind`] carries a parameter (`fraction:F`)
+//! and is read from its string by [`VisibilityRuleKind::parse`], whose
+//! error lists the valid forms.
 
 use serde::{Deserialize, Serialize};
 
@@ -19,13 +21,13 @@ pub struct SensingConfig {
     pub range_m: f64,
     /// Visibility rule (docs/model.md §2): `"center"` (default), `"corner"` or
     /// `"fraction:F"` with 0 < F <= 1.
-    pub visibility: String,
+    pub visibility: VisibilityRuleKind,
     /// Rays per object for the `fraction:F` rule: the object's angular
     /// extent is split into this many equal sub-angles, each tested at its
     /// middle ray (docs/model.md is silent; 64 resolves 1/64 of the extent).
     pub fraction_rays: u32,
     /// Noise model (docs/model.md §2): `"none"`, `"low"` (default) or `"high"`.
-    pub noise: String,
+    pub noise: NoiseModel,
     /// White-noise acceleration spectral density per axis, m^2/s^3
     /// (docs/model.md §3: 1.0).
     pub q: f64,
@@ -34,7 +36,7 @@ pub struct SensingConfig {
     /// the relative position by (v - v_host) dt) or `"ground-velocity"`
     /// (the §3 reading: it moves it by v dt, the host's own motion not
     /// compensated; see docs/sensing.md, "Filter motion").
-    pub filter_motion: String,
+    pub filter_motion: FilterMotion,
     /// A filter dies once its object has gone undetected for longer than
     /// this, s (docs/model.md §3: 1.0).
     pub coast_limit_s: f64,
@@ -54,11 +56,6 @@ pub struct SensingConfig {
     /// along the heading, y to the left), m. Empty = every sensor at the
     /// vehicle's centre (docs/model.md §2); otherwise exactly `sensors` entries.
     pub mount_offsets: Vec<[f64; 2]>,
-    /// Occluder lookup: `"sorted-x"` (default: vehicles sorted along the
-    /// road, only those between sensor and target in x are tested) or
-    /// `"brute-force"` (every vehicle per ray; the baseline of the
-    /// benchmark and of the tests).
-    pub occluder_index: String,
     /// The measurement variance the per-sensor filters assume, relative to
     /// the true one (R_filter = scale R, docs/model.md §3 uses 1): below 1 the
     /// filters are overconfident, above 1 underconfident; the measurements
@@ -72,17 +69,16 @@ impl Default for SensingConfig {
         SensingConfig {
             sensors: 5,
             range_m: 200.0,
-            visibility: "center".into(),
+            visibility: VisibilityRuleKind::Center,
             fraction_rays: 64,
-            noise: "low".into(),
+            noise: NoiseModel::Low,
             q: 1.0,
-            filter_motion: "relative".into(),
+            filter_motion: FilterMotion::Relative,
             coast_limit_s: 1.0,
             cov_floor: 1e-4,
             measure_velocity: true,
             init_velocity_sigma: 40.0,
             mount_offsets: Vec::new(),
-            occluder_index: "sorted-x".into(),
             filter_noise_scale: 1.0,
         }
     }
@@ -145,14 +141,10 @@ impl SensingConfig {
         {
             return Err(ConfigError::Invalid {
                 key: "mount_offsets",
-                value: format!("{o:?}"),
+                value: format!("[{}, {}]", o[0], o[1]),
                 expected: "finite offsets",
             });
         }
-        VisibilityRuleKind::from_name(&self.visibility)?;
-        NoiseModel::from_name(&self.noise)?;
-        OccluderIndexKind::from_name(&self.occluder_index)?;
-        FilterMotion::from_name(&self.filter_motion)?;
         Ok(())
     }
 
@@ -165,8 +157,10 @@ impl SensingConfig {
     }
 }
 
-/// The visibility rules of docs/model.md §2.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The visibility rules of docs/model.md §2, written `center`, `corner` or
+/// `fraction:F` in the configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub enum VisibilityRuleKind {
     /// The segment to the object's centre crosses no other footprint.
     Center,
@@ -180,8 +174,9 @@ impl VisibilityRuleKind {
     /// Valid names, for error messages.
     pub const NAMES: &'static str = "center, corner, fraction:F (0 < F <= 1)";
 
-    /// Parses a rule name (the registry of visibility rules).
-    pub fn from_name(name: &str) -> Result<Self, ConfigError> {
+    /// Parses a rule as the configuration writes it; the error lists the
+    /// valid forms.
+    pub fn parse(name: &str) -> Result<Self, ConfigError> {
         let unknown = || ConfigError::UnknownName {
             key: "visibility",
             value: name.to_string(),
@@ -206,9 +201,40 @@ impl VisibilityRuleKind {
     }
 }
 
+impl std::str::FromStr for VisibilityRuleKind {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
+        Self::parse(s)
+    }
+}
+
+impl TryFrom<String> for VisibilityRuleKind {
+    type Error = ConfigError;
+    fn try_from(s: String) -> Result<Self, ConfigError> {
+        Self::parse(&s)
+    }
+}
+
+impl From<VisibilityRuleKind> for String {
+    fn from(v: VisibilityRuleKind) -> String {
+        v.to_string()
+    }
+}
+
+impl std::fmt::Display for VisibilityRuleKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            VisibilityRuleKind::Center => f.write_str("center"),
+            VisibilityRuleKind::Corner => f.write_str("corner"),
+            VisibilityRuleKind::Fraction(x) => write!(f, "fraction:{x}"),
+        }
+    }
+}
+
 /// The noise models of docs/model.md §2: standard deviations as functions of
 /// the sensor-to-object distance.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum NoiseModel {
     /// No noise.
     None,
@@ -219,20 +245,12 @@ pub enum NoiseModel {
 }
 
 impl NoiseModel {
-    /// Valid names, for error messages.
-    pub const NAMES: &'static str = "none, low, high";
-
-    /// Parses a noise model name (the registry of noise models).
-    pub fn from_name(name: &str) -> Result<Self, ConfigError> {
-        match name {
-            "none" => Ok(NoiseModel::None),
-            "low" => Ok(NoiseModel::Low),
-            "high" => Ok(NoiseModel::High),
-            _ => Err(ConfigError::UnknownName {
-                key: "noise",
-                value: name.to_string(),
-                valid: Self::NAMES,
-            }),
+    /// The configuration name.
+    pub fn name(self) -> &'static str {
+        match self {
+            NoiseModel::None => "none",
+            NoiseModel::Low => "low",
+            NoiseModel::High => "high",
         }
     }
 
@@ -246,11 +264,28 @@ impl NoiseModel {
     }
 }
 
+impl std::str::FromStr for NoiseModel {
+    type Err = serde::de::value::Error;
+    /// Reads a name as the configuration does (the error lists the valid
+    /// names).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        use serde::de::IntoDeserializer;
+        Self::deserialize(s.into_deserializer())
+    }
+}
+
+impl std::fmt::Display for NoiseModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// The motion model of the per-sensor filters (docs/model.md §3). Both keep the
 /// state [x, y, vx, vy] with the position relative to the host's centre and
 /// the velocity over the ground, and both measure the ground velocity; they
 /// differ only in the prediction of the relative position.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum FilterMotion {
     /// docs/model.md §3 as written: x_rel += (v - v_host) dt, v_host the host's
     /// velocity at the tick the prediction starts from.
@@ -264,23 +299,7 @@ pub enum FilterMotion {
 }
 
 impl FilterMotion {
-    /// Valid names, for error messages.
-    pub const NAMES: &'static str = "relative, ground-velocity";
-
-    /// Parses a filter motion name (the registry of filter motions).
-    pub fn from_name(name: &str) -> Result<Self, ConfigError> {
-        match name {
-            "relative" => Ok(FilterMotion::Relative),
-            "ground-velocity" => Ok(FilterMotion::GroundVelocity),
-            _ => Err(ConfigError::UnknownName {
-                key: "filter_motion",
-                value: name.to_string(),
-                valid: Self::NAMES,
-            }),
-        }
-    }
-
-    /// The name `from_name` reads.
+    /// The configuration name.
     pub fn name(self) -> &'static str {
         match self {
             FilterMotion::Relative => "relative",
@@ -301,34 +320,6 @@ impl FilterMotion {
     }
 }
 
-/// How occluders are looked up for a line of sight.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum OccluderIndexKind {
-    /// Vehicles sorted by x; a query visits only the x-interval spanned by
-    /// the segment (widened by the largest footprint half-diagonal).
-    SortedX,
-    /// Every vehicle for every query (baseline).
-    BruteForce,
-}
-
-impl OccluderIndexKind {
-    /// Valid names, for error messages.
-    pub const NAMES: &'static str = "sorted-x, brute-force";
-
-    /// Parses an index name.
-    pub fn from_name(name: &str) -> Result<Self, ConfigError> {
-        match name {
-            "sorted-x" => Ok(OccluderIndexKind::SortedX),
-            "brute-force" => Ok(OccluderIndexKind::BruteForce),
-            _ => Err(ConfigError::UnknownName {
-                key: "occluder_index",
-                value: name.to_string(),
-                valid: Self::NAMES,
-            }),
-        }
-    }
-}
-
 #[cfg(test)]
 #[allow(clippy::needless_range_loop)]
 mod tests {
@@ -339,37 +330,68 @@ mod tests {
         let c = SensingConfig::default();
         assert_eq!(c.sensors, 5);
         assert_eq!(c.range_m, 200.0);
-        assert_eq!(c.visibility, "center");
+        assert_eq!(c.visibility, VisibilityRuleKind::Center);
+        assert_eq!(c.noise, NoiseModel::Low);
         assert_eq!(c.q, 1.0);
         assert_eq!(c.coast_limit_s, 1.0);
         assert_eq!(c.cov_floor, 1e-4);
         assert!(c.measure_velocity);
-        assert_eq!(c.filter_motion, "relative");
+        assert_eq!(c.filter_motion, FilterMotion::Relative);
         c.validate().unwrap();
     }
 
     #[test]
     fn toml_round_trip_and_unknown_key() {
-        let c: SensingConfig =
-            toml::from_str("noise = \"high\"\nvisibility = \"fraction:0.5\"").unwrap();
-        assert_eq!(c.noise, "high");
+        let c: SensingConfig = toml::from_str(
+            "noise = \"high\"\nvisibility = \"fraction:0.5\"\nfilter_motion = \"ground-velocity\"",
+        )
+        .unwrap();
+        assert_eq!(c.noise, NoiseModel::High);
+        assert_eq!(c.visibility, VisibilityRuleKind::Fraction(0.5));
+        assert_eq!(c.filter_motion, FilterMotion::GroundVelocity);
         c.validate().unwrap();
+        let back: SensingConfig = toml::from_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
         assert!(toml::from_str::<SensingConfig>("nosie = \"high\"").is_err());
+        // the benchmark baseline is not a key of the user schema
+        assert!(toml::from_str::<SensingConfig>("occluder_index = \"brute-force\"").is_err());
+    }
+
+    /// A bad name is refused when the configuration is read, and the
+    /// message names the key, the value and the valid names.
+    #[test]
+    fn bad_names_list_the_valid_ones() {
+        let cases = [
+            (
+                "visibility",
+                "\"fraction:1.5\"",
+                "center, corner, fraction:F",
+            ),
+            ("visibility", "\"bogus\"", "center, corner, fraction:F"),
+            ("noise", "\"medium\"", "`none`, `low`, `high`"),
+            (
+                "filter_motion",
+                "\"absolute\"",
+                "`relative` or `ground-velocity`",
+            ),
+        ];
+        for (key, value, valid) in cases {
+            let e = toml::from_str::<SensingConfig>(&format!("{key} = {value}"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains(key) && e.contains(value.trim_matches('"')) && e.contains(valid),
+                "{key}: {e}"
+            );
+        }
     }
 
     #[test]
     fn bad_values_name_the_key() {
         let mut c = SensingConfig {
-            visibility: "fraction:1.5".into(),
+            range_m: -1.0,
             ..Default::default()
         };
-        let e = c.validate().unwrap_err().to_string();
-        assert!(
-            e.contains("visibility") && e.contains("fraction:1.5") && e.contains("corner"),
-            "{e}"
-        );
-        c.visibility = "center".into();
-        c.range_m = -1.0;
         assert!(c.validate().unwrap_err().to_string().contains("range_m"));
         c.range_m = 200.0;
         c.mount_offsets = vec![[0.0, 0.0]; 2];
@@ -378,17 +400,6 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("mount_offsets")
-        );
-        c.mount_offsets.clear();
-        c.noise = "medium".into();
-        let e = c.validate().unwrap_err().to_string();
-        assert!(e.contains("none, low, high"), "{e}");
-        c.noise = "low".into();
-        c.filter_motion = "absolute".into();
-        let e = c.validate().unwrap_err().to_string();
-        assert!(
-            e.contains("filter_motion") && e.contains("absolute") && e.contains("ground-velocity"),
-            "{e}"
         );
     }
 

@@ -17,7 +17,8 @@
 //!
 //! [`config`] holds [`SensingConfig`] (TOML section `[sensing]`), [`report`]
 //! the ego visibility statistics behind `v2xfuse sense`. No global state, no
-//! clock: everything a tick needs is passed in.
+//! clock: everything a tick needs is passed in. The `testing` feature adds
+//! `testing`, the baselines the benchmark and the tests compare against.
 
 pub mod config;
 pub mod error;
@@ -27,13 +28,15 @@ pub mod pipeline;
 pub mod report;
 pub mod shard;
 pub mod synth;
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
 pub mod tracking;
 pub mod visibility;
 
 #[cfg(test)]
 mod tests;
 
-pub use config::{FilterMotion, NoiseModel, OccluderIndexKind, SensingConfig, VisibilityRuleKind};
+pub use config::{FilterMotion, NoiseModel, SensingConfig, VisibilityRuleKind};
 pub use error::{ConfigError, SensingError};
 pub use shard::{SensingShard, SensorOutput, ShardSpec, all_perceivers};
 pub use visibility::{Visibility, VisibilityEngine};

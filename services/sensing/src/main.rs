@@ -9,37 +9,32 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use clap::Parser;
 use ipc_types::{GroundTruthFrame, MAX_VEHICLES, SourceKind, Stage, TrackList, TruthLabels};
 use sensing::pipeline::{SensingStage, perceivers_near_ego_into};
 use sensing::{ShardSpec, Visibility, VisibilityEngine};
-use stage_runtime::{Inbox, StageArgs, StageRuntime, publish_used, topics};
+use stage_runtime::{Inbox, NoArgs, StageArgs, StageRuntime, publish_used, topics};
 use transport::now_ns;
-
-/// The sensing stage process.
-#[derive(Parser, Debug)]
-#[command(
-    name = "v2xfuse-sensing",
-    version,
-    about = "v2xfuse sensing stage process (one shard)"
-)]
-struct Args {
-    #[command(flatten)]
-    common: StageArgs,
-}
 
 #[global_allocator]
 static ALLOC: stage_runtime::alloc::CountingAllocator = stage_runtime::alloc::CountingAllocator;
 
 fn main() -> ExitCode {
-    stage_runtime::stage::exit(run(Args::parse()))
+    stage_runtime::stage_main(
+        "v2xfuse-sensing",
+        "v2xfuse sensing stage process (one shard)",
+        run,
+    )
 }
 
-fn run(args: Args) -> Result<()> {
-    let mut rt = StageRuntime::start(Stage::Sensing, args.common)?;
+fn run(common: StageArgs, _: NoArgs) -> Result<()> {
+    let mut rt = StageRuntime::start(Stage::Sensing, common)?;
     let (index, count) = rt.args.shard()?;
     let mut scfg: sensing::SensingConfig = rt.cfg.section("sensing")?;
-    scfg.noise = rt.args.noise.clone();
+    scfg.noise = rt
+        .args
+        .noise
+        .parse()
+        .with_context(|| format!("--noise {}", rt.args.noise))?;
     let fcfg: fusion::FusionConfig = rt.cfg.section("fusion")?;
     let raw = rt.cfg.str("channel.cpm.content").unwrap_or("fused") == "raw";
     let radius = rt.cfg.f64("study.perceiver_radius_m")?;

@@ -26,7 +26,7 @@
 //! of a perceiver object by object, so one refill serves the (up to eight)
 //! sensors of an object; the words read are the same, so the normals are
 //! bit-identical to one seek per draw, which stays available as
-//! [`NoiseStream::normals_reference`] (tested equal).
+//! [`NoiseStream::normals`] (tested equal).
 
 use rand::{Rng, RngCore};
 use rand_distr::StandardNormal;
@@ -180,9 +180,14 @@ impl NoiseStream {
     }
 
     /// The four standard normals of (sensor, object), components in the
-    /// order x, y, vx, vy. Panics if `sensor >= 2^16`.
+    /// order x, y, vx, vy, by seeking the generator to their block (one
+    /// refill per draw): the path [`NoiseStream::fill_normals`] and
+    /// [`TickDraws::fill`] are tested against. Panics if `sensor >= 2^16`.
     pub fn normals(&mut self, sensor: u32, object_id: u32) -> [f64; 4] {
-        self.normals_reference(sensor, object_id)
+        let block = block_of(sensor, object_id);
+        self.rng.set_word_pos(block * BLOCK_WORDS);
+        let words = [(); 4].map(|_| self.rng.next_u64());
+        BlockRng::new(words, block, &mut self.rng).normals()
     }
 
     /// [`NoiseStream::normals`] of every id in `object_ids` for `sensor`,
@@ -194,17 +199,6 @@ impl NoiseStream {
         for &id in object_ids {
             out.push(refill.normals(&mut self.rng, block_of(sensor, id)));
         }
-    }
-
-    /// The normals of (sensor, object) by seeking the `rand_chacha`
-    /// generator to them and reading them: the original path (one refill
-    /// per draw), the reference [`NoiseStream::fill_normals`] and
-    /// [`TickDraws::fill`] are tested against.
-    pub fn normals_reference(&mut self, sensor: u32, object_id: u32) -> [f64; 4] {
-        let block = block_of(sensor, object_id);
-        self.rng.set_word_pos(block * BLOCK_WORDS);
-        let words = [(); 4].map(|_| self.rng.next_u64());
-        BlockRng::new(words, block, &mut self.rng).normals()
     }
 }
 
@@ -347,7 +341,7 @@ mod tests {
                     s.fill_normals(sensor, &ids[..len], &mut out);
                     assert_eq!(out.len(), len);
                     for (k, &id) in ids[..len].iter().enumerate() {
-                        let r = s.normals_reference(sensor, id);
+                        let r = s.normals(sensor, id);
                         assert_eq!(out[k].map(f64::to_bits), r.map(f64::to_bits));
                         assert_eq!(s.normals(sensor, id).map(f64::to_bits), r.map(f64::to_bits));
                     }
@@ -404,12 +398,12 @@ mod tests {
         assert!(over.len() > 20 && over.len() < 2000, "{}", over.len());
         let mut a = NoiseStream::new(9, 4, 2);
         for &(s, id) in &over {
-            let r = a.normals_reference(s, id);
+            let r = a.normals(s, id);
             let mut out = Vec::new();
             a.fill_normals(s, &[id.saturating_sub(1), id, id + 1], &mut out);
             assert_eq!(out[1].map(f64::to_bits), r.map(f64::to_bits));
             assert!(r.iter().all(|z| z.is_finite()));
-            assert_ne!(r, a.normals_reference(s, id + 1));
+            assert_ne!(r, a.normals(s, id + 1));
         }
     }
 
@@ -474,7 +468,7 @@ mod tests {
                 let got = d.get(77, 12, p.host_id, s as u32).unwrap();
                 assert_eq!(got.len(), ids.len());
                 for (k, &id) in ids.iter().enumerate() {
-                    let want = r.normals_reference(s as u32, id);
+                    let want = r.normals(s as u32, id);
                     assert_eq!(got[k].map(f64::to_bits), want.map(f64::to_bits));
                 }
             }

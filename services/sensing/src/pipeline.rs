@@ -144,6 +144,22 @@ impl SensingStage {
         vis: &Visibility,
         draws: Option<&TickDraws>,
     ) -> &SensingOut {
+        self.step_ref_reporting(gt, vis, draws, |_| true)
+    }
+
+    /// [`SensingStage::step_ref_with`] where only the ego and the CAVs
+    /// with `reports(id)` produce output this tick: the others' filters
+    /// advance exactly as in a full step (as in [`SensingStage::advance`]),
+    /// but their lists are not written and their own fusion (memoryless,
+    /// docs/model.md §5) is not run. The campaign uses it for CAVs whose
+    /// reports cannot reach a metric at this tick.
+    pub fn step_ref_reporting(
+        &mut self,
+        gt: &GroundTruthFrame,
+        vis: &Visibility,
+        draws: Option<&TickDraws>,
+        reports: impl Fn(u32) -> bool,
+    ) -> &SensingOut {
         // Last tick's buffers go back to the pools.
         self.buf.append(&mut self.out.ego);
         self.pool.append(&mut self.out.cavs);
@@ -158,6 +174,11 @@ impl SensingStage {
         let n = self.shard.begin_tick(gt, vis);
         for k in 0..n {
             let host_id = self.shard.tick_host(k);
+            if Some(host_id) != ego_id && !reports(host_id) {
+                self.shard
+                    .step_host(gt, vis, draws, host_id, &mut self.buf, None);
+                continue;
+            }
             self.buf.append(&mut sensors);
             self.shard
                 .step_host(gt, vis, draws, host_id, &mut self.buf, Some(&mut sensors));
@@ -281,6 +302,7 @@ pub enum StageError {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::NoiseModel;
 
     fn same_lists(a: &TrackList, b: &TrackList) -> bool {
         a.header == b.header
@@ -303,14 +325,14 @@ mod tests {
         let fcfg = fusion::FusionConfig::default();
         let mut checked = 0usize;
         for (noise, raw) in [
-            ("none", false),
-            ("low", false),
-            ("high", false),
-            ("high", true),
+            (NoiseModel::None, false),
+            (NoiseModel::Low, false),
+            (NoiseModel::High, false),
+            (NoiseModel::High, true),
         ] {
             let mut w = world::World::new(&wcfg, 5).unwrap();
             let cfg = SensingConfig {
-                noise: noise.into(),
+                noise,
                 ..Default::default()
             };
             let mut shard = SensingShard::new(&cfg, 5, ShardSpec::ALL).unwrap();
@@ -390,7 +412,7 @@ mod tests {
         };
         let mut w = world::World::new(&wcfg, 8).unwrap();
         let cfg = SensingConfig {
-            noise: "high".into(),
+            noise: NoiseModel::High,
             ..Default::default()
         };
         let fcfg = fusion::FusionConfig::default();
@@ -436,7 +458,7 @@ mod tests {
         };
         let mut w = world::World::new(&wcfg, 3).unwrap();
         let cfg = SensingConfig {
-            noise: "high".into(),
+            noise: NoiseModel::High,
             ..Default::default()
         };
         let fcfg = fusion::FusionConfig::default();

@@ -130,7 +130,7 @@ impl ReportBuilder {
             seed: self.seed,
             ticks: self.ticks,
             ego_id: self.ego_id.unwrap_or(0),
-            visibility: self.cfg.visibility.clone(),
+            visibility: self.cfg.visibility.to_string(),
             visible_fraction_by_bin: (0..n)
                 .map(|b| BinFraction {
                     bin_m: [

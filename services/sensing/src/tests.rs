@@ -9,10 +9,10 @@ use ipc_types::{
 };
 use proptest::prelude::*;
 
-use crate::config::{NoiseModel, OccluderIndexKind, SensingConfig};
+use crate::config::{FilterMotion, NoiseModel, SensingConfig, VisibilityRuleKind};
 use crate::noise::NoiseStream;
 use crate::shard::{SensingShard, ShardSpec, all_perceivers, measure};
-use crate::visibility::{Scene, Visibility, rule_from_name};
+use crate::visibility::{Scene, Visibility, VisibilityEngine, rule_of};
 
 /// Scene builder for tests.
 pub(crate) mod scene {
@@ -86,7 +86,7 @@ use scene::*;
 
 fn cfg(visibility: &str) -> SensingConfig {
     SensingConfig {
-        visibility: visibility.into(),
+        visibility: VisibilityRuleKind::parse(visibility).unwrap(),
         ..Default::default()
     }
 }
@@ -105,7 +105,7 @@ fn sees(visibility: &str, vs: &[VehicleState], host: u32, target: u32) -> bool {
 }
 
 fn fraction(vs: &[VehicleState], host: u32, target: u32) -> f64 {
-    let scene = Scene::new(vs, OccluderIndexKind::SortedX);
+    let scene = Scene::new(vs);
     let h = scene.index_of(host).unwrap();
     let t = scene.index_of(target).unwrap();
     let hv = &vs[h];
@@ -308,7 +308,7 @@ proptest! {
         vs in arb_scene(16),
         ends in prop::collection::vec((0.0..120.0f64, -8.0..8.0f64), 8),
     ) {
-        let scene = Scene::new(&vs, OccluderIndexKind::SortedX);
+        let scene = Scene::new(&vs);
         let mut pts: Vec<([f64; 2], usize)> = Vec::new();
         for (i, v) in vs.iter().enumerate() {
             pts.push(([v.x, v.y], i));
@@ -336,8 +336,20 @@ proptest! {
             let mut c = cfg(rule);
             c.sensors = 1;
             let fast = visible_sets(&c, &vs);
-            c.occluder_index = "brute-force".into();
-            prop_assert_eq!(fast, visible_sets(&c, &vs));
+            let gt = frame(&vs, 0);
+            let ids: Vec<u32> = vs.iter().map(|v| v.id).collect();
+            let mut brute = Visibility::default();
+            VisibilityEngine::new(&c)
+                .unwrap()
+                .brute_force()
+                .compute_into(&gt, &ids, &mut brute)
+                .unwrap();
+            let brute: Vec<Vec<u32>> = brute
+                .perceivers
+                .iter()
+                .map(|p| p.sensors[0].visible.clone())
+                .collect();
+            prop_assert_eq!(fast, brute);
         }
     }
 
@@ -349,8 +361,8 @@ proptest! {
         // must be a chord shorter than two steps (a clipped corner).
         let step = 0.01;
         let rects: Vec<_> = vs.iter().map(crate::geometry::Rect::of).collect();
-        let rule = rule_from_name(&cfg("center")).unwrap();
-        let scene = Scene::new(&vs, OccluderIndexKind::SortedX);
+        let rule = rule_of(&cfg("center"));
+        let scene = Scene::new(&vs);
         for h in 0..vs.len() {
             let a = rects[h].c;
             for t in (0..vs.len()).filter(|&t| t != h) {
@@ -531,7 +543,7 @@ fn coast_limit_keeps_then_restarts() {
 #[test]
 fn noise_none_tracks_equal_truth_with_floor() {
     let c = SensingConfig {
-        noise: "none".into(),
+        noise: NoiseModel::None,
         ..Default::default()
     };
     let mut shard = SensingShard::new(&c, 1, ShardSpec::ALL).unwrap();
@@ -562,7 +574,7 @@ fn sharding_does_not_change_outputs() {
         })
         .collect();
     let c = SensingConfig {
-        noise: "high".into(),
+        noise: NoiseModel::High,
         ..Default::default()
     };
     let mut whole = SensingShard::new(&c, 9, ShardSpec::ALL).unwrap();
@@ -623,14 +635,14 @@ fn filter_motions_agree(hosts_move: bool, mounts: bool) -> bool {
         })
         .collect();
     let mut c = SensingConfig {
-        noise: "high".into(),
+        noise: NoiseModel::High,
         ..Default::default()
     };
     if mounts {
         c.mount_offsets = (0..5).map(|s| [s as f64 * 0.5, 0.0]).collect();
     }
     let g = SensingConfig {
-        filter_motion: "ground-velocity".into(),
+        filter_motion: FilterMotion::GroundVelocity,
         ..c.clone()
     };
     let mut rel = SensingShard::new(&c, 4, ShardSpec::ALL).unwrap();
@@ -681,7 +693,7 @@ fn arena_skipped_and_repeated_hosts() {
         })
         .collect();
     let c = SensingConfig {
-        noise: "high".into(),
+        noise: NoiseModel::High,
         ..Default::default()
     };
     let frame_at = |tick: u64| {

@@ -2,13 +2,16 @@
 //! vehicle detects, with occlusion by every other vehicle's footprint.
 //!
 //! The rules (`center`, `corner`, `fraction:F`) implement one trait,
-//! [`VisibilityRule`], chosen by name through [`rule_from_name`]. Occluders
+//! [`VisibilityRule`], chosen by [`rule_of`]. Occluders
 //! are looked up in a [`Scene`]: the vehicles of one frame sorted by x.
 //! The road is long (5 km) and thin (14 m), so a line of sight from x0 to
 //! x1 can only be blocked by a footprint whose centre lies within
 //! [min(x0, x1) - r, max(x0, x1) + r], r the largest footprint
 //! half-diagonal; a binary search finds that slice, so a 200 m line of
 //! sight at 60 veh/km tests about a dozen footprints instead of 300.
+//! (The benchmark's baseline, every vehicle tested for every line of
+//! sight, is the same scene with its x-window widened to the whole road:
+//! `crate::testing::brute_force_engine`.)
 //!
 //! Visibility does not depend on the noise model, so [`Visibility`] is
 //! computed once per frame and shared by every noise level (and every
@@ -16,7 +19,7 @@
 
 use ipc_types::{GroundTruthFrame, VehicleState};
 
-use crate::config::{OccluderIndexKind, SensingConfig, VisibilityRuleKind};
+use crate::config::{SensingConfig, VisibilityRuleKind};
 use crate::error::SensingError;
 use crate::geometry::{Rect, rotate};
 
@@ -46,23 +49,22 @@ pub struct Scene<'a> {
     /// (id, index) sorted by id.
     by_id: Vec<(u32, u32)>,
     max_radius: f64,
-    kind: OccluderIndexKind,
+    /// Added to both ends of every x-interval looked up: 0, or infinite
+    /// for the brute-force baseline (every vehicle a candidate).
+    widen: f64,
 }
 
 impl<'a> Scene<'a> {
-    /// Indexes `vehicles` with the look-up `kind`.
-    pub fn new(vehicles: &'a [VehicleState], kind: OccluderIndexKind) -> Scene<'a> {
-        Scene::new_in(vehicles, kind, SceneBuffers::default())
+    /// Indexes `vehicles`.
+    pub fn new(vehicles: &'a [VehicleState]) -> Scene<'a> {
+        Scene::new_in(vehicles, 0.0, SceneBuffers::default())
     }
 
     /// [`Scene::new`] in the buffers of an earlier scene
     /// ([`Scene::into_buffers`]): no allocation once they have grown to
-    /// the frame's size.
-    pub fn new_in(
-        vehicles: &'a [VehicleState],
-        kind: OccluderIndexKind,
-        bufs: SceneBuffers,
-    ) -> Scene<'a> {
+    /// the frame's size. Every x-interval looked up is widened by `widen`
+    /// at both ends (0; infinite for the brute-force baseline).
+    fn new_in(vehicles: &'a [VehicleState], widen: f64, bufs: SceneBuffers) -> Scene<'a> {
         let SceneBuffers {
             mut rects,
             mut order,
@@ -93,7 +95,7 @@ impl<'a> Scene<'a> {
             boxes,
             by_id,
             max_radius,
-            kind,
+            widen,
         }
     }
 
@@ -127,16 +129,19 @@ impl<'a> Scene<'a> {
     }
 
     /// Vehicles (frame indices) whose centre x lies in [lo, hi] (all of them
-    /// for the brute-force index).
+    /// for the brute-force baseline).
     pub fn centres_in_x(&self, lo: f64, hi: f64) -> &[u32] {
-        match self.kind {
-            OccluderIndexKind::BruteForce => &self.order,
-            OccluderIndexKind::SortedX => {
-                let a = self.xs.partition_point(|&x| x < lo);
-                let b = self.xs.partition_point(|&x| x <= hi);
-                &self.order[a..b.max(a)]
-            }
-        }
+        &self.order[self.x_range(lo, hi)]
+    }
+
+    /// Positions in `order` of the centres with x in [lo, hi], the
+    /// interval widened by `widen`.
+    #[inline]
+    fn x_range(&self, lo: f64, hi: f64) -> std::ops::Range<usize> {
+        let (lo, hi) = (lo - self.widen, hi + self.widen);
+        let a = self.xs.partition_point(|&x| x < lo);
+        let b = self.xs.partition_point(|&x| x <= hi);
+        a..b.max(a)
     }
 
     /// Vehicles whose footprint may reach the x-interval [lo, hi].
@@ -144,13 +149,9 @@ impl<'a> Scene<'a> {
         self.centres_in_x(lo - self.max_radius, hi + self.max_radius)
     }
 
-    /// [`Scene::occluder_candidates`] as a range of positions in `order`
-    /// (the sorted index only).
+    /// [`Scene::occluder_candidates`] as a range of positions in `order`.
     fn occluder_range(&self, lo: f64, hi: f64) -> std::ops::Range<usize> {
-        let (lo, hi) = (lo - self.max_radius, hi + self.max_radius);
-        let a = self.xs.partition_point(|&x| x < lo);
-        let b = self.xs.partition_point(|&x| x <= hi);
-        a..b.max(a)
+        self.x_range(lo - self.max_radius, hi + self.max_radius)
     }
 
     /// True if the segment a-b touches the footprint of any vehicle other
@@ -164,10 +165,7 @@ impl<'a> Scene<'a> {
         // stored in x order, so this scan reads them sequentially.
         let (xlo, xhi) = (a[0].min(b[0]), a[0].max(b[0]));
         let (ylo, yhi) = (a[1].min(b[1]), a[1].max(b[1]));
-        let range = match self.kind {
-            OccluderIndexKind::SortedX => self.occluder_range(xlo, xhi),
-            OccluderIndexKind::BruteForce => 0..self.order.len(),
-        };
+        let range = self.occluder_range(xlo, xhi);
         let order = &self.order[range.clone()];
         self.boxes[range]
             .iter()
@@ -277,16 +275,16 @@ impl VisibilityRule for FractionRule {
     }
 }
 
-/// The registry of visibility rules: the rule named by `cfg.visibility`.
-pub fn rule_from_name(cfg: &SensingConfig) -> Result<Box<dyn VisibilityRule>, SensingError> {
-    Ok(match VisibilityRuleKind::from_name(&cfg.visibility)? {
+/// The registry of visibility rules: the rule `cfg.visibility`.
+pub fn rule_of(cfg: &SensingConfig) -> Box<dyn VisibilityRule> {
+    match cfg.visibility {
         VisibilityRuleKind::Center => Box::new(CenterRule),
         VisibilityRuleKind::Corner => Box::new(CornerRule),
         VisibilityRuleKind::Fraction(f) => Box::new(FractionRule {
             min_fraction: f,
             rays: cfg.fraction_rays,
         }),
-    })
+    }
 }
 
 /// What one sensor detects at one tick.
@@ -362,7 +360,8 @@ const SENSOR_ROOM: usize = 64;
 #[derive(Debug)]
 pub struct VisibilityEngine {
     rule: Box<dyn VisibilityRule>,
-    kind: OccluderIndexKind,
+    /// The scene's x-window widening (0; infinite for the baseline).
+    widen: f64,
     range_m: f64,
     sensors: u32,
     offsets: Vec<[f64; 2]>,
@@ -374,12 +373,21 @@ pub struct VisibilityEngine {
 }
 
 impl VisibilityEngine {
+    /// The brute-force baseline of the benchmark and the tests: every
+    /// vehicle is an occluder candidate of every line of sight and a
+    /// target candidate of every sensor (same results).
+    #[cfg(any(test, feature = "testing"))]
+    pub(crate) fn brute_force(mut self) -> VisibilityEngine {
+        self.widen = f64::INFINITY;
+        self
+    }
+
     /// An engine for `cfg` (validated here once).
     pub fn new(cfg: &SensingConfig) -> Result<VisibilityEngine, SensingError> {
         cfg.validate()?;
         Ok(VisibilityEngine {
-            rule: rule_from_name(cfg)?,
-            kind: OccluderIndexKind::from_name(&cfg.occluder_index)?,
+            rule: rule_of(cfg),
+            widen: 0.0,
             range_m: cfg.range_m,
             sensors: cfg.sensors,
             offsets: (0..cfg.sensors).map(|s| cfg.mount_offset(s)).collect(),
@@ -403,7 +411,7 @@ impl VisibilityEngine {
         perceivers: &[u32],
         out: &mut Visibility,
     ) -> Result<(), SensingError> {
-        let scene = Scene::new_in(gt.vehicles(), self.kind, std::mem::take(&mut self.scene));
+        let scene = Scene::new_in(gt.vehicles(), self.widen, std::mem::take(&mut self.scene));
         let r = self.fill(&scene, gt.header.tick, perceivers, out);
         self.scene = scene.into_buffers();
         r

@@ -18,7 +18,7 @@
 
 use ipc_types::GroundTruthFrame;
 use sensing::pipeline::SensingStage;
-use sensing::{SensingConfig, ShardSpec, Visibility, VisibilityEngine};
+use sensing::{NoiseModel, SensingConfig, ShardSpec, Visibility, VisibilityEngine};
 use stats_alloc::{INSTRUMENTED_SYSTEM, StatsAlloc};
 use std::alloc::System;
 
@@ -52,14 +52,14 @@ fn steady_state_sensing_allocates_nothing() {
     let radius = 1200.0; // the study's default perceiver radius
     let half = ShardSpec { index: 1, count: 2 };
     for (noise, raw, shard) in [
-        ("high", false, ShardSpec::ALL),
-        ("low", true, ShardSpec::ALL),
-        ("none", false, ShardSpec::ALL),
-        ("high", false, half),
+        (NoiseModel::High, false, ShardSpec::ALL),
+        (NoiseModel::Low, true, ShardSpec::ALL),
+        (NoiseModel::None, false, ShardSpec::ALL),
+        (NoiseModel::High, false, half),
     ] {
         let seed = 7;
         let scfg = SensingConfig {
-            noise: noise.into(),
+            noise,
             ..Default::default()
         };
         let mut world = world::World::new(&wcfg, seed).unwrap();

@@ -19,7 +19,7 @@ use rand_distr::StandardNormal;
 use v2x_common::rng::{Stream, stream_rng};
 
 use crate::WorldError;
-use crate::config::{IdmParams, LeaderSearch, TICKS_PER_S, WorldConfig};
+use crate::config::{IdmParams, TICKS_PER_S, WorldConfig};
 
 /// One simulated vehicle.
 #[derive(Debug, Clone, PartialEq)]
@@ -59,7 +59,10 @@ pub struct Traffic {
     brake_car: f64,
     brake_truck: f64,
     mobil: crate::config::MobilParams,
-    search: LeaderSearch,
+    /// The benchmark baseline's leader search: every vehicle scanned per
+    /// query (`Traffic::naive`, feature `testing`); same results.
+    #[cfg(any(test, feature = "testing"))]
+    naive: bool,
     /// All vehicles, index = id - 1.
     pub vehicles: Vec<Vehicle>,
     /// Per (direction, lane) the vehicle indices sorted by `s`.
@@ -205,7 +208,8 @@ impl Traffic {
             idm_car: cfg.idm_car.clone(),
             idm_truck: cfg.idm_truck.clone(),
             mobil: cfg.mobil.clone(),
-            search: LeaderSearch::from_name(&cfg.leader_search)?,
+            #[cfg(any(test, feature = "testing"))]
+            naive: false,
             vehicles,
             order: vec![Vec::new(); 2 * lpd],
             acc: vec![0.0; n],
@@ -284,49 +288,55 @@ impl Traffic {
 
     /// Leader of vehicle `i`, which sits at index `k` of lane `q`.
     fn leader_in(&self, q: usize, i: usize, k: usize) -> Option<usize> {
-        match self.search {
-            LeaderSearch::Sorted => {
-                let lane = &self.order[q];
-                if lane.len() < 2 {
-                    None
-                } else {
-                    Some(lane[next_on_ring(k, lane.len())])
-                }
-            }
-            LeaderSearch::Naive => self.naive_neighbours(q, i, self.vehicles[i].s).0,
+        #[cfg(any(test, feature = "testing"))]
+        if self.naive {
+            return self.naive_neighbours(q, i, self.vehicles[i].s).0;
+        }
+        let _ = i; // (only the baseline's scan needs it)
+        let lane = &self.order[q];
+        if lane.len() < 2 {
+            None
+        } else {
+            Some(lane[next_on_ring(k, lane.len())])
         }
     }
 
     /// (leader, follower) around position `s` in lane `q`, ignoring vehicle
     /// `skip`.
     fn neighbours(&self, q: usize, skip: usize, s: f64) -> (Option<usize>, Option<usize>) {
-        match self.search {
-            LeaderSearch::Sorted => {
-                let lane = &self.order[q];
-                // No other vehicle in the lane: it is empty, or holds only
-                // `skip` (counted as in the lane when its lane is `q`). The
-                // same test as `len - [lane_of(skip) == q && skip in lane]
-                // == 0` (`skip` is listed at most once), without the scan.
-                if lane.is_empty()
-                    || (lane.len() == 1 && lane[0] == skip && self.lane_of(skip) == q)
-                {
-                    return (None, None);
-                }
-                let id = self.vehicles[skip].id;
-                let p = lane.partition_point(|&j| key_le(&self.vehicles[j], s, id));
-                let n = lane.len();
-                let mut lead = p % n;
-                if lane[lead] == skip {
-                    lead = (lead + 1) % n;
-                }
-                let mut fol = (p + n - 1) % n;
-                if lane[fol] == skip {
-                    fol = (fol + n - 1) % n;
-                }
-                (Some(lane[lead]), Some(lane[fol]))
-            }
-            LeaderSearch::Naive => self.naive_neighbours(q, skip, s),
+        #[cfg(any(test, feature = "testing"))]
+        if self.naive {
+            return self.naive_neighbours(q, skip, s);
         }
+        let lane = &self.order[q];
+        // No other vehicle in the lane: it is empty, or holds only `skip`
+        // (counted as in the lane when its lane is `q`). The same test as
+        // `len - [lane_of(skip) == q && skip in lane] == 0` (`skip` is
+        // listed at most once), without the scan.
+        if lane.is_empty() || (lane.len() == 1 && lane[0] == skip && self.lane_of(skip) == q) {
+            return (None, None);
+        }
+        let id = self.vehicles[skip].id;
+        let p = lane.partition_point(|&j| key_le(&self.vehicles[j], s, id));
+        let n = lane.len();
+        let mut lead = p % n;
+        if lane[lead] == skip {
+            lead = (lead + 1) % n;
+        }
+        let mut fol = (p + n - 1) % n;
+        if lane[fol] == skip {
+            fol = (fol + n - 1) % n;
+        }
+        (Some(lane[lead]), Some(lane[fol]))
+    }
+
+    /// This traffic with the benchmark baseline's leader search, every
+    /// vehicle of the lane scanned per query, O(n^2) per step (the same
+    /// results, tested).
+    #[cfg(any(test, feature = "testing"))]
+    pub fn naive(mut self) -> Traffic {
+        self.naive = true;
+        self
     }
 
     fn lane_of(&self, i: usize) -> usize {
@@ -335,6 +345,7 @@ impl Traffic {
     }
 
     /// The O(n) scan: every vehicle of the lane is tested.
+    #[cfg(any(test, feature = "testing"))]
     fn naive_neighbours(&self, q: usize, skip: usize, s: f64) -> (Option<usize>, Option<usize>) {
         let me = (s, self.vehicles[skip].id);
         let l = self.road_m;
@@ -693,13 +704,12 @@ mod tests {
 
     #[test]
     fn naive_and_sorted_give_the_same_traffic() {
-        let mut cfg = WorldConfig {
+        let cfg = WorldConfig {
             road_length_m: 1000.0,
             ..WorldConfig::default()
         };
         let mut a = Traffic::new(&cfg, 3).unwrap();
-        cfg.leader_search = "naive".into();
-        let mut b = Traffic::new(&cfg, 3).unwrap();
+        let mut b = Traffic::new(&cfg, 3).unwrap().naive();
         for _ in 0..300 {
             a.tick();
             b.tick();

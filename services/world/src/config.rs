@@ -173,8 +173,10 @@ impl Default for SumoConfig {
     }
 }
 
-/// Where the ground truth comes from (`mobility` key).
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// Where the ground truth comes from (`mobility` key), written `builtin`,
+/// `sumo` or `fcd:PATH` in the configuration.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub enum Mobility {
     /// Built-in ring road with IDM + MOBIL (`builtin`).
     Builtin,
@@ -185,8 +187,9 @@ pub enum Mobility {
 }
 
 impl Mobility {
-    /// The registry: `builtin`, `sumo`, `fcd:PATH`.
-    pub fn from_name(name: &str) -> Result<Mobility, WorldError> {
+    /// Parses a mobility as the configuration writes it; the error lists
+    /// the valid forms.
+    pub fn parse(name: &str) -> Result<Mobility, WorldError> {
         match name {
             "builtin" => Ok(Mobility::Builtin),
             "sumo" => Ok(Mobility::Sumo),
@@ -202,28 +205,33 @@ impl Mobility {
     }
 }
 
-/// How the built-in mobility finds leaders and followers (`leader_search`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LeaderSearch {
-    /// Per-lane sorted order and binary search (`sorted`, default).
-    Sorted,
-    /// Scan of all vehicles per query, O(n^2) per step (`naive`); the
-    /// benchmark baseline, same results.
-    Naive,
+impl TryFrom<String> for Mobility {
+    type Error = WorldError;
+    fn try_from(s: String) -> Result<Mobility, WorldError> {
+        Mobility::parse(&s)
+    }
 }
 
-impl LeaderSearch {
-    /// The registry: `sorted`, `naive`.
-    pub fn from_name(name: &str) -> Result<LeaderSearch, WorldError> {
-        match name {
-            "sorted" => Ok(LeaderSearch::Sorted),
-            "naive" => Ok(LeaderSearch::Naive),
-            _ => Err(WorldError::Config {
-                key: "leader_search".into(),
-                value: name.into(),
-                expected: "one of sorted, naive".into(),
-            }),
+impl From<Mobility> for String {
+    fn from(m: Mobility) -> String {
+        m.to_string()
+    }
+}
+
+impl std::fmt::Display for Mobility {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Mobility::Builtin => f.write_str("builtin"),
+            Mobility::Sumo => f.write_str("sumo"),
+            Mobility::Fcd(p) => write!(f, "fcd:{p}"),
         }
+    }
+}
+
+impl std::str::FromStr for Mobility {
+    type Err = WorldError;
+    fn from_str(s: &str) -> Result<Mobility, WorldError> {
+        Mobility::parse(s)
     }
 }
 
@@ -284,9 +292,7 @@ pub struct WorldConfig {
     /// Ego selection window, upper x bound, m (docs/model.md §1: 3500).
     pub ego_x_max_m: f64,
     /// Ground-truth source: `builtin`, `sumo` or `fcd:PATH`.
-    pub mobility: String,
-    /// Leader search of the built-in mobility: `sorted` or `naive`.
-    pub leader_search: String,
+    pub mobility: Mobility,
     /// SUMO and FCD settings.
     pub sumo: SumoConfig,
 }
@@ -323,8 +329,7 @@ impl Default for WorldConfig {
             cav_fraction: 0.5,
             ego_x_min_m: 1500.0,
             ego_x_max_m: 3500.0,
-            mobility: "builtin".into(),
-            leader_search: "sorted".into(),
+            mobility: Mobility::Builtin,
             sumo: SumoConfig::default(),
         }
     }
@@ -458,7 +463,7 @@ impl WorldConfig {
         if self.record_s * TICKS_PER_S < 0.5 {
             return Err(err("record_s", self.record_s, "at least one tick (0.1 s)"));
         }
-        if self.cav_fraction <= 0.0 || self.cav_fraction > 1.0 {
+        if !(self.cav_fraction > 0.0 && self.cav_fraction <= 1.0) {
             return Err(err(
                 "cav_fraction",
                 self.cav_fraction,
@@ -478,12 +483,9 @@ impl WorldConfig {
                 "a value in [ego_x_min_m, road_length_m]",
             ));
         }
-        Mobility::from_name(&self.mobility)?;
         // Capacity (ipc_types::MAX_VEHICLES): the built-in ring road must
         // fit into one ground-truth frame, checked before any run starts.
-        if Mobility::from_name(&self.mobility)? == Mobility::Builtin
-            && self.vehicle_count() > ipc_types::MAX_VEHICLES
-        {
+        if self.mobility == Mobility::Builtin && self.vehicle_count() > ipc_types::MAX_VEHICLES {
             return Err(err(
                 "density_veh_per_km",
                 self.density_veh_per_km,
@@ -495,7 +497,6 @@ impl WorldConfig {
                 ),
             ));
         }
-        LeaderSearch::from_name(&self.leader_search)?;
         let s = &self.sumo;
         if s.sumo_binary.is_empty() {
             return Err(err("sumo.sumo_binary", "\"\"", "a binary name or path"));
@@ -508,8 +509,17 @@ impl WorldConfig {
             ));
         }
         non_negative("sumo.warmup_s", s.warmup_s)?;
+        at_most("sumo.warmup_s", s.warmup_s, MAX_MOBILITY_WARMUP_S)?;
         unit("sumo.truck_share", s.truck_share)?;
         positive("sumo.inflow_veh_per_s", s.inflow_veh_per_s)?;
+        at_most("sumo.inflow_veh_per_s", s.inflow_veh_per_s, 100.0)?;
+        if s.initial_per_direction as usize > ipc_types::MAX_VEHICLES {
+            return Err(err(
+                "sumo.initial_per_direction",
+                s.initial_per_direction,
+                &format!("0..={} (ipc_types::MAX_VEHICLES)", ipc_types::MAX_VEHICLES),
+            ));
+        }
         for (k, z) in [
             ("sumo.car_size", s.car_size),
             ("sumo.truck_size", s.truck_size),
@@ -600,8 +610,6 @@ mod tests {
             ("truck_share", Box::new(|c| c.truck_share = 1.5)),
             ("cav_fraction", Box::new(|c| c.cav_fraction = 0.0)),
             ("ego_x_max_m", Box::new(|c| c.ego_x_max_m = 6000.0)),
-            ("mobility", Box::new(|c| c.mobility = "carla".into())),
-            ("leader_search", Box::new(|c| c.leader_search = "kd".into())),
             (
                 "idm_car.time_gap_s",
                 Box::new(|c| c.idm_car.time_gap_s = f64::NAN),
@@ -628,17 +636,29 @@ mod tests {
     #[test]
     fn registries_list_valid_names() {
         assert_eq!(
-            Mobility::from_name("fcd:a.xml").unwrap(),
+            Mobility::parse("fcd:a.xml").unwrap(),
             Mobility::Fcd("a.xml".into())
         );
-        let e = Mobility::from_name("fcd:").unwrap_err().to_string();
-        assert!(e.contains("builtin, sumo, fcd:PATH"), "{e}");
-        assert!(
-            LeaderSearch::from_name("x")
+        for bad in ["fcd:", "carla"] {
+            let e = Mobility::parse(bad).unwrap_err().to_string();
+            assert!(
+                e.contains("builtin, sumo, fcd:PATH") && e.contains(bad),
+                "{e}"
+            );
+            // the same message when the configuration is read
+            let e = toml::from_str::<WorldConfig>(&format!("mobility = \"{bad}\""))
                 .unwrap_err()
-                .to_string()
-                .contains("sorted, naive")
-        );
+                .to_string();
+            assert!(
+                e.contains("mobility") && e.contains(bad) && e.contains("builtin, sumo, fcd:PATH"),
+                "{e}"
+            );
+        }
+        let c: WorldConfig = toml::from_str("mobility = \"fcd:t.xml\"").unwrap();
+        assert_eq!(c.mobility, Mobility::Fcd("t.xml".into()));
+        assert_eq!(c.mobility.to_string(), "fcd:t.xml");
+        // the benchmark baseline is not a key of the user schema
+        assert!(toml::from_str::<WorldConfig>("leader_search = \"naive\"").is_err());
         assert_eq!(
             Size::parse("12x2.5").unwrap(),
             Size {

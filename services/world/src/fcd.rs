@@ -318,46 +318,7 @@ pub fn parse_fcd(bytes: &[u8], sizes: &TypeSizes) -> Result<Fcd, FcdError> {
                     }
                     "vehicle" if stack.last().map(String::as_str) == Some("timestep") => {
                         let a = attrs(e, line, "vehicle")?;
-                        let sid = get(&a, "id", line, "vehicle")?;
-                        let x = num(&a, "x", line, "vehicle")?;
-                        let y = num(&a, "y", line, "vehicle")?;
-                        let angle = num(&a, "angle", line, "vehicle")?;
-                        let speed = num(&a, "speed", line, "vehicle")?;
-                        for (attribute, v, lo, hi, unit) in [
-                            ("x", x, -MAX_COORD_M, MAX_COORD_M, "m"),
-                            ("y", y, -MAX_COORD_M, MAX_COORD_M, "m"),
-                            ("speed", speed, 0.0, MAX_SPEED_MPS, "m/s"),
-                        ] {
-                            if !(lo..=hi).contains(&v) {
-                                return Err(FcdError::BadValue {
-                                    line,
-                                    attribute,
-                                    value: v.to_string(),
-                                    expected: format!("a value in [{lo}, {hi}] {unit}"),
-                                });
-                            }
-                        }
-                        let ty = get(&a, "type", line, "vehicle")?;
-                        let lane_s = get(&a, "lane", line, "vehicle")?;
-                        let size = *sizes.sizes.get(ty).ok_or_else(|| {
-                            let mut known: Vec<&str> = sizes.sizes.keys().map(String::as_str).collect();
-                            known.sort_unstable();
-                            FcdError::BadValue {
-                                line,
-                                attribute: "type",
-                                value: ty.into(),
-                                expected: format!(
-                                    "a type with a known size (known: {}; give sizes with a route file's vTypes or --car-size/--truck-size)",
-                                    known.join(", ")
-                                ),
-                            }
-                        })?;
-                        let lane = lane_of(lane_s).ok_or_else(|| FcdError::BadValue {
-                            line,
-                            attribute: "lane",
-                            value: lane_s.into(),
-                            expected: "one of EB_0, EB_1, WB_1, WB_0".into(),
-                        })?;
+                        let (sid, mut v) = fcd_vehicle(&a, line, sizes)?;
                         let next = sumo_ids.len() as u32 + 1;
                         let id = *ids.entry(sid.to_string()).or_insert(next);
                         if id == next {
@@ -371,12 +332,7 @@ pub fn parse_fcd(bytes: &[u8], sizes: &TypeSizes) -> Result<Fcd, FcdError> {
                                 time_s: step.time_s,
                             });
                         }
-                        let mut v = to_state(x, y, angle, speed, size);
                         v.id = id;
-                        v.lane = lane;
-                        if TypeSizes::is_truck(ty) {
-                            v.flags = FLAG_TRUCK;
-                        }
                         step.vehicles.push(v);
                     }
                     _ => {}
@@ -404,6 +360,62 @@ pub fn parse_fcd(bytes: &[u8], sizes: &TypeSizes) -> Result<Fcd, FcdError> {
         return Err(FcdError::Empty);
     }
     Ok(Fcd { steps, sumo_ids })
+}
+
+/// One `<vehicle>` of a timestep: its SUMO id and its state (centre pose,
+/// size by type, lane, truck flag; the id is the caller's), every value
+/// checked.
+fn fcd_vehicle<'b>(
+    a: &'b [(&[u8], std::borrow::Cow<'_, [u8]>)],
+    line: usize,
+    sizes: &TypeSizes,
+) -> Result<(&'b str, VehicleState), FcdError> {
+    let sid = get(a, "id", line, "vehicle")?;
+    let x = num(a, "x", line, "vehicle")?;
+    let y = num(a, "y", line, "vehicle")?;
+    let angle = num(a, "angle", line, "vehicle")?;
+    let speed = num(a, "speed", line, "vehicle")?;
+    for (attribute, v, lo, hi, unit) in [
+        ("x", x, -MAX_COORD_M, MAX_COORD_M, "m"),
+        ("y", y, -MAX_COORD_M, MAX_COORD_M, "m"),
+        ("speed", speed, 0.0, MAX_SPEED_MPS, "m/s"),
+    ] {
+        if !(lo..=hi).contains(&v) {
+            return Err(FcdError::BadValue {
+                line,
+                attribute,
+                value: v.to_string(),
+                expected: format!("a value in [{lo}, {hi}] {unit}"),
+            });
+        }
+    }
+    let ty = get(a, "type", line, "vehicle")?;
+    let lane_s = get(a, "lane", line, "vehicle")?;
+    let size = *sizes.sizes.get(ty).ok_or_else(|| {
+            let mut known: Vec<&str> = sizes.sizes.keys().map(String::as_str).collect();
+            known.sort_unstable();
+            FcdError::BadValue {
+                line,
+                attribute: "type",
+                value: ty.into(),
+                expected: format!(
+                    "a type with a known size (known: {}; give sizes with a route file's vTypes or --car-size/--truck-size)",
+                    known.join(", ")
+                ),
+            }
+        })?;
+    let lane = lane_of(lane_s).ok_or_else(|| FcdError::BadValue {
+        line,
+        attribute: "lane",
+        value: lane_s.into(),
+        expected: "one of EB_0, EB_1, WB_1, WB_0".into(),
+    })?;
+    let mut v = to_state(x, y, angle, speed, size);
+    v.lane = lane;
+    if TypeSizes::is_truck(ty) {
+        v.flags = FLAG_TRUCK;
+    }
+    Ok((sid, v))
 }
 
 /// Reads `<vType id length width>` elements (anywhere, e.g. inside a

@@ -8,6 +8,8 @@
 //! - [`fcd`]: SUMO FCD and vType readers.
 //! - [`sumo`]: generation of a highway window by running SUMO.
 //! - [`report`]: the `v2xfuse world` statistics and the CSV trace.
+//! - `testing` (feature `testing`): the benchmark's baseline, the naive
+//!   leader search.
 //!
 //! [`World`] ties them together: it produces the frames of one run, tick 0
 //! being the start of the sensing warm-up, with the CAV and ego flags set
@@ -18,6 +20,8 @@ pub mod config;
 pub mod fcd;
 pub mod report;
 pub mod sumo;
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
 
 use ipc_types::{
     FLAG_CAV, FLAG_EGO, FrameHeader, GroundTruthFrame, MAX_VEHICLES, SourceKind, VehicleState,
@@ -25,7 +29,7 @@ use ipc_types::{
 use rand::Rng;
 use v2x_common::rng::{Stream, stream_rng};
 
-pub use config::{LeaderSearch, Mobility, Size, WorldConfig};
+pub use config::{Mobility, Size, WorldConfig};
 
 /// Errors of building a world.
 #[derive(Debug, thiserror::Error)]
@@ -133,6 +137,16 @@ impl World {
     /// mobility (built-in warm-up, SUMO run or FCD file), chooses the ego at
     /// the first recorded tick and the CAVs (docs/model.md §1).
     pub fn new(cfg: &WorldConfig, run_seed: u64) -> Result<World, WorldError> {
+        World::new_with(cfg, run_seed, |t| t)
+    }
+
+    /// [`World::new`] with the built-in traffic passed through `adapt`
+    /// before its warm-up (the `testing` API swaps in a baseline).
+    fn new_with(
+        cfg: &WorldConfig,
+        run_seed: u64,
+        adapt: impl FnOnce(builtin::Traffic) -> builtin::Traffic,
+    ) -> Result<World, WorldError> {
         cfg.validate()?;
         let total_ticks = cfg.total_ticks();
         let first_recorded = cfg.first_recorded_tick();
@@ -149,9 +163,9 @@ impl World {
             road_m: cfg.road_length_m,
         };
         // The vehicles at the first recorded tick and the largest id.
-        let (at_first, max_id) = match Mobility::from_name(&cfg.mobility)? {
+        let (at_first, max_id) = match &cfg.mobility {
             Mobility::Builtin => {
-                let mut t = builtin::Traffic::new(cfg, run_seed)?;
+                let mut t = adapt(builtin::Traffic::new(cfg, run_seed)?);
                 t.advance(cfg.mobility_warmup_s);
                 // Roll over the sensing warm-up to know the ego, keeping
                 // the states of those ticks for the frames (the same
@@ -175,8 +189,8 @@ impl World {
                 w.recorded_from(fcd, cfg, "<sumo>")?
             }
             Mobility::Fcd(path) => {
-                let fcd = sumo::read_fcd_file(cfg, &path)?;
-                w.recorded_from(fcd, cfg, &path)?
+                let fcd = sumo::read_fcd_file(cfg, path)?;
+                w.recorded_from(fcd, cfg, path)?
             }
         };
         w.select(cfg, run_seed, &at_first, max_id)?;

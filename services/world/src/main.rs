@@ -10,19 +10,15 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use clap::Parser;
 use ipc_types::{GroundTruthFrame, Stage, TICK_NS};
 use stage_runtime::clock::{self, DEFAULT_SPIN_NS};
 use stage_runtime::latency::Metric;
 use stage_runtime::{Clock, DoneInbox, StageArgs, StageRuntime, topics};
 use transport::now_ns;
 
-/// The world stage process.
-#[derive(Parser, Debug)]
-#[command(name = "v2xfuse-world", version, about = "v2xfuse world stage process")]
-struct Args {
-    #[command(flatten)]
-    common: StageArgs,
+/// The world process's own arguments.
+#[derive(clap::Args, Debug)]
+struct WorldArgs {
     /// Real time: spin on the clock for this long at the end of each
     /// precise sleep, microseconds (0: `clock_nanosleep` alone).
     #[arg(long, default_value_t = DEFAULT_SPIN_NS / 1000,
@@ -34,11 +30,11 @@ struct Args {
 static ALLOC: stage_runtime::alloc::CountingAllocator = stage_runtime::alloc::CountingAllocator;
 
 fn main() -> ExitCode {
-    stage_runtime::stage::exit(run(Args::parse()))
+    stage_runtime::stage_main("v2xfuse-world", "v2xfuse world stage process", run)
 }
 
-fn run(args: Args) -> Result<()> {
-    let mut rt = StageRuntime::start(Stage::World, args.common)?;
+fn run(common: StageArgs, args: WorldArgs) -> Result<()> {
+    let mut rt = StageRuntime::start(Stage::World, common)?;
     let wcfg: world::WorldConfig = rt.cfg.section("world")?;
     let seed = rt.cfg.seed()?;
     let mut world = world::World::new(&wcfg, seed).context("building the world")?;

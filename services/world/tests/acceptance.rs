@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use ipc_types::{GroundTruthFrame, Validate};
 use world::report::{self, Summary};
-use world::{World, WorldConfig};
+use world::{Mobility, World, WorldConfig};
 
 const SEEDS: [u64; 4] = [1, 2, 3, 2024];
 
@@ -197,6 +197,11 @@ fn warmup_reaches_steady_speeds() {
     assert!((early - late).abs() / late < 0.03, "{early} vs {late}");
 }
 
+/// The FCD fixture's path, as `mobility = "fcd:PATH"` names it.
+fn fixture_path() -> String {
+    fixture("hw1km_fcd.xml").display().to_string()
+}
+
 fn fixture_cfg() -> WorldConfig {
     WorldConfig {
         road_length_m: 1000.0,
@@ -204,7 +209,7 @@ fn fixture_cfg() -> WorldConfig {
         ego_x_max_m: 700.0,
         sensing_warmup_s: 0.2,
         record_s: 0.8,
-        mobility: format!("fcd:{}", fixture("hw1km_fcd.xml").display()),
+        mobility: Mobility::Fcd(fixture_path()),
         ..WorldConfig::default()
     }
 }
@@ -216,11 +221,7 @@ fn fcd_fixture_counts_positions_sizes() {
     let steps = xml.matches("<timestep").count();
     let rows = xml.matches("<vehicle ").count();
     assert_eq!(steps, 10);
-    let fcd = world::sumo::read_fcd_file(
-        &fixture_cfg(),
-        fixture_cfg().mobility.strip_prefix("fcd:").unwrap(),
-    )
-    .unwrap();
+    let fcd = world::sumo::read_fcd_file(&fixture_cfg(), &fixture_path()).unwrap();
     assert_eq!(fcd.steps.len(), steps);
     assert_eq!(
         fcd.steps.iter().map(|s| s.vehicles.len()).sum::<usize>(),
@@ -260,9 +261,7 @@ fn fcd_fixture_counts_positions_sizes() {
         length: 1.0,
         width: 1.0,
     };
-    let via_vtypes =
-        world::sumo::read_fcd_file(&cfg, fixture_cfg().mobility.strip_prefix("fcd:").unwrap())
-            .unwrap();
+    let via_vtypes = world::sumo::read_fcd_file(&cfg, &fixture_path()).unwrap();
     assert_eq!(via_vtypes, fcd);
 
     // As a World: 10 frames, lanes and positions valid, trucks flagged.
@@ -289,7 +288,7 @@ fn broken_fcd_names_line_and_attribute() {
         let p = d.path().join(name);
         std::fs::write(&p, doc).unwrap();
         let mut c = cfg.clone();
-        c.mobility = format!("fcd:{}", p.display());
+        c.mobility = Mobility::Fcd(p.display().to_string());
         World::new(&c, 1).unwrap_err().to_string()
     };
     let e = try_doc("cut.xml", &xml[..xml.len() * 2 / 3]);
@@ -329,7 +328,7 @@ fn fcd_too_short_for_the_run_is_an_error() {
 #[test]
 fn sumo_generation_runs_real_sumo() {
     let cfg = WorldConfig {
-        mobility: "sumo".into(),
+        mobility: Mobility::Sumo,
         road_length_m: 1000.0,
         ego_x_min_m: 300.0,
         ego_x_max_m: 700.0,
@@ -361,7 +360,7 @@ fn sumo_generation_runs_real_sumo() {
 #[test]
 fn missing_sumo_is_a_clear_error() {
     let mut cfg = WorldConfig {
-        mobility: "sumo".into(),
+        mobility: Mobility::Sumo,
         ..WorldConfig::default()
     };
     cfg.sumo.sumo_binary = "/nonexistent/sumo".into();

@@ -1,5 +1,7 @@
 //! The OAR assignment, solved per connected component.
 
+pub(super) use v2x_common::union_find::{find, union_min};
+
 use super::rect::{RectScratch, solve_rect_with};
 use super::{AssignScratch, Point, micrometres, near_pairs, refill};
 #[cfg(any(test, feature = "testing"))]
@@ -24,14 +26,6 @@ pub(super) struct SparseScratch {
     ws: RectScratch,
     degree: Vec<u32>,
     rest: Vec<(usize, usize, i64)>,
-}
-
-pub(super) fn find(parent: &mut [usize], mut x: usize) -> usize {
-    while parent[x] != x {
-        parent[x] = parent[parent[x]];
-        x = parent[x];
-    }
-    x
 }
 
 /// Solves a sparse assignment: only `edges` `(a, b, cost)` may pair;
@@ -117,11 +111,7 @@ pub(super) fn sparse_assignment_with(
     parent.clear();
     parent.extend(0..na + nb);
     for &(i, j, _) in edges {
-        let ra = find(parent, i);
-        let rb = find(parent, na + j);
-        if ra != rb {
-            parent[ra.max(rb)] = ra.min(rb);
-        }
+        union_min(parent, i, na + j);
     }
     // Component index of each root (numbered in node order), local index
     // of each node (its rank among its component's nodes of its side).

@@ -180,11 +180,7 @@ fn sparse_assignment_reference(
     }
     let mut parent: Vec<usize> = (0..na + nb).collect();
     for &(i, j, _) in edges {
-        let ra = find(&mut parent, i);
-        let rb = find(&mut parent, na + j);
-        if ra != rb {
-            parent[ra.max(rb)] = ra.min(rb);
-        }
+        union_min(&mut parent, i, na + j);
     }
     // Component index of each root, local index of each node.
     let mut comp_of_root = vec![usize::MAX; na + nb];

@@ -14,8 +14,16 @@
 //! centimetres apart, as noise-free and low-noise frames have them) is
 //! first contracted: its tight blocks become clusters by union-find and only
 //! the first pair between two blocks is sorted (`Greedy::contract_group`).
-//! [`super::GreedyReference`] is the previous implementation,
-//! kept as the test oracle and benchmark baseline.
+//! `GreedyReference` (tests and the `testing` feature) is the plain
+//! implementation, the test oracle and benchmark baseline.
+//!
+//! The same code runs `greedy-consistent` ([`super::GreedyConsistent`]):
+//! with representative consistency on, every group is sorted and visited
+//! (the order-free and contraction shortcuts assume no further rule), each
+//! cluster keeps its representative, and a join or merge also needs the
+//! two representatives gated.
+
+use v2x_common::union_find::{find as find_root, union_min};
 
 use super::{AssocContext, Associator};
 use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs_grouped};
@@ -35,6 +43,9 @@ struct Cluster {
     ego: bool,
     /// Holds a track that may not share a cluster with the ego track.
     not_ego: bool,
+    /// Representative (representative consistency only): the member with
+    /// the smallest position trace, ties to the smaller index.
+    rep: u32,
 }
 
 impl Cluster {
@@ -44,6 +55,7 @@ impl Cluster {
         self.mask = 0;
         self.ego = false;
         self.not_ego = false;
+        self.rep = NONE;
     }
     #[inline]
     fn add(&mut self, idx: u32, it: &AssocItem, wide: bool) {
@@ -133,6 +145,31 @@ fn sort_by_exact_key(
     }
 }
 
+/// The representative of {a's cluster, b}: smaller position trace, ties to
+/// the smaller index (`a` may be NONE).
+fn better_rep(a: u32, b: u32, items: &[AssocItem]) -> u32 {
+    if a == NONE {
+        return b;
+    }
+    let trace = |i: u32| items[i as usize].pos_cov[0] + items[i as usize].pos_cov[2];
+    match trace(b).total_cmp(&trace(a)) {
+        std::cmp::Ordering::Less => b,
+        std::cmp::Ordering::Greater => a,
+        std::cmp::Ordering::Equal => a.min(b),
+    }
+}
+
+/// Are tracks `a` and `b` a pair inside the gate (the pair being visited,
+/// or a gate evaluation)?
+fn gated(ctx: &AssocContext, items: &[AssocItem], a: u32, b: u32, pair: (u32, u32)) -> bool {
+    if (a, b) == pair || (b, a) == pair {
+        return true;
+    }
+    ctx.gate
+        .cost_items(&items[a as usize], &items[b as usize])
+        .is_some()
+}
+
 fn disjoint(a: &[u32], b: &[u32]) -> bool {
     let (mut i, mut j) = (0, 0);
     while i < a.len() && j < b.len() {
@@ -178,17 +215,6 @@ pub struct Greedy {
     contracted: u64,
 }
 
-/// Union-find root with path halving.
-#[inline]
-fn find_root(parent: &mut [u32], mut t: u32) -> u32 {
-    while parent[t as usize] != t {
-        let up = parent[parent[t as usize] as usize];
-        parent[t as usize] = up;
-        t = up;
-    }
-    t
-}
-
 /// Smallest group (pairs) worth trying the contraction on.
 const CONTRACT_MIN_PAIRS: usize = 24;
 
@@ -204,13 +230,7 @@ impl Greedy {
         }
         for k in s..e {
             let Pair { a, b, .. } = self.pairs[k];
-            let (ra, rb) = (
-                find_root(&mut self.parent, a),
-                find_root(&mut self.parent, b),
-            );
-            if ra != rb {
-                self.parent[ra.max(rb) as usize] = ra.min(rb);
-            }
+            union_min(&mut self.parent, a, b);
         }
         for k in s..e {
             let Pair { a, b, .. } = self.pairs[k];
@@ -296,11 +316,7 @@ impl Greedy {
         }
         for p in &self.pairs[s..e] {
             if p.cost < tight {
-                let ra = find_root(&mut self.parent, p.a);
-                let rb = find_root(&mut self.parent, p.b);
-                if ra != rb {
-                    self.parent[ra.max(rb) as usize] = ra.min(rb);
-                }
+                union_min(&mut self.parent, p.a, p.b);
             }
         }
         let used0 = self.used;
@@ -400,7 +416,9 @@ impl Greedy {
         (self.used - 1) as u32
     }
 
-    fn merge(&mut self, c1: u32, c2: u32, wide: bool) {
+    /// May clusters `c1` and `c2` merge (no shared source, no ego
+    /// conflict)?
+    fn mergeable(&self, c1: u32, c2: u32, wide: bool) -> bool {
         let (k1, k2) = (&self.clusters[c1 as usize], &self.clusters[c2 as usize]);
         let conflict = (k1.ego && k2.not_ego) || (k2.ego && k1.not_ego);
         let overlap = if wide {
@@ -408,9 +426,13 @@ impl Greedy {
         } else {
             k1.mask & k2.mask != 0
         };
-        if conflict || overlap {
-            return;
-        }
+        !(conflict || overlap)
+    }
+
+    /// Merges two mergeable clusters (the smaller into the larger); with
+    /// `items` (representative consistency), keeps the representative.
+    fn merge(&mut self, c1: u32, c2: u32, wide: bool, items: Option<&[AssocItem]>) {
+        let (k1, k2) = (&self.clusters[c1 as usize], &self.clusters[c2 as usize]);
         // Merge the smaller into the larger.
         let (big, small) = if k1.items.len() >= k2.items.len() {
             (c1, c2)
@@ -442,6 +464,9 @@ impl Greedy {
         }
         big_cl.ego |= small_cl.ego;
         big_cl.not_ego |= small_cl.not_ego;
+        if let Some(items) = items {
+            big_cl.rep = better_rep(big_cl.rep, small_cl.rep, items);
+        }
         // Keep the emptied cluster's buffers for reuse.
         self.clusters[small as usize] = small_cl;
         self.clusters[small as usize].reset();
@@ -483,6 +508,7 @@ impl Greedy {
                 sources: Vec::new(),
                 ego: false,
                 not_ego: false,
+                rep: NONE,
             });
         }
         // A cluster holds at most one track per source (merges too), so
@@ -510,6 +536,24 @@ impl Associator for Greedy {
         items: &[AssocItem],
         ctx: &AssocContext,
         labels: &mut Vec<u32>,
+    ) -> usize {
+        self.associate_with(items, ctx, labels, false)
+    }
+
+    fn plain_greedy(&self) -> bool {
+        true
+    }
+}
+
+impl Greedy {
+    /// The greedy association; `consistent`: with representative
+    /// consistency (`greedy-consistent`).
+    pub(super) fn associate_with(
+        &mut self,
+        items: &[AssocItem],
+        ctx: &AssocContext,
+        labels: &mut Vec<u32>,
+        consistent: bool,
     ) -> usize {
         let n_sources = items.iter().map(|it| it.source as usize + 1).max();
         self.presize(items.len(), n_sources.unwrap_or(0));
@@ -547,6 +591,8 @@ impl Associator for Greedy {
         // clusters (no `accepts` or merge check can fail), so in any
         // visiting order the clusters are the group's connected components,
         // found by union-find (`free_components`) without visiting pairs.
+        // (Representative consistency is a further rule: there every group
+        // is sorted.)
         self.order.clear();
         self.cluster_of.clear();
         self.cluster_of.resize(items.len(), NONE);
@@ -564,7 +610,9 @@ impl Associator for Greedy {
         let groups = std::mem::take(&mut self.groups);
         for (g, w) in groups.windows(2).enumerate() {
             let (s, e) = (w[0] as usize, w[1] as usize);
-            if Greedy::free_order(
+            if consistent {
+                sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
+            } else if Greedy::free_order(
                 &self.pairs[s..e],
                 items,
                 &mut self.track_seen,
@@ -578,29 +626,10 @@ impl Associator for Greedy {
         }
         self.groups = groups;
         let order = std::mem::take(&mut self.order);
-        for &k in &order {
-            let Pair { a, b, .. } = self.pairs[k as usize];
-            let (ca, cb) = (self.cluster_of[a as usize], self.cluster_of[b as usize]);
-            match (ca, cb) {
-                (NONE, NONE) => {
-                    let c = self.new_cluster();
-                    let cl = &mut self.clusters[c as usize];
-                    cl.add(a, &items[a as usize], wide);
-                    cl.add(b, &items[b as usize], wide);
-                    self.cluster_of[a as usize] = c;
-                    self.cluster_of[b as usize] = c;
-                }
-                (c, NONE) | (NONE, c) => {
-                    let other = if ca == NONE { a } else { b };
-                    let cl = &mut self.clusters[c as usize];
-                    if cl.accepts(&items[other as usize], wide) {
-                        cl.add(other, &items[other as usize], wide);
-                        self.cluster_of[other as usize] = c;
-                    }
-                }
-                (c1, c2) if c1 != c2 => self.merge(c1, c2, wide),
-                _ => {}
-            }
+        if consistent {
+            self.visit(&order, items, wide, Some(ctx));
+        } else {
+            self.visit(&order, items, wide, None);
         }
         self.order = order;
         // Step 3: dense labels; leftovers become singletons.
@@ -631,13 +660,70 @@ impl Associator for Greedy {
         }
         next as usize
     }
+
+    /// Step 2 proper: the pairs `order` in turn, each joining, merging or
+    /// skipped by the greedy's rules; with `consistent` (the context), a
+    /// join or merge also needs the two clusters' representatives gated.
+    #[inline(always)]
+    fn visit(
+        &mut self,
+        order: &[u32],
+        items: &[AssocItem],
+        wide: bool,
+        consistent: Option<&AssocContext>,
+    ) {
+        let reps = consistent.map(|_| items);
+        for &k in order {
+            let Pair { a, b, .. } = self.pairs[k as usize];
+            let (ca, cb) = (self.cluster_of[a as usize], self.cluster_of[b as usize]);
+            match (ca, cb) {
+                (NONE, NONE) => {
+                    let c = self.new_cluster();
+                    let cl = &mut self.clusters[c as usize];
+                    cl.add(a, &items[a as usize], wide);
+                    cl.add(b, &items[b as usize], wide);
+                    if consistent.is_some() {
+                        cl.rep = better_rep(better_rep(NONE, a, items), b, items);
+                    }
+                    self.cluster_of[a as usize] = c;
+                    self.cluster_of[b as usize] = c;
+                }
+                (c, NONE) | (NONE, c) => {
+                    let other = if ca == NONE { a } else { b };
+                    let cl = &mut self.clusters[c as usize];
+                    if cl.accepts(&items[other as usize], wide)
+                        && consistent.is_none_or(|ctx| gated(ctx, items, cl.rep, other, (a, b)))
+                    {
+                        cl.add(other, &items[other as usize], wide);
+                        if consistent.is_some() {
+                            cl.rep = better_rep(cl.rep, other, items);
+                        }
+                        self.cluster_of[other as usize] = c;
+                    }
+                }
+                (c1, c2)
+                    if c1 != c2
+                        && self.mergeable(c1, c2, wide)
+                        && consistent.is_none_or(|ctx| {
+                            let (r1, r2) = (
+                                self.clusters[c1 as usize].rep,
+                                self.clusters[c2 as usize].rep,
+                            );
+                            gated(ctx, items, r1, r2, (a, b))
+                        }) =>
+                {
+                    self.merge(c1, c2, wide, reps);
+                }
+                _ => {}
+            }
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::CandidateSearch;
-    use crate::gate::Gate;
+    use crate::gate::{CandidateSearch, Gate};
 
     fn it(x: f64, y: f64, source: u32) -> AssocItem {
         AssocItem {
@@ -793,8 +879,7 @@ mod tests {
 mod component_tests {
     use super::*;
     use crate::assoc::GreedyReference;
-    use crate::config::CandidateSearch;
-    use crate::gate::Gate;
+    use crate::gate::{CandidateSearch, Gate};
 
     /// Uniform draws in [0, 1) from a seeded LCG (test scenes).
     fn unit_stream(seed: u64) -> impl FnMut() -> f64 {

@@ -8,121 +8,16 @@
 //! representative is its member with the smallest position trace (ties to
 //! the smaller canonical index), the member CI nearly always keeps; so a
 //! track with a wide covariance, gated with two distinct objects, cannot
-//! chain them into one cluster.
+//! chain them into one cluster. It runs on [`Greedy`]'s code with that
+//! rule on ([`Greedy::associate_with`]).
 
-use super::{AssocContext, Associator};
-use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs_grouped};
+use super::{AssocContext, Associator, Greedy};
+use crate::gate::AssocItem;
 
-const NONE: u32 = u32::MAX;
-
+/// The `greedy-consistent` associator: the greedy plus representative
+/// consistency.
 #[derive(Debug, Default, Clone)]
-struct Cluster {
-    items: Vec<u32>,
-    /// Sorted source indices.
-    sources: Vec<u32>,
-    ego: bool,
-    /// Holds a track that may not share a cluster with the ego track.
-    not_ego: bool,
-    /// Representative: the member with the smallest position trace.
-    rep: u32,
-}
-
-fn trace(it: &AssocItem) -> f64 {
-    it.pos_cov[0] + it.pos_cov[2]
-}
-
-impl Cluster {
-    fn reset(&mut self) {
-        self.items.clear();
-        self.sources.clear();
-        self.ego = false;
-        self.not_ego = false;
-        self.rep = NONE;
-    }
-    fn add(&mut self, idx: u32, items: &[AssocItem]) {
-        let it = &items[idx as usize];
-        self.items.push(idx);
-        let p = self.sources.partition_point(|&s| s < it.source);
-        self.sources.insert(p, it.source);
-        match it.class {
-            TrackClass::Ego => self.ego = true,
-            TrackClass::Cpm => {}
-            _ => self.not_ego = true,
-        }
-        self.rep = better_rep(self.rep, idx, items);
-    }
-    fn accepts(&self, it: &AssocItem) -> bool {
-        if self.sources.binary_search(&it.source).is_ok() {
-            return false;
-        }
-        match it.class {
-            TrackClass::Ego => !self.not_ego,
-            TrackClass::Cpm => true,
-            _ => !self.ego,
-        }
-    }
-}
-
-/// The representative of {a's cluster, b}: smaller position trace, ties to
-/// the smaller index (`a` may be NONE).
-fn better_rep(a: u32, b: u32, items: &[AssocItem]) -> u32 {
-    if a == NONE {
-        return b;
-    }
-    let (ta, tb) = (trace(&items[a as usize]), trace(&items[b as usize]));
-    match tb.total_cmp(&ta) {
-        std::cmp::Ordering::Less => b,
-        std::cmp::Ordering::Greater => a,
-        std::cmp::Ordering::Equal => a.min(b),
-    }
-}
-
-fn disjoint(a: &[u32], b: &[u32]) -> bool {
-    let (mut i, mut j) = (0, 0);
-    while i < a.len() && j < b.len() {
-        match a[i].cmp(&b[j]) {
-            std::cmp::Ordering::Less => i += 1,
-            std::cmp::Ordering::Greater => j += 1,
-            std::cmp::Ordering::Equal => return false,
-        }
-    }
-    true
-}
-
-/// The `greedy-consistent` associator.
-#[derive(Debug, Default, Clone)]
-pub struct GreedyConsistent {
-    pairs: Vec<Pair>,
-    scratch: PairScratch,
-    cluster_of: Vec<u32>,
-    clusters: Vec<Cluster>,
-    used: usize,
-    merge_buf: Vec<u32>,
-    remap: Vec<u32>,
-    groups: Vec<u32>,
-}
-
-impl GreedyConsistent {
-    fn new_cluster(&mut self) -> u32 {
-        if self.used == self.clusters.len() {
-            self.clusters.push(Cluster::default());
-        }
-        self.clusters[self.used].reset();
-        self.used += 1;
-        (self.used - 1) as u32
-    }
-}
-
-/// Are tracks `a` and `b` a pair inside the gate (the pair being visited,
-/// or a gate evaluation)?
-fn gated(ctx: &AssocContext, items: &[AssocItem], a: u32, b: u32, pair: (u32, u32)) -> bool {
-    if (a, b) == pair || (b, a) == pair {
-        return true;
-    }
-    ctx.gate
-        .cost_items(&items[a as usize], &items[b as usize])
-        .is_some()
-}
+pub struct GreedyConsistent(Greedy);
 
 impl Associator for GreedyConsistent {
     fn name(&self) -> &'static str {
@@ -135,123 +30,16 @@ impl Associator for GreedyConsistent {
         ctx: &AssocContext,
         labels: &mut Vec<u32>,
     ) -> usize {
-        candidate_pairs_grouped(
-            items,
-            &ctx.gate,
-            ctx.search,
-            &mut self.scratch,
-            &mut self.pairs,
-            &mut self.groups,
-        );
-        // Increasing cost, ties by (a, b); costs are >= 0, so their bit
-        // patterns order like the values (+ 0.0 turns -0.0 into +0.0).
-        // Each group of the sweep (no two groups share a track) is sorted
-        // on its own and the groups are visited in turn: a cluster only
-        // grows along pairs, so it lies inside one group, and every
-        // decision (the representatives included) reads only the clusters
-        // of the pair's two tracks, so this is the global order's result.
-        let key =
-            |p: &Pair| ((p.cost + 0.0).to_bits() as u128) << 64 | (p.a as u128) << 32 | p.b as u128;
-        for w in self.groups.windows(2) {
-            self.pairs[w[0] as usize..w[1] as usize].sort_unstable_by_key(key);
-        }
-        self.cluster_of.clear();
-        self.cluster_of.resize(items.len(), NONE);
-        self.used = 0;
-        let pairs = std::mem::take(&mut self.pairs);
-        for p in &pairs {
-            let (a, b) = (p.a, p.b);
-            let (ca, cb) = (self.cluster_of[a as usize], self.cluster_of[b as usize]);
-            match (ca, cb) {
-                (NONE, NONE) => {
-                    let c = self.new_cluster();
-                    let cl = &mut self.clusters[c as usize];
-                    cl.add(a, items);
-                    cl.add(b, items);
-                    self.cluster_of[a as usize] = c;
-                    self.cluster_of[b as usize] = c;
-                }
-                (c, NONE) | (NONE, c) => {
-                    let other = if ca == NONE { a } else { b };
-                    let cl = &self.clusters[c as usize];
-                    if cl.accepts(&items[other as usize])
-                        && gated(ctx, items, cl.rep, other, (a, b))
-                    {
-                        self.clusters[c as usize].add(other, items);
-                        self.cluster_of[other as usize] = c;
-                    }
-                }
-                (c1, c2) if c1 != c2 => {
-                    let (k1, k2) = (&self.clusters[c1 as usize], &self.clusters[c2 as usize]);
-                    let conflict = (k1.ego && k2.not_ego) || (k2.ego && k1.not_ego);
-                    if conflict
-                        || !disjoint(&k1.sources, &k2.sources)
-                        || !gated(ctx, items, k1.rep, k2.rep, (a, b))
-                    {
-                        continue;
-                    }
-                    let (big, small) = if k1.items.len() >= k2.items.len() {
-                        (c1, c2)
-                    } else {
-                        (c2, c1)
-                    };
-                    let small_cl = std::mem::take(&mut self.clusters[small as usize]);
-                    let big_cl = &mut self.clusters[big as usize];
-                    for &i in &small_cl.items {
-                        self.cluster_of[i as usize] = big;
-                    }
-                    big_cl.items.extend_from_slice(&small_cl.items);
-                    self.merge_buf.clear();
-                    let (x, y) = (&big_cl.sources, &small_cl.sources);
-                    let (mut i, mut j) = (0, 0);
-                    while i < x.len() || j < y.len() {
-                        if j >= y.len() || (i < x.len() && x[i] < y[j]) {
-                            self.merge_buf.push(x[i]);
-                            i += 1;
-                        } else {
-                            self.merge_buf.push(y[j]);
-                            j += 1;
-                        }
-                    }
-                    std::mem::swap(&mut big_cl.sources, &mut self.merge_buf);
-                    big_cl.ego |= small_cl.ego;
-                    big_cl.not_ego |= small_cl.not_ego;
-                    big_cl.rep = better_rep(big_cl.rep, small_cl.rep, items);
-                    self.clusters[small as usize] = small_cl;
-                    self.clusters[small as usize].reset();
-                }
-                _ => {}
-            }
-        }
-        self.pairs = pairs;
-        labels.clear();
-        labels.resize(items.len(), NONE);
-        self.remap.clear();
-        self.remap.resize(self.used, NONE);
-        let mut next = 0u32;
-        for i in 0..items.len() {
-            let c = self.cluster_of[i];
-            if c == NONE {
-                labels[i] = next;
-                next += 1;
-            } else {
-                if self.remap[c as usize] == NONE {
-                    self.remap[c as usize] = next;
-                    next += 1;
-                }
-                labels[i] = self.remap[c as usize];
-            }
-        }
-        next as usize
+        self.0.associate_with(items, ctx, labels, true)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::assoc::Greedy;
-    use crate::config::{CandidateSearch, GateKind, GnssTerm};
-    use crate::gate::{Gate, Mahalanobis4};
+    use crate::config::{GateKind, GnssTerm};
+    use crate::gate::TrackClass;
+    use crate::gate::{CandidateSearch, Gate, Mahalanobis4};
 
     /// A track at (x, y) with speed vx, position variance pv (per axis) and
     /// velocity variance vv, from `source`.

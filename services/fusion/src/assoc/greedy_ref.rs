@@ -1,13 +1,15 @@
-//! The previous greedy implementation, kept verbatim as the reference path
-//! for the equivalence test and the benchmark baseline (not registered by
-//! name). Greedy association with the merging step, exactly as docs/model.md §5.2.
+//! The plain greedy implementation, the oracle of the equivalence tests and
+//! the benchmark baseline (the crate's tests and the `testing` feature
+//! only; not registered by name). Greedy association with the merging
+//! step, exactly as docs/model.md §5.2: every pair sorted at once, sorted
+//! source lists, and the plain sweep along x for the candidate pairs.
 //!
 //! Tie rule: pairs are visited by increasing cost, equal costs by the
 //! smaller canonical index, then the larger one, so the result is a function
 //! of the canonical track list alone.
 
 use super::{AssocContext, Associator};
-use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs_reference};
+use crate::gate::{AssocItem, CandidateSearch, Gate, Pair, TrackClass, admissible, all_pairs};
 
 const NONE: u32 = u32::MAX;
 
@@ -62,11 +64,52 @@ fn disjoint(a: &[u32], b: &[u32]) -> bool {
     true
 }
 
+/// Every admissible pair inside the gate by the plain sweep (sort by
+/// (x, index), compare each track with those ahead within the gate's x
+/// reach) or by all pairs.
+pub fn candidate_pairs_reference(
+    items: &[AssocItem],
+    gate: &Gate,
+    search: CandidateSearch,
+    out: &mut Vec<Pair>,
+) {
+    out.clear();
+    if search != CandidateSearch::Sweep {
+        return all_pairs(items, gate, out);
+    }
+    let mut order: Vec<(f64, u32)> = items
+        .iter()
+        .enumerate()
+        .map(|(i, it)| (it.pos[0], i as u32))
+        .collect();
+    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let max_pxx = items.iter().fold(0.0f64, |m, it| m.max(it.pos_cov[0]));
+    for p in 0..order.len() {
+        let (xi, i) = order[p];
+        let reach = gate.x_reach(items[i as usize].pos_cov[0], max_pxx);
+        for &(xj, j) in &order[p + 1..] {
+            if xj - xi >= reach {
+                break;
+            }
+            let (a, b) = (&items[i as usize], &items[j as usize]);
+            if !admissible(a, b) {
+                continue;
+            }
+            if let Some(cost) = gate.cost_items(a, b) {
+                out.push(Pair {
+                    cost,
+                    a: i.min(j),
+                    b: i.max(j),
+                });
+            }
+        }
+    }
+}
+
 /// The reference greedy associator (same results as [`super::Greedy`]).
 #[derive(Debug, Default, Clone)]
 pub struct GreedyReference {
     pairs: Vec<Pair>,
-    scratch: PairScratch,
     cluster_of: Vec<u32>,
     clusters: Vec<Cluster>,
     used: usize,
@@ -96,13 +139,7 @@ impl Associator for GreedyReference {
         labels: &mut Vec<u32>,
     ) -> usize {
         // Step 1: pairs under the gate.
-        candidate_pairs_reference(
-            items,
-            &ctx.gate,
-            ctx.search,
-            &mut self.scratch,
-            &mut self.pairs,
-        );
+        candidate_pairs_reference(items, &ctx.gate, ctx.search, &mut self.pairs);
         // Step 2: increasing distance; tie rule (a, b) canonical indices.
         // Costs are >= 0, so their bit patterns order like the values
         // (+ 0.0 turns a -0.0 into +0.0).

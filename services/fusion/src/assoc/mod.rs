@@ -1,35 +1,35 @@
 //! Track-to-track association (docs/model.md §5.2): one interface, several
-//! algorithms, chosen by name through [`from_name`].
+//! algorithms, built from the configuration's [`Association`] by [`build`].
 //!
 //! Every associator receives the tracks in canonical order (sorted by
 //! source key, then track id; see the crate doc), grouped by source with
 //! increasing source index, and labels each with a cluster. Being a function
 //! of the canonical list only, the result does not depend on input order.
 //!
-//! Adding an algorithm: one file implementing [`Associator`] plus one line in
-//! [`from_name`].
+//! Adding an algorithm: one file implementing [`Associator`], one variant of
+//! [`Association`] and one line in [`build`].
 
 mod greedy;
 mod greedy_consistent;
+#[cfg(any(test, feature = "testing"))]
 mod greedy_ref;
 mod sequential;
 
 pub use greedy::Greedy;
 pub use greedy_consistent::GreedyConsistent;
-#[doc(hidden)]
-pub use greedy_ref::GreedyReference;
+#[cfg(any(test, feature = "testing"))]
+pub use greedy_ref::{GreedyReference, candidate_pairs_reference};
 pub use sequential::{Sequential, SolverKind, auction_assign};
 
-use crate::config::CandidateSearch;
-use crate::error::FusionError;
-use crate::gate::{AssocItem, Gate};
+use crate::config::Association;
+use crate::gate::{AssocItem, CandidateSearch, Gate};
 
 /// What every associator is given besides the tracks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AssocContext {
     /// The gate.
     pub gate: Gate,
-    /// Candidate search (sweep, or all pairs for the baseline).
+    /// Candidate search (the sweep; all pairs for the baseline and tests).
     pub search: CandidateSearch,
 }
 
@@ -47,40 +47,34 @@ pub trait Associator: Send + std::fmt::Debug {
         ctx: &AssocContext,
         labels: &mut Vec<u32>,
     ) -> usize;
+    /// Are the clusters exactly those of docs/model.md §5.2's greedy with
+    /// merging, with no further rule? Then the stage may answer an own
+    /// fusion of identical or aligned sensor lists without calling
+    /// [`Associator::associate`] (its shortcuts reproduce that rule's answer
+    /// and nothing else).
+    fn plain_greedy(&self) -> bool {
+        false
+    }
 }
 
-/// Registered association names.
-pub const NAMES: [&str; 4] = ["greedy", "hungarian", "auction", "greedy-consistent"];
-
-/// The associators that work on track pairs alone (any gate, the
-/// `mahalanobis4` one included).
-pub const PAIR_NAMES: [&str; 2] = ["greedy", "greedy-consistent"];
-
-/// The association algorithm named `name`.
-pub fn from_name(name: &str) -> Result<Box<dyn Associator>, FusionError> {
-    Ok(match name {
-        "greedy" => Box::new(Greedy::default()),
-        "hungarian" => Box::new(Sequential::new(SolverKind::Hungarian)),
-        "auction" => Box::new(Sequential::new(SolverKind::Auction)),
-        "greedy-consistent" => Box::new(GreedyConsistent::default()),
-        _ => {
-            return Err(FusionError::UnknownName {
-                key: "fusion.association",
-                value: name.to_string(),
-                valid: NAMES.join(", "),
-            });
-        }
-    })
+/// The association algorithm of `kind`.
+pub fn build(kind: Association) -> Box<dyn Associator> {
+    match kind {
+        Association::Greedy => Box::new(Greedy::default()),
+        Association::Hungarian => Box::new(Sequential::new(SolverKind::Hungarian)),
+        Association::Auction => Box::new(Sequential::new(SolverKind::Auction)),
+        Association::GreedyConsistent => Box::new(GreedyConsistent::default()),
+    }
 }
 
-/// The association named `name` on the previous (reference) implementation
-/// where one exists (`greedy`), for the equivalence test and the benchmark
+/// The plain implementation of `kind` where one exists (`greedy`), else
+/// [`build`]'s: the oracle of the equivalence tests and the benchmark
 /// baseline.
-#[doc(hidden)]
-pub fn reference_from_name(name: &str) -> Result<Box<dyn Associator>, FusionError> {
-    match name {
-        "greedy" => Ok(Box::new(GreedyReference::default())),
-        _ => from_name(name),
+#[cfg(any(test, feature = "testing"))]
+pub fn build_reference(kind: Association) -> Box<dyn Associator> {
+    match kind {
+        Association::Greedy => Box::new(GreedyReference::default()),
+        _ => build(kind),
     }
 }
 

@@ -3,7 +3,7 @@
 use proptest::prelude::*;
 
 use super::*;
-use crate::config::{CandidateSearch, GateKind};
+use crate::config::GateKind;
 use crate::gate::TrackClass;
 
 fn check_invariants(items: &[AssocItem], labels: &[u32], n: usize) -> Result<(), TestCaseError> {
@@ -40,7 +40,7 @@ fn scene() -> impl Strategy<Value = Vec<(u32, f64, f64, f64, u8)>> {
     )
 }
 
-fn build(raw: &[(u32, f64, f64, f64, u8)]) -> Vec<AssocItem> {
+fn scene_items(raw: &[(u32, f64, f64, f64, u8)]) -> Vec<AssocItem> {
     // Canonical order: by source, then by generation order.
     let mut v: Vec<AssocItem> = raw
         .iter()
@@ -102,15 +102,16 @@ proptest! {
 
     #[test]
     fn invariants_hold_for_every_algorithm(raw in scene(), mahal in any::<bool>()) {
-        let items = build(&raw);
+        let items = scene_items(&raw);
         let gate = Gate {
             kind: if mahal { GateKind::Mahalanobis } else { GateKind::Euclidean },
             gate_m: 5.0,
             threshold: crate::config::CHI2_2DF_P99,
             m4: crate::gate::Mahalanobis4::default(),
         };
-        for name in NAMES {
-            let mut a = from_name(name).unwrap();
+        for &kind in Association::ALL {
+            let name = kind.as_str();
+            let mut a = build(kind);
             let mut labels = Vec::new();
             let ctx = AssocContext { gate, search: CandidateSearch::Sweep };
             let n = a.associate(&items, &ctx, &mut labels);
@@ -158,7 +159,7 @@ proptest! {
     /// keys) partitions exactly like the reference implementation.
     #[test]
     fn greedy_equals_reference(raw in prop_oneof![scene(), object_scene()], mahal in any::<bool>()) {
-        let items = build(&raw);
+        let items = scene_items(&raw);
         let gate = Gate {
             kind: if mahal { GateKind::Mahalanobis } else { GateKind::Euclidean },
             gate_m: 5.0,

@@ -16,10 +16,10 @@
 //!   both solvers only up to equal total cost.
 
 use pathfinding::prelude::{Matrix, kuhn_munkres};
+use v2x_common::union_find::{find, union_min};
 
 use super::{AssocContext, Associator};
-use crate::config::CandidateSearch;
-use crate::gate::{AssocItem, TrackClass};
+use crate::gate::{AssocItem, CandidateSearch, TrackClass};
 
 const NONE: u32 = u32::MAX;
 /// Integer scale of a normalised cost (cost / limit).
@@ -106,15 +106,6 @@ impl Sequential {
     }
 }
 
-fn find(parent: &mut [u32], mut x: u32) -> u32 {
-    while parent[x as usize] != x {
-        let p = parent[x as usize];
-        parent[x as usize] = parent[p as usize];
-        x = p;
-    }
-    x
-}
-
 impl Associator for Sequential {
     fn name(&self) -> &'static str {
         match self.kind {
@@ -158,6 +149,7 @@ impl Associator for Sequential {
                 for t in 0..m {
                     let it = &items[start + t];
                     let (lo, hi) = match ctx.search {
+                        #[cfg(any(test, feature = "testing"))]
                         CandidateSearch::AllPairs => (0, self.by_x.len()),
                         CandidateSearch::Sweep => {
                             let r = gate.x_reach(it.pos_cov[0], max_pxx);
@@ -188,13 +180,7 @@ impl Associator for Sequential {
             self.parent.clear();
             self.parent.extend(0..(m + k) as u32);
             for &(t, c, _) in &self.edges {
-                let (a, b) = (
-                    find(&mut self.parent, t),
-                    find(&mut self.parent, m as u32 + c),
-                );
-                if a != b {
-                    self.parent[a.max(b) as usize] = a.min(b);
-                }
+                union_min(&mut self.parent, t, m as u32 + c);
             }
             // Sort edges by component root, then row, then cluster.
             let parent = &mut self.parent;

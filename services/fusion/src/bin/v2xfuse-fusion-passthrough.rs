@@ -8,72 +8,62 @@
 
 use std::process::ExitCode;
 
-use clap::Parser;
 use ipc_types::{
     FrameHeader, FusedObject, MAX_CLUSTERS, MemberRef, PositionFrame, SourceKind, Track,
 };
-use stage_runtime::StageArgs;
-
-/// The pass-through fusion process.
-#[derive(Parser, Debug)]
-#[command(
-    name = "v2xfuse-fusion-passthrough",
-    version,
-    about = "pass-through fusion (no association), for stage-swap tests"
-)]
-struct Args {
-    #[command(flatten)]
-    common: StageArgs,
-}
+use stage_runtime::{NoArgs, StageArgs};
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    stage_runtime::stage::exit(stage_runtime::fusion_process::run(
-        args.common,
-        Default::default(),
-        |i, out| {
-            out.header = FrameHeader::new(SourceKind::Fusion, i.ego_id, i.tick, i.sim_time_s);
-            out.host_id = i.ego_id;
-            out.frame = PositionFrame::Absolute as u32;
-            let mut push = |origin: [f64; 2], kind: SourceKind, source_id: u32, t: &Track| {
-                let n = out.count as usize;
-                if n >= MAX_CLUSTERS {
-                    out.overflow += 1;
-                    return;
-                }
-                let mut state = t.state;
-                state[0] += origin[0];
-                state[1] += origin[1];
-                out.objects[n] = FusedObject {
-                    cluster_id: n as u32,
-                    member_offset: n as u32,
-                    member_count: 1,
-                    _pad: 0,
-                    state,
-                    cov: t.cov,
-                };
-                out.members[n] = MemberRef {
-                    source_kind: kind as u32,
-                    source_id,
-                    sub_source: t.sub_source,
-                    track_id: t.track_id,
-                };
-                out.count += 1;
-                out.member_count += 1;
+    stage_runtime::stage_main(
+        "v2xfuse-fusion-passthrough",
+        "pass-through fusion (no association), for stage-swap tests",
+        run,
+    )
+}
+
+fn run(common: StageArgs, _: NoArgs) -> anyhow::Result<()> {
+    stage_runtime::fusion_process::run(common, Default::default(), |i, out| {
+        out.header = FrameHeader::new(SourceKind::Fusion, i.ego_id, i.tick, i.sim_time_s);
+        out.host_id = i.ego_id;
+        out.frame = PositionFrame::Absolute as u32;
+        let mut push = |origin: [f64; 2], kind: SourceKind, source_id: u32, t: &Track| {
+            let n = out.count as usize;
+            if n >= MAX_CLUSTERS {
+                out.overflow += 1;
+                return;
+            }
+            let mut state = t.state;
+            state[0] += origin[0];
+            state[1] += origin[1];
+            out.objects[n] = FusedObject {
+                cluster_id: n as u32,
+                member_offset: n as u32,
+                member_count: 1,
+                _pad: 0,
+                state,
+                cov: t.cov,
             };
-            let ego = [i.ego_fix.x, i.ego_fix.y];
-            for l in i.onboard {
-                for t in l.tracks() {
-                    push(ego, SourceKind::OnboardSensor, l.header.sensor_index, t);
-                }
+            out.members[n] = MemberRef {
+                source_kind: kind as u32,
+                source_id,
+                sub_source: t.sub_source,
+                track_id: t.track_id,
+            };
+            out.count += 1;
+            out.member_count += 1;
+        };
+        let ego = [i.ego_fix.x, i.ego_fix.y];
+        for l in i.onboard {
+            for t in l.tracks() {
+                push(ego, SourceKind::OnboardSensor, l.header.sensor_index, t);
             }
-            for c in i.cpms {
-                for t in c.objects() {
-                    push(c.reference_position, SourceKind::Cpm, c.transmitter_id, t);
-                }
+        }
+        for c in i.cpms {
+            for t in c.objects() {
+                push(c.reference_position, SourceKind::Cpm, c.transmitter_id, t);
             }
-            out.counters.input_sources = (i.onboard.len() + i.cpms.len()) as u32;
-            out.counters.clusters = out.count;
-        },
-    ))
+        }
+        out.counters.input_sources = (i.onboard.len() + i.cpms.len()) as u32;
+        out.counters.clusters = out.count;
+    })
 }

@@ -47,8 +47,8 @@ const FACE_REL: f64 = 1e-9;
 /// Evaluates the criterion at `w`: returns (f, P). Accumulates only the
 /// lower triangle of sum w_i P_i^-1 (all that the Cholesky factorisation
 /// reads): the P_i^-1 are exactly symmetric, so the sum is too and its
-/// symmetrisation is the identity; the result equals [`eval_reference`]
-/// bit for bit.
+/// symmetrisation is the identity; the result equals the plain form's
+/// (full accumulation, then symmetrised) bit for bit.
 #[inline]
 fn eval(infos: &[M4], w: &[f64], crit: CiCriterion) -> Option<(f64, M4)> {
     const LOWER: [usize; 10] = [0, 4, 5, 8, 9, 10, 12, 13, 14, 15];
@@ -60,43 +60,24 @@ fn eval(infos: &[M4], w: &[f64], crit: CiCriterion) -> Option<(f64, M4)> {
             }
         }
     }
-    let (p, f) = match crit {
-        CiCriterion::TracePosition => {
-            let p = linalg::spd_inverse(&info)?;
-            (p, linalg::trace_pos(&p))
-        }
-        CiCriterion::TraceFull => {
-            let p = linalg::spd_inverse(&info)?;
-            (p, linalg::trace(&p))
-        }
-        CiCriterion::Determinant => {
-            let (p, logdet_info) = linalg::spd_inverse_logdet(&info)?;
-            (p, -logdet_info)
-        }
-    };
-    f.is_finite().then_some((f, p))
+    criterion(&info, crit)
 }
 
-/// The previous [`eval`] (full accumulation, then symmetrised).
-fn eval_reference(infos: &[M4], w: &[f64], crit: CiCriterion) -> Option<(f64, M4)> {
-    let mut info = ZERO;
-    for (i, &wi) in infos.iter().zip(w) {
-        if wi != 0.0 {
-            linalg::axpy(&mut info, wi, i);
-        }
-    }
-    let info = linalg::symmetrise(&info);
+/// The criterion of P = `info`^-1 and P itself; `None` unless `info` is
+/// positive definite and the value finite.
+#[inline]
+fn criterion(info: &M4, crit: CiCriterion) -> Option<(f64, M4)> {
     let (p, f) = match crit {
         CiCriterion::TracePosition => {
-            let p = linalg::spd_inverse(&info)?;
+            let p = linalg::spd_inverse(info)?;
             (p, linalg::trace_pos(&p))
         }
         CiCriterion::TraceFull => {
-            let p = linalg::spd_inverse(&info)?;
+            let p = linalg::spd_inverse(info)?;
             (p, linalg::trace(&p))
         }
         CiCriterion::Determinant => {
-            let (p, logdet_info) = linalg::spd_inverse_logdet(&info)?;
+            let (p, logdet_info) = linalg::spd_inverse_logdet(info)?;
             (p, -logdet_info)
         }
     };
@@ -131,9 +112,9 @@ trait Problem {
     /// d f / d w_i at the covariance of an [`Problem::eval`], into `g`
     /// (one entry per track).
     fn gradient(&self, p: &Self::Cov, g: &mut [f64]);
-    /// Take the previous (reference) code paths.
-    fn reference(&self) -> bool {
-        false
+    /// The Euclidean projection of `v` onto the simplex, into `out`.
+    fn project(&self, v: &[f64], out: &mut [f64], buf: &mut Vec<f64>) {
+        project_simplex_fast(v, out, buf);
     }
 }
 
@@ -141,20 +122,12 @@ trait Problem {
 struct Dense<'a> {
     infos: &'a [M4],
     crit: CiCriterion,
-    reference: bool,
 }
 
 impl Problem for Dense<'_> {
     type Cov = M4;
-    fn reference(&self) -> bool {
-        self.reference
-    }
     fn eval(&self, w: &[f64]) -> Option<(f64, M4)> {
-        if self.reference {
-            eval_reference(self.infos, w, self.crit)
-        } else {
-            eval(self.infos, w, self.crit)
-        }
+        eval(self.infos, w, self.crit)
     }
     fn gradient(&self, p: &M4, g: &mut [f64]) {
         let m = grad_matrix(p, self.crit);
@@ -258,11 +231,7 @@ impl Problem for Separable<'_> {
 /// Optimal weight of the first of two tracks given their information
 /// matrices (inverse covariances); `None` on numerical breakdown.
 pub fn ci_weights_two(infos: &[M4; 2], crit: CiCriterion, tol: f64, max_iter: u32) -> Option<f64> {
-    let prob = Dense {
-        infos,
-        crit,
-        reference: false,
-    };
+    let prob = Dense { infos, crit };
     weights_two(&prob, tol, max_iter).map(|r| r.0)
 }
 
@@ -453,11 +422,7 @@ pub fn ci_weights_simplex(
     w: &mut Vec<f64>,
     s: &mut SimplexScratch,
 ) -> Option<()> {
-    let prob = Dense {
-        infos,
-        crit,
-        reference: false,
-    };
+    let prob = Dense { infos, crit };
     weights_simplex(&prob, infos.len(), crit, tol, max_iter, w, s).map(|_| ())
 }
 
@@ -503,11 +468,7 @@ fn weights_simplex<P: Problem>(
             for i in 0..n {
                 s.trial[i] = w[i] - t * s.g[i];
             }
-            if prob.reference() {
-                project_simplex(&s.trial, &mut s.wn, &mut s.buf);
-            } else {
-                project_simplex_fast(&s.trial, &mut s.wn, &mut s.buf);
-            }
+            prob.project(&s.trial, &mut s.wn, &mut s.buf);
             let mut gd = 0.0;
             let mut dmax = 0.0f64;
             for i in 0..n {
@@ -623,7 +584,6 @@ pub struct Ci {
     sep: Vec<[Sym2; 2]>,
     w: Vec<f64>,
     scratch: SimplexScratch,
-    reference: bool,
     dense_only: bool,
     /// Calls answered by the face check, and by the optimiser.
     face_calls: u64,
@@ -642,21 +602,9 @@ impl Ci {
             sep: Vec::new(),
             w: Vec::new(),
             scratch: SimplexScratch::default(),
-            reference: false,
             dense_only: false,
             face_calls: 0,
             optimiser_calls: 0,
-        }
-    }
-
-    /// CI on the previous (reference) code path, for the equivalence test
-    /// and the benchmark baseline.
-    #[doc(hidden)]
-    pub fn new_reference(crit: CiCriterion, tol: f64, max_iter: u32) -> Ci {
-        Ci {
-            reference: true,
-            dense_only: true,
-            ..Ci::new(crit, tol, max_iter)
         }
     }
 
@@ -754,7 +702,6 @@ impl Ci {
             Dense {
                 infos: &self.infos,
                 crit: self.crit,
-                reference: false,
             }
             .gradient(&ck, g);
         }
@@ -912,7 +859,7 @@ impl Ci {
     /// `Some(answer)` when decided, `None` to take the general path.
     fn uniform_optimum<T: Tracks + ?Sized>(&mut self, tracks: &T) -> Option<Option<(V4, M4)>> {
         let n = tracks.len();
-        if self.reference || n < 2 || self.crit == CiCriterion::Determinant {
+        if n < 2 || self.crit == CiCriterion::Determinant {
             return None;
         }
         let ck_ref = &tracks.get(0).cov;
@@ -955,7 +902,6 @@ impl Ci {
             Dense {
                 infos: &[inv],
                 crit: self.crit,
-                reference: false,
             }
             .gradient(&ck, &mut g);
             g[0]
@@ -983,9 +929,7 @@ impl Ci {
         }
         let (n, crit, tol, max_iter) = (tracks.len(), self.crit, self.tol, self.max_iter);
         let separable = self.prepare(tracks)?;
-        if !self.reference
-            && let Some(r) = self.face_optimum(tracks, separable)
-        {
+        if let Some(r) = self.face_optimum(tracks, separable) {
             self.face_calls += 1;
             return Some(r);
         }
@@ -1009,7 +953,6 @@ impl Ci {
         let prob = Dense {
             infos: &self.infos,
             crit,
-            reference: self.reference,
         };
         let p = solve(
             &prob,
@@ -1023,8 +966,8 @@ impl Ci {
         match p {
             // P at the final weights is the optimiser's last evaluation:
             // the same sum and inverse as `combine` computes, bit for bit.
-            Some(p) if !self.reference => Some((linalg::mul_v(&p, &self.info_x_sum()), p)),
-            _ => self.combine(),
+            Some(p) => Some((linalg::mul_v(&p, &self.info_x_sum()), p)),
+            None => self.combine(),
         }
     }
 }
@@ -1051,5 +994,7 @@ fn solve<P: Problem>(
     }
 }
 
+#[cfg(any(test, feature = "testing"))]
+pub mod reference;
 #[cfg(test)]
 mod tests;

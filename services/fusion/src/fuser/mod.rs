@@ -1,5 +1,5 @@
 //! Track-to-track fusion (docs/model.md §5.3): one interface, several rules,
-//! chosen by name through [`from_name`].
+//! built from the configuration's [`FuserKind`] by [`build`].
 //!
 //! A fuser receives the tracks of one cluster (two or more; one-track
 //! clusters pass through without it), each with a symmetric positive-definite
@@ -7,21 +7,22 @@
 //! computation broke down numerically (the caller then falls back to the
 //! member with the smallest position trace and counts it).
 //!
-//! Adding a rule: one file implementing [`Fuser`] plus one line in
-//! [`from_name`].
+//! Adding a rule: one file implementing [`Fuser`], one variant of
+//! [`FuserKind`] and one line in [`build`].
 
 mod ci;
 mod fast_ci;
 mod split_ci;
 mod weighted_average;
 
+#[cfg(any(test, feature = "testing"))]
+pub use ci::reference::CiReference;
 pub use ci::{Ci, CiCriterion, ci_combine, ci_weights_simplex, ci_weights_two};
 pub use fast_ci::FastCi;
 pub use split_ci::SplitCi;
 pub use weighted_average::WeightedAverage;
 
-use crate::config::FusionConfig;
-use crate::error::FusionError;
+use crate::config::{FuserKind, FusionConfig};
 use crate::linalg::{M4, V4};
 
 /// One track entering fusion: state [x, y, vx, vy] and its covariance
@@ -67,56 +68,29 @@ pub trait Fuser: Send + std::fmt::Debug {
     fn set_references(&mut self, _refs: &[u32], _gnss_var: f64) {}
 }
 
-/// Registered fusion names.
-pub const NAMES: [&str; 6] = [
-    "ci",
-    "ci-full-trace",
-    "ci-det",
-    "fast-ci",
-    "weighted-average",
-    "split-ci",
-];
-
-/// The fusion rule named `name` on the previous (reference) implementation
-/// where one exists (the CI family), for the equivalence test and the
-/// benchmark baseline.
-#[doc(hidden)]
-pub fn reference_from_name(name: &str, cfg: &FusionConfig) -> Result<Box<dyn Fuser>, FusionError> {
-    let ci = |c| {
-        Box::new(Ci::new_reference(
-            c,
-            cfg.ci_tolerance,
-            cfg.ci_max_iterations,
-        )) as Box<dyn Fuser>
-    };
-    Ok(match name {
-        "ci" => ci(CiCriterion::TracePosition),
-        "ci-full-trace" => ci(CiCriterion::TraceFull),
-        "ci-det" => ci(CiCriterion::Determinant),
-        _ => from_name(name, cfg)?,
-    })
+/// The fusion rule of `kind`, with the optimiser settings of `cfg`.
+pub fn build(kind: FuserKind, cfg: &FusionConfig) -> Box<dyn Fuser> {
+    let ci = |c| Ci::new(c, cfg.ci_tolerance, cfg.ci_max_iterations);
+    match kind {
+        FuserKind::Ci => Box::new(ci(CiCriterion::TracePosition)),
+        FuserKind::CiFullTrace => Box::new(ci(CiCriterion::TraceFull)),
+        FuserKind::CiDet => Box::new(ci(CiCriterion::Determinant)),
+        FuserKind::FastCi => Box::new(FastCi::default()),
+        FuserKind::WeightedAverage => Box::new(WeightedAverage),
+        FuserKind::SplitCi => Box::new(SplitCi::new(ci(CiCriterion::TracePosition))),
+    }
 }
 
-/// The fusion rule named `name`, with the optimiser settings of `cfg`.
-pub fn from_name(name: &str, cfg: &FusionConfig) -> Result<Box<dyn Fuser>, FusionError> {
-    let ci = |c| Box::new(Ci::new(c, cfg.ci_tolerance, cfg.ci_max_iterations)) as Box<dyn Fuser>;
-    Ok(match name {
-        "ci" => ci(CiCriterion::TracePosition),
-        "ci-full-trace" => ci(CiCriterion::TraceFull),
-        "ci-det" => ci(CiCriterion::Determinant),
-        "fast-ci" => Box::new(FastCi::default()),
-        "weighted-average" => Box::new(WeightedAverage),
-        "split-ci" => Box::new(SplitCi::new(Ci::new(
-            CiCriterion::TracePosition,
-            cfg.ci_tolerance,
-            cfg.ci_max_iterations,
-        ))),
-        _ => {
-            return Err(FusionError::UnknownName {
-                key: "fusion.fusion",
-                value: name.to_string(),
-                valid: NAMES.join(", "),
-            });
-        }
-    })
+/// The plain implementation of `kind` where one exists (the CI family),
+/// else [`build`]'s: the oracle of the equivalence tests and the benchmark
+/// baseline.
+#[cfg(any(test, feature = "testing"))]
+pub fn build_reference(kind: FuserKind, cfg: &FusionConfig) -> Box<dyn Fuser> {
+    let ci = |c| Box::new(CiReference::new(c, cfg.ci_tolerance, cfg.ci_max_iterations));
+    match kind {
+        FuserKind::Ci => ci(CiCriterion::TracePosition),
+        FuserKind::CiFullTrace => ci(CiCriterion::TraceFull),
+        FuserKind::CiDet => ci(CiCriterion::Determinant),
+        _ => build(kind, cfg),
+    }
 }
