@@ -56,6 +56,16 @@ pub struct FusionConfig {
     /// than this passes whatever its covariances say (robustness against
     /// overconfident covariances); 0 = off (default).
     pub gate_floor_m: f64,
+    /// Self-report radius, m (docs/model.md §5.1): the ego's own track may
+    /// share a cluster with a CPM track only closer than this to the ego's
+    /// position, whatever the gate. A self-report lies within the two GNSS
+    /// errors and the sender's sensing error of the ego's fix (per axis
+    /// about sqrt(2 * 2^2 + 1) = 3 m at the defaults; 15 m is 5 of those);
+    /// without the bound a wide gate (the sequential assignments with no
+    /// gate in effect) lets the ego's track absorb, and drop, a real
+    /// object far away. Default 15 m: no pair of the default 5 m gate
+    /// reaches it.
+    pub self_report_radius_m: f64,
     /// Track-to-track fusion (docs/model.md §5.3): `ci` (covariance intersection
     /// minimising the trace of the position block, default), `ci-full-trace`
     /// (minimising the full-state trace), `ci-det` (minimising the
@@ -127,6 +137,7 @@ impl Default for FusionConfig {
             candidate_radius_m: 30.0,
             gate_position_variance_floor: 1.0,
             gate_floor_m: 0.0,
+            self_report_radius_m: DEFAULT_SELF_REPORT_RADIUS_M,
             fusion: FuserKind::Ci,
             gnss_inflation: false,
             cam: false,
@@ -326,8 +337,11 @@ fn non_negative(key: &'static str, v: f64) -> Result<(), FusionError> {
 }
 
 /// Largest gate distance accepted, m (`gate_m`, `candidate_radius_m`,
-/// `gate_floor_m`).
+/// `gate_floor_m`, `self_report_radius_m`).
 pub const MAX_GATE_M: f64 = 100_000.0;
+
+/// Default of `fusion.self_report_radius_m`, m.
+pub const DEFAULT_SELF_REPORT_RADIUS_M: f64 = 15.0;
 
 impl FusionConfig {
     /// Checks every key; the error names the key, the value and the limit.
@@ -345,6 +359,7 @@ impl FusionConfig {
             ("fusion.gate_m", self.gate_m),
             ("fusion.candidate_radius_m", self.candidate_radius_m),
             ("fusion.gate_floor_m", self.gate_floor_m),
+            ("fusion.self_report_radius_m", self.self_report_radius_m),
         ] {
             if v > MAX_GATE_M {
                 return Err(FusionError::InvalidValue {
@@ -357,6 +372,7 @@ impl FusionConfig {
         positive("fusion.mahalanobis_threshold", self.mahalanobis_threshold)?;
         positive("fusion.mahalanobis4_threshold", self.mahalanobis4_threshold)?;
         positive("fusion.candidate_radius_m", self.candidate_radius_m)?;
+        positive("fusion.self_report_radius_m", self.self_report_radius_m)?;
         non_negative(
             "fusion.gate_position_variance_floor",
             self.gate_position_variance_floor,

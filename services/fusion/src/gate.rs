@@ -192,6 +192,9 @@ pub struct Gate {
     pub threshold: f64,
     /// The `mahalanobis4` gate's parameters.
     pub m4: Mahalanobis4,
+    /// Self-report radius, m: the ego track pairs with a CPM track only
+    /// closer than this, whatever the gate (`fusion.self_report_radius_m`).
+    pub self_report_m: f64,
 }
 
 impl Gate {
@@ -202,7 +205,41 @@ impl Gate {
             gate_m: g,
             threshold: crate::config::CHI2_2DF_P99,
             m4: Mahalanobis4::default(),
+            self_report_m: crate::config::DEFAULT_SELF_REPORT_RADIUS_M,
         }
+    }
+
+    /// Are `a` and `b` within the self-report radius of each other (the
+    /// bound on a pair with the ego track)?
+    #[inline]
+    pub fn within_self_report(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        dx * dx + dy * dy < self.self_report_m * self.self_report_m
+    }
+
+    /// Is every track `members` of `items` within the self-report radius of
+    /// the ego track's position `ego` (a join or merge with the ego's
+    /// cluster, docs/model.md §5.1)?
+    pub fn all_within_self_report(
+        &self,
+        ego: [f64; 2],
+        items: &[AssocItem],
+        members: &[u32],
+    ) -> bool {
+        members
+            .iter()
+            .all(|&i| self.within_self_report(ego, items[i as usize].pos))
+    }
+
+    /// May items `a` and `b` be paired at all: different sources,
+    /// compatible classes and, for a pair with the ego track, within the
+    /// self-report radius?
+    #[inline]
+    pub fn admissible(&self, a: &AssocItem, b: &AssocItem) -> bool {
+        a.source != b.source
+            && classes_compatible(a.class, b.class)
+            && (a.class != TrackClass::Ego && b.class != TrackClass::Ego
+                || self.within_self_report(a.pos, b.pos))
     }
 
     /// The pair cost of two items if the pair passes the gate: [`Gate::cost`]
@@ -286,13 +323,6 @@ pub struct Pair {
     pub a: u32,
     /// Second item.
     pub b: u32,
-}
-
-/// May items `i` and `j` be paired at all (different sources, compatible
-/// classes)?
-#[inline]
-pub fn admissible(a: &AssocItem, b: &AssocItem) -> bool {
-    a.source != b.source && classes_compatible(a.class, b.class)
 }
 
 /// Reusable buffers of [`candidate_pairs`].
@@ -451,7 +481,7 @@ pub fn all_pairs(items: &[AssocItem], gate: &Gate, out: &mut Vec<Pair>) {
     for i in 0..items.len() {
         for j in (i + 1)..items.len() {
             let (a, b) = (&items[i], &items[j]);
-            if !admissible(a, b) {
+            if !gate.admissible(a, b) {
                 continue;
             }
             if let Some(cost) = gate.cost_items(a, b) {
@@ -501,10 +531,10 @@ fn sweep_pairs(
         &mut scratch.tmp,
     );
     if gate.kind == GateKind::Euclidean {
-        return sweep_euclidean(items, gate.gate_m, scratch, out, groups);
+        return sweep_euclidean(items, gate.gate_m, gate.self_report_m, scratch, out, groups);
     }
     if gate.kind == GateKind::Mahalanobis4 {
-        return sweep_m4(items, &gate.m4, scratch, out, groups);
+        return sweep_m4(items, &gate.m4, gate.self_report_m, scratch, out, groups);
     }
     let sorted = &mut scratch.sorted;
     let ids = &mut scratch.ids;
@@ -532,7 +562,7 @@ fn sweep_pairs(
             if b.pos[0] - xi >= reach {
                 break;
             }
-            if !admissible(a, b) {
+            if !gate.admissible(a, b) {
                 continue;
             }
             if let Some(cost) = gate.cost_items(a, b) {
@@ -580,6 +610,7 @@ fn sweep_class(c: TrackClass) -> u8 {
 fn sweep_euclidean(
     items: &[AssocItem],
     gate_m: f64,
+    self_report_m: f64,
     scratch: &mut PairScratch,
     out: &mut Vec<Pair>,
     groups: &mut Vec<u32>,
@@ -601,6 +632,7 @@ fn sweep_euclidean(
         }
     }));
     let g2 = gate_m * gate_m;
+    let sr2 = self_report_m * self_report_m;
     let n = sorted.len();
     let mut max_q = 0usize;
     for p in 0..n {
@@ -612,17 +644,15 @@ fn sweep_euclidean(
             if b.x - a.x >= gate_m {
                 break;
             }
-            if a.source == b.source
-                || (ego
-                    && (a.class | b.class) & CLASS_EGO != 0
-                    && (a.class | b.class) != (CLASS_EGO | CLASS_CPM))
+            let ego_pair = ego && (a.class | b.class) & CLASS_EGO != 0;
+            if a.source == b.source || (ego_pair && (a.class | b.class) != (CLASS_EGO | CLASS_CPM))
             {
                 continue;
             }
             // Gate::cost's Euclidean arm, term for term.
             let (dx, dy) = (b.x - a.x, b.y - a.y);
             let d2 = dx * dx + dy * dy;
-            if d2 < g2 {
+            if d2 < g2 && (!ego_pair || d2 < sr2) {
                 let (lo, hi) = if a.id < b.id {
                     (a.id, b.id)
                 } else {
@@ -668,6 +698,7 @@ struct SweepItem4 {
 fn sweep_m4(
     items: &[AssocItem],
     m4: &Mahalanobis4,
+    self_report_m: f64,
     scratch: &mut PairScratch,
     out: &mut Vec<Pair>,
     groups: &mut Vec<u32>,
@@ -695,6 +726,7 @@ fn sweep_m4(
         }
     }));
     let (r, r2) = (m4.radius_m, m4.radius_m * m4.radius_m);
+    let sr2 = self_report_m * self_report_m;
     let floor2 = m4.floor_m * m4.floor_m;
     // (a relative margin keeps the early rejection clear of the rounding
     // of the full form at the threshold)
@@ -730,16 +762,14 @@ fn sweep_m4(
             if dx >= ra {
                 break;
             }
-            if a.source == b.source
-                || (ego
-                    && (a.class | b.class) & CLASS_EGO != 0
-                    && (a.class | b.class) != (CLASS_EGO | CLASS_CPM))
+            let ego_pair = ego && (a.class | b.class) & CLASS_EGO != 0;
+            if a.source == b.source || (ego_pair && (a.class | b.class) != (CLASS_EGO | CLASS_CPM))
             {
                 continue;
             }
             let dy = b.s[1] - a.s[1];
             let e2 = dx * dx + dy * dy;
-            if e2.is_nan() || e2 >= r2 {
+            if e2.is_nan() || e2 >= r2 || (ego_pair && e2 >= sr2) {
                 continue;
             }
             if e2 >= floor2 {
@@ -815,6 +845,7 @@ mod tests {
                 gate_m: 5.0,
                 threshold: 9.21,
                 m4: crate::gate::Mahalanobis4::default(),
+                self_report_m: crate::config::DEFAULT_SELF_REPORT_RADIUS_M,
             },
         ]
     }
@@ -952,6 +983,69 @@ mod tests {
         assert!(!classes_compatible(TrackClass::Cam, TrackClass::Ego));
         assert!(classes_compatible(TrackClass::Ego, TrackClass::Cpm));
         assert!(classes_compatible(TrackClass::Onboard, TrackClass::Cpm));
+    }
+
+    /// A pair with the ego track is a candidate only within the self-report
+    /// radius, whatever the gate: in every gate kind and both searches.
+    #[test]
+    fn ego_pairs_end_at_the_self_report_radius() {
+        let mut ego = AssocItem::planar([0.0, 0.0], [4.0, 0.0, 4.0], 0, TrackClass::Ego);
+        ego.cov[10] = 1e4;
+        ego.cov[15] = 1e4;
+        let cpm = |x: f64, source: u32| {
+            let mut it = AssocItem::planar([x, 0.0], [1e6, 0.0, 1e6], source, TrackClass::Cpm);
+            it.reference = source;
+            it
+        };
+        // CPM tracks 10 m and 20 m from the ego, and one CPM-CPM pair 20 m
+        // apart, all inside every gate below.
+        let items = [ego, cpm(10.0, 1), cpm(20.0, 2), cpm(40.0, 3)];
+        let mut wide = Gate::euclidean(1e5);
+        wide.m4.radius_m = 1e5;
+        wide.m4.floor_m = 1e5;
+        let gates = [
+            wide,
+            Gate {
+                kind: GateKind::Mahalanobis,
+                ..wide
+            },
+            Gate {
+                kind: GateKind::Mahalanobis4,
+                ..wide
+            },
+        ];
+        for gate in gates {
+            for search in [CandidateSearch::Sweep, CandidateSearch::AllPairs] {
+                let mut pairs = Vec::new();
+                let mut sc = PairScratch::default();
+                candidate_pairs(&items, &gate, search, &mut sc, &mut pairs);
+                let got = sorted(pairs);
+                // (0, 1) at 10 m passes; (0, 2) at 20 m and (0, 3) do not.
+                assert!(got.contains(&(0, 1)), "{:?} {search:?}: {got:?}", gate.kind);
+                assert!(
+                    !got.contains(&(0, 2)),
+                    "{:?} {search:?}: {got:?}",
+                    gate.kind
+                );
+                assert!(
+                    !got.contains(&(0, 3)),
+                    "{:?} {search:?}: {got:?}",
+                    gate.kind
+                );
+                assert!(got.contains(&(2, 3)), "{:?} {search:?}: {got:?}", gate.kind);
+                let wider = Gate {
+                    self_report_m: 1e5,
+                    ..gate
+                };
+                let mut pairs = Vec::new();
+                candidate_pairs(&items, &wider, search, &mut sc, &mut pairs);
+                assert!(
+                    sorted(pairs).contains(&(0, 3)),
+                    "{:?} {search:?}",
+                    gate.kind
+                );
+            }
+        }
     }
 
     /// A track for the 4-D gate: position, velocity, per-axis variances of
@@ -1115,6 +1209,7 @@ mod tests {
             gate_m: 5.0,
             threshold: 9.21,
             m4: crate::gate::Mahalanobis4::default(),
+            self_report_m: crate::config::DEFAULT_SELF_REPORT_RADIUS_M,
         };
         // S = diag(2, 8): d^2 = 4/2 + 16/8 = 4.
         let d2 = g

@@ -153,6 +153,54 @@ fn self_reports_removed_with_ego_in_three_cpms() {
     }
 }
 
+/// A gate wider than the road (the sequential assignments without a gate
+/// in effect) must not let the ego's track take a CPM object far away into
+/// its cluster, which is dropped (docs/model.md §5.1, the self-report
+/// radius `fusion.self_report_radius_m`). Before the radius, every
+/// associator here absorbed the object at 2000 m into the ego's cluster.
+#[test]
+fn wide_gates_do_not_let_the_ego_track_absorb_a_far_cpm_object() {
+    let onboard = list(0, &[track(1, 50.0, 0.0, 0.5)]);
+    // c1 reports the ego (100.3 m ahead of it) and an object at 1400;
+    // c2, far ahead, the object at 1400 and one at 2000 that only it sees.
+    let c1 = cpm(
+        11,
+        [900.0, -1.75],
+        &[track(1, 100.3, 0.05, 1.0), track(2, 500.0, 0.0, 1.0)],
+    );
+    let c2 = cpm(
+        12,
+        [1500.0, -1.75],
+        &[track(1, -100.2, 0.0, 1.0), track(2, 500.0, 3.5, 1.0)],
+    );
+    let lists = [&*onboard];
+    let cpms = [&*c1, &*c2];
+    for association in crate::config::Association::NAMES {
+        for radius in [None, Some(1e5)] {
+            let mut cfg = FusionConfig {
+                association: association.parse().unwrap(),
+                gate_m: 1e5,
+                ..Default::default()
+            };
+            if let Some(r) = radius {
+                cfg.self_report_radius_m = r;
+            }
+            let mut f = Fusion::new(&cfg).unwrap();
+            let mut out = bytemuck::zeroed_box::<FusedList>();
+            f.fuse_ego(&input(&lists, &cpms), &mut out);
+            out.validate().unwrap();
+            assert_eq!(out.counters.self_reports_removed, 1, "{association}");
+            let far = out
+                .objects()
+                .iter()
+                .any(|o| (o.state[0] - 2000.0).abs() < 1.0 && (o.state[1] - 1.75).abs() < 1.0);
+            // With the radius as wide as the gate the object is absorbed
+            // again: the test sees the difference the radius makes.
+            assert_eq!(far, radius.is_none(), "{association}, radius {radius:?}");
+        }
+    }
+}
+
 #[test]
 fn onboard_only_has_no_ego_track() {
     let onboard = list(0, &[track(1, 0.0, 0.0, 0.5)]);

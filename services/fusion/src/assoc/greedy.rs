@@ -26,7 +26,7 @@
 use v2x_common::union_find::{find as find_root, union_min};
 
 use super::{AssocContext, Associator};
-use crate::gate::{AssocItem, Pair, PairScratch, TrackClass, candidate_pairs_grouped};
+use crate::gate::{AssocItem, Gate, Pair, PairScratch, TrackClass, candidate_pairs_grouped};
 
 const NONE: u32 = u32::MAX;
 /// Cluster ids at and above this are components of order-free groups
@@ -41,6 +41,8 @@ struct Cluster {
     /// Sorted source indices (wide mode only).
     sources: Vec<u32>,
     ego: bool,
+    /// The ego track's position, when `ego`.
+    ego_pos: [f64; 2],
     /// Holds a track that may not share a cluster with the ego track.
     not_ego: bool,
     /// Representative (representative consistency only): the member with
@@ -68,13 +70,18 @@ impl Cluster {
             self.mask |= 1u128 << it.source;
         }
         match it.class {
-            TrackClass::Ego => self.ego = true,
+            TrackClass::Ego => {
+                self.ego = true;
+                self.ego_pos = it.pos;
+            }
             TrackClass::Cpm => {}
             _ => self.not_ego = true,
         }
     }
+    /// May `it` join (one track per source; the class rule and the
+    /// self-report radius of docs/model.md §5.1)?
     #[inline]
-    fn accepts(&self, it: &AssocItem, wide: bool) -> bool {
+    fn accepts(&self, it: &AssocItem, wide: bool, items: &[AssocItem], gate: &Gate) -> bool {
         let has = if wide {
             self.sources.binary_search(&it.source).is_ok()
         } else {
@@ -84,8 +91,10 @@ impl Cluster {
             return false;
         }
         match it.class {
-            TrackClass::Ego => !self.not_ego,
-            TrackClass::Cpm => true,
+            TrackClass::Ego => {
+                !self.not_ego && gate.all_within_self_report(it.pos, items, &self.items)
+            }
+            TrackClass::Cpm => !self.ego || gate.within_self_report(self.ego_pos, it.pos),
             _ => !self.ego,
         }
     }
@@ -249,7 +258,7 @@ impl Greedy {
     }
 
     /// Does the order of `pairs[s..e]` not matter (distinct sources, no ego
-    /// conflict)? `stamp` is unique to the group and non-zero.
+    /// track)? `stamp` is unique to the group and non-zero.
     fn free_order(
         pairs: &[Pair],
         items: &[AssocItem],
@@ -257,7 +266,6 @@ impl Greedy {
         source_seen: &mut [u32],
         stamp: u32,
     ) -> bool {
-        let (mut ego, mut not_ego) = (false, false);
         for p in pairs {
             for t in [p.a, p.b] {
                 let seen = &mut track_seen[t as usize];
@@ -271,14 +279,12 @@ impl Greedy {
                     return false;
                 }
                 *src = stamp;
-                match it.class {
-                    TrackClass::Ego => ego = true,
-                    TrackClass::Cpm => {}
-                    _ => not_ego = true,
+                if it.class == TrackClass::Ego {
+                    return false;
                 }
             }
         }
-        !(ego && not_ego)
+        true
     }
 
     /// Tight-block contraction of a group whose order matters (see
@@ -294,6 +300,7 @@ impl Greedy {
         s: usize,
         e: usize,
         items: &[AssocItem],
+        gate: &Gate,
         tight: f64,
         wide: bool,
     ) -> bool {
@@ -340,7 +347,7 @@ impl Greedy {
                 };
                 let it = &items[t as usize];
                 let cl = &mut self.clusters[c as usize];
-                if !cl.accepts(it, wide) {
+                if !cl.accepts(it, wide, items, gate) {
                     for &u in &self.seeded {
                         self.cluster_of[u as usize] = NONE;
                     }
@@ -417,10 +424,14 @@ impl Greedy {
     }
 
     /// May clusters `c1` and `c2` merge (no shared source, no ego
-    /// conflict)?
-    fn mergeable(&self, c1: u32, c2: u32, wide: bool) -> bool {
+    /// conflict: the class rule and the self-report radius)?
+    fn mergeable(&self, c1: u32, c2: u32, wide: bool, items: &[AssocItem], gate: &Gate) -> bool {
         let (k1, k2) = (&self.clusters[c1 as usize], &self.clusters[c2 as usize]);
-        let conflict = (k1.ego && k2.not_ego) || (k2.ego && k1.not_ego);
+        let far = |k: &Cluster, other: &Cluster| {
+            k.ego && !gate.all_within_self_report(k.ego_pos, items, &other.items)
+        };
+        let conflict =
+            (k1.ego && k2.not_ego) || (k2.ego && k1.not_ego) || far(k1, k2) || far(k2, k1);
         let overlap = if wide {
             !disjoint(&k1.sources, &k2.sources)
         } else {
@@ -461,6 +472,9 @@ impl Greedy {
             std::mem::swap(&mut big_cl.sources, &mut self.merge_buf);
         } else {
             big_cl.mask |= small_cl.mask;
+        }
+        if small_cl.ego {
+            big_cl.ego_pos = small_cl.ego_pos;
         }
         big_cl.ego |= small_cl.ego;
         big_cl.not_ego |= small_cl.not_ego;
@@ -507,6 +521,7 @@ impl Greedy {
                 mask: 0,
                 sources: Vec::new(),
                 ego: false,
+                ego_pos: [0.0; 2],
                 not_ego: false,
                 rep: NONE,
             });
@@ -586,8 +601,8 @@ impl Greedy {
         // exactly the tuple order.
         //
         // A group whose tracks all come from different sources, and which
-        // does not hold the ego track together with an onboard or CAM
-        // track, needs no sort: there every pair joins its two tracks'
+        // does not hold the ego track (whose class rule and self-report
+        // radius can refuse a join), needs no sort: there every pair joins its two tracks'
         // clusters (no `accepts` or merge check can fail), so in any
         // visiting order the clusters are the group's connected components,
         // found by union-find (`free_components`) without visiting pairs.
@@ -620,16 +635,16 @@ impl Greedy {
                 g as u32 + 1,
             ) {
                 self.free_components(s, e);
-            } else if !self.contract_group(s, e, items, tight, wide) {
+            } else if !self.contract_group(s, e, items, &ctx.gate, tight, wide) {
                 sort_group(&self.pairs, s, e, &mut self.keys64, &mut self.order);
             }
         }
         self.groups = groups;
         let order = std::mem::take(&mut self.order);
         if consistent {
-            self.visit(&order, items, wide, Some(ctx));
+            self.visit(&order, items, &ctx.gate, wide, Some(ctx));
         } else {
-            self.visit(&order, items, wide, None);
+            self.visit(&order, items, &ctx.gate, wide, None);
         }
         self.order = order;
         // Step 3: dense labels; leftovers become singletons.
@@ -669,6 +684,7 @@ impl Greedy {
         &mut self,
         order: &[u32],
         items: &[AssocItem],
+        gate: &Gate,
         wide: bool,
         consistent: Option<&AssocContext>,
     ) {
@@ -691,7 +707,7 @@ impl Greedy {
                 (c, NONE) | (NONE, c) => {
                     let other = if ca == NONE { a } else { b };
                     let cl = &mut self.clusters[c as usize];
-                    if cl.accepts(&items[other as usize], wide)
+                    if cl.accepts(&items[other as usize], wide, items, gate)
                         && consistent.is_none_or(|ctx| gated(ctx, items, cl.rep, other, (a, b)))
                     {
                         cl.add(other, &items[other as usize], wide);
@@ -703,7 +719,7 @@ impl Greedy {
                 }
                 (c1, c2)
                     if c1 != c2
-                        && self.mergeable(c1, c2, wide)
+                        && self.mergeable(c1, c2, wide, items, gate)
                         && consistent.is_none_or(|ctx| {
                             let (r1, r2) = (
                                 self.clusters[c1 as usize].rep,

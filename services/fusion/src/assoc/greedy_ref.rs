@@ -9,7 +9,7 @@
 //! of the canonical track list alone.
 
 use super::{AssocContext, Associator};
-use crate::gate::{AssocItem, CandidateSearch, Gate, Pair, TrackClass, admissible, all_pairs};
+use crate::gate::{AssocItem, CandidateSearch, Gate, Pair, TrackClass, all_pairs};
 
 const NONE: u32 = u32::MAX;
 
@@ -19,6 +19,8 @@ struct Cluster {
     /// Sorted source indices.
     sources: Vec<u32>,
     ego: bool,
+    /// The ego track's position, when `ego`.
+    ego_pos: [f64; 2],
     /// Holds a track that may not share a cluster with the ego track.
     not_ego: bool,
 }
@@ -35,18 +37,23 @@ impl Cluster {
         let p = self.sources.partition_point(|&s| s < it.source);
         self.sources.insert(p, it.source);
         match it.class {
-            TrackClass::Ego => self.ego = true,
+            TrackClass::Ego => {
+                self.ego = true;
+                self.ego_pos = it.pos;
+            }
             TrackClass::Cpm => {}
             _ => self.not_ego = true,
         }
     }
-    fn accepts(&self, it: &AssocItem) -> bool {
+    fn accepts(&self, it: &AssocItem, items: &[AssocItem], gate: &Gate) -> bool {
         if self.sources.binary_search(&it.source).is_ok() {
             return false;
         }
         match it.class {
-            TrackClass::Ego => !self.not_ego,
-            TrackClass::Cpm => true,
+            TrackClass::Ego => {
+                !self.not_ego && gate.all_within_self_report(it.pos, items, &self.items)
+            }
+            TrackClass::Cpm => !self.ego || gate.within_self_report(self.ego_pos, it.pos),
             _ => !self.ego,
         }
     }
@@ -92,7 +99,7 @@ pub fn candidate_pairs_reference(
                 break;
             }
             let (a, b) = (&items[i as usize], &items[j as usize]);
-            if !admissible(a, b) {
+            if !gate.admissible(a, b) {
                 continue;
             }
             if let Some(cost) = gate.cost_items(a, b) {
@@ -164,14 +171,23 @@ impl Associator for GreedyReference {
                 (c, NONE) | (NONE, c) => {
                     let other = if ca == NONE { a } else { b };
                     let cl = &mut self.clusters[c as usize];
-                    if cl.accepts(&items[other as usize]) {
+                    if cl.accepts(&items[other as usize], items, &ctx.gate) {
                         cl.add(other, &items[other as usize]);
                         self.cluster_of[other as usize] = c;
                     }
                 }
                 (c1, c2) if c1 != c2 => {
                     let (k1, k2) = (&self.clusters[c1 as usize], &self.clusters[c2 as usize]);
-                    let conflict = (k1.ego && k2.not_ego) || (k2.ego && k1.not_ego);
+                    let far = |k: &Cluster, other: &Cluster| {
+                        k.ego
+                            && !ctx
+                                .gate
+                                .all_within_self_report(k.ego_pos, items, &other.items)
+                    };
+                    let conflict = (k1.ego && k2.not_ego)
+                        || (k2.ego && k1.not_ego)
+                        || far(k1, k2)
+                        || far(k2, k1);
                     if conflict || !disjoint(&k1.sources, &k2.sources) {
                         continue;
                     }
@@ -200,6 +216,9 @@ impl Associator for GreedyReference {
                         }
                     }
                     std::mem::swap(&mut big_cl.sources, &mut self.merge_buf);
+                    if small_cl.ego {
+                        big_cl.ego_pos = small_cl.ego_pos;
+                    }
                     big_cl.ego |= small_cl.ego;
                     big_cl.not_ego |= small_cl.not_ego;
                     // Keep the emptied cluster's buffers for reuse.

@@ -108,6 +108,7 @@ proptest! {
             gate_m: 5.0,
             threshold: crate::config::CHI2_2DF_P99,
             m4: crate::gate::Mahalanobis4::default(),
+            self_report_m: crate::config::DEFAULT_SELF_REPORT_RADIUS_M,
         };
         for &kind in Association::ALL {
             let name = kind.as_str();
@@ -165,6 +166,7 @@ proptest! {
             gate_m: 5.0,
             threshold: crate::config::CHI2_2DF_P99,
             m4: crate::gate::Mahalanobis4::default(),
+            self_report_m: crate::config::DEFAULT_SELF_REPORT_RADIUS_M,
         };
         let ctx = AssocContext { gate, search: CandidateSearch::Sweep };
         let (mut a, mut b) = (Greedy::default(), GreedyReference::default());

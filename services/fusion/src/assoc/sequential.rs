@@ -41,6 +41,8 @@ struct SeqCluster {
     n: u32,
     ego: bool,
     not_ego: bool,
+    /// The ego track's position, when the cluster holds it.
+    ego_pos: [f64; 2],
 }
 
 impl SeqCluster {
@@ -63,7 +65,10 @@ impl SeqCluster {
         }
         self.n += 1;
         match it.class {
-            TrackClass::Ego => self.ego = true,
+            TrackClass::Ego => {
+                self.ego = true;
+                self.ego_pos = it.pos;
+            }
             TrackClass::Cpm => {}
             _ => self.not_ego = true,
         }
@@ -161,15 +166,20 @@ impl Associator for Sequential {
                     for e in lo..hi {
                         let c = self.by_x[e].1;
                         let cl = &self.clusters[c as usize];
+                        let (p, cov) = cl.centroid();
+                        // docs/model.md §5.1: the ego track pairs with CPM
+                        // tracks only, within the self-report radius (of
+                        // the ego's position, not of its cluster's mean).
                         let compatible = match it.class {
-                            TrackClass::Ego => !cl.not_ego,
-                            TrackClass::Cpm => true,
+                            TrackClass::Ego => !cl.not_ego && gate.within_self_report(it.pos, p),
+                            TrackClass::Cpm => {
+                                !cl.ego || gate.within_self_report(it.pos, cl.ego_pos)
+                            }
                             _ => !cl.ego,
                         };
                         if !compatible {
                             continue;
                         }
-                        let (p, cov) = cl.centroid();
                         if let Some(cost) = gate.cost(it.pos, it.pos_cov, p, cov) {
                             self.edges.push((t as u32, c, cost));
                         }
@@ -267,6 +277,7 @@ impl Associator for Sequential {
                         n: 0,
                         ego: false,
                         not_ego: false,
+                        ego_pos: [0.0; 2],
                     });
                     (self.clusters.len() - 1) as u32
                 } else {

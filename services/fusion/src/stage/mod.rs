@@ -293,6 +293,7 @@ impl Fusion {
                         gnss_var: 0.0,
                         floor_m: cfg.gate_floor_m,
                     },
+                    self_report_m: cfg.self_report_radius_m,
                 },
                 search: CandidateSearch::Sweep,
             },
