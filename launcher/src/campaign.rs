@@ -28,7 +28,7 @@ use crate::summary::{
 use channel::pipeline::{CavViews, ChannelStage, exact_fixes_into, fix_of};
 use eval::pipeline::{EvalStage, EvalTick, union_labels_into};
 use fusion::pipeline::FusionStage;
-use sensing::pipeline::{SensingOut, SensingStage, perceivers_near_ego};
+use sensing::pipeline::{Report, SensingOut, SensingStage, perceivers_near_ego};
 
 /// One computed (scenario, sensing noise) pair.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -320,11 +320,22 @@ pub fn run_one(plan: &Plan, run: u64, seed: u64) -> Result<RunResult> {
         // With memoryless channels, a CAV beyond the reach at this tick
         // only advances its filters: its reports cannot reach a metric now
         // and nothing of this tick's output carries over.
+        // Such a CAV's own fusion takes only its tracks that can reach the
+        // ego's CPM window (`Config::cav_fusion_window_m`).
         let reporting = memoryless_channels.then(|| select.reporting(&gt)).flatten();
+        let own_window = cfg.cav_fusion_window_m();
         let reports = |id: u32| {
-            reporting
-                .as_ref()
-                .is_none_or(|r| r.binary_search(&id).is_ok())
+            let Some(r) = &reporting else {
+                return Report::All;
+            };
+            match (r.binary_search_by_key(&id, |&(v, _)| v), own_window) {
+                (Err(_), _) => Report::Skip,
+                (Ok(_), None) => Report::All,
+                (Ok(k), Some(radius_m)) => Report::Within {
+                    centre: r[k].1,
+                    radius_m,
+                },
+            }
         };
         let outs: Vec<(NoiseLevel, &SensingOut)> = sensing
             .iter_mut()
@@ -489,8 +500,10 @@ struct EgoSide {
 
 impl EgoSide {
     fn new(plan: &Plan) -> Result<EgoSide> {
+        let mut fusion = FusionStage::new(&plan.cfg.fusion)?;
+        fusion.set_cpm_window(plan.cfg.cpm_window_m());
         Ok(EgoSide {
-            fusion: FusionStage::new(&plan.cfg.fusion)?,
+            fusion,
             fused: bytemuck::zeroed_box(),
             evals: (0..plan.combos.len())
                 .map(|i| EvalStage::new(plan.v2x.iter().any(|&(_, k)| k == i)))
@@ -620,21 +633,22 @@ impl Perceivers {
     }
 
     /// With a reach, the perceivers of one frame within it of the ego (the
-    /// others' reports cannot reach a metric at this tick); `None` (all
+    /// others' reports cannot reach a metric at this tick), sorted by id,
+    /// each with the ego's true position relative to it (m); `None` (all
     /// report) with a radius.
-    fn reporting(&self, gt: &GroundTruthFrame) -> Option<Vec<u32>> {
+    fn reporting(&self, gt: &GroundTruthFrame) -> Option<Vec<(u32, [f64; 2])>> {
         let Perceivers::Fixed(ids, reach) = self else {
             return None;
         };
         let e = gt.vehicles().iter().find(|v| v.is_ego())?;
-        let mut near: Vec<u32> = gt
+        let mut near: Vec<(u32, [f64; 2])> = gt
             .vehicles()
             .iter()
             .filter(|v| (v.x - e.x).hypot(v.y - e.y) <= *reach)
-            .map(|v| v.id)
-            .filter(|id| ids.binary_search(id).is_ok())
+            .filter(|v| ids.binary_search(&v.id).is_ok())
+            .map(|v| (v.id, [e.x - v.x, e.y - v.y]))
             .collect();
-        near.sort_unstable();
+        near.sort_unstable_by_key(|&(id, _)| id);
         Some(near)
     }
 

@@ -184,13 +184,7 @@ impl Config {
     /// `region + range + gate + threshold + 10 sigma` (730 m with the
     /// defaults).
     pub fn perceiver_reach_m(&self) -> Option<f64> {
-        // How far apart two tracks can be and still be associated.
-        let gate_m = match self.fusion.gate.as_str() {
-            "euclidean" => self.fusion.gate_m,
-            "mahalanobis4" => self.fusion.candidate_radius_m.max(self.fusion.gate_floor_m),
-            // The 2-D Mahalanobis gate has no distance bound.
-            _ => return None,
-        };
+        let gate_m = self.gate_reach_m()?;
         Some(
             self.eval.max_distance_m.max(self.eval.region_m)
                 + self.sensing.range_m
@@ -198,6 +192,45 @@ impl Config {
                 + self.eval.match_threshold_m
                 + 10.0 * self.channel.gnss.sigma_m,
         )
+    }
+
+    /// The study's CPM window, m: with the reach selection, the ego fuses
+    /// only CPM objects placed within this of its position, the reach less
+    /// the sensing range (`max(eval.max_distance_m, eval.region_m)` + G +
+    /// `eval.match_threshold_m` + 10 `channel.gnss.sigma_m`, 530 m with the
+    /// defaults): a track placed farther reaches no metric through one gate
+    /// or one match. `None` with a perceiver radius (the literal model) or
+    /// the 2-D Mahalanobis gate.
+    pub fn cpm_window_m(&self) -> Option<f64> {
+        match self.perceiver_selection() {
+            PerceiverSelection::Reach(reach) => Some(reach - self.sensing.range_m),
+            PerceiverSelection::Radius(_) => None,
+        }
+    }
+
+    /// The study's window on a CAV's own fusion, m: with the reach
+    /// selection and memoryless channels, a reporting CAV fuses (content
+    /// `fused`) only its tracks whose position relative to it lies within
+    /// this of the ego's true relative position: [`Config::cpm_window_m`]
+    /// plus two gates (the tracks of an own cluster whose output lands in
+    /// that window) and 20 GNSS sigmas (the sender's and the ego's fixes,
+    /// against the true positions this window is drawn with); 580 m with
+    /// the defaults.
+    pub fn cav_fusion_window_m(&self) -> Option<f64> {
+        let w = self.cpm_window_m()?;
+        Some(w + 2.0 * self.gate_reach_m()? + 20.0 * self.channel.gnss.sigma_m)
+    }
+
+    /// How far apart two tracks can be and still be associated, m (`G`):
+    /// `fusion.gate_m`, or with `mahalanobis4` the larger of the candidate
+    /// radius and the Euclidean floor; `None` for the 2-D Mahalanobis gate,
+    /// which bounds no distance.
+    fn gate_reach_m(&self) -> Option<f64> {
+        match self.fusion.gate.as_str() {
+            "euclidean" => Some(self.fusion.gate_m),
+            "mahalanobis4" => Some(self.fusion.candidate_radius_m.max(self.fusion.gate_floor_m)),
+            _ => None,
+        }
     }
 
     /// Which CAVs the study simulates (docs/config.md `perceiver_radius_m`).
@@ -603,6 +636,15 @@ mod tests {
         assert!((m4.perceiver_radius_m() - want - reach).abs() < 1e-9);
         let m2 = Config::load(None, &["fusion.gate=\"mahalanobis\"".into()]).unwrap();
         assert_eq!(m2.perceiver_radius_m(), 0.0);
+        // The CPM window: the reach less the sensing range, only with the
+        // reach selection.
+        assert_eq!(c.cpm_window_m(), Some(530.0));
+        assert_eq!(wider.cpm_window_m(), Some(530.0));
+        assert_eq!(set.cpm_window_m(), None);
+        assert_eq!(m2.cpm_window_m(), None);
+        assert_eq!(m4.cpm_window_m(), Some(530.0 + reach));
+        assert_eq!(c.cav_fusion_window_m(), Some(530.0 + 10.0 + 40.0));
+        assert_eq!(set.cav_fusion_window_m(), None);
         let bad = Config::load(None, &["study.perceiver_radius_m=-1".into()]).unwrap_err();
         assert!(
             format!("{bad:#}").contains("study.perceiver_radius_m = -1"),

@@ -292,10 +292,11 @@ fn numbers(v: &Value, path: String, out: &mut Vec<(String, f64)>) {
 
 /// Issue 18: the default perceiver selection (`study.perceiver_radius_m`
 /// absent: the CAVs that come within `Config::perceiver_reach_m` of the
-/// ego at a recorded tick) changes no region metric against simulating
-/// every CAV (radius 0): every number of `results` and `v2x` within 1e-6,
-/// the localisation error included (its population is the evaluated
-/// region).
+/// ego at a recorded tick, and the ego's fusion of the CPM objects within
+/// `Config::cpm_window_m` only) changes no region metric against
+/// simulating and fusing everything (radius 0): every number of `results`
+/// and `v2x` within 1e-6, the localisation error included (its population
+/// is the evaluated region).
 #[test]
 fn default_perceiver_selection_changes_no_metric() {
     let d = tempfile::tempdir().unwrap();

@@ -30,7 +30,11 @@ pub fn run(args: Args) -> Result<()> {
         // A comment, so that a copied file keeps deriving it.
         // The comment says what the two pipelines simulate.
         let study = match cfg.perceiver_reach_m() {
-            Some(r) => format!("the CAVs that come within {r} m of the ego at a recorded tick"),
+            Some(r) => format!(
+                "the CAVs that come within {r} m of the ego at a recorded tick \
+                 and fuses at the ego the CPM objects within {} m of it",
+                cfg.cpm_window_m().unwrap_or(r)
+            ),
             None => "every CAV".into(),
         };
         println!(

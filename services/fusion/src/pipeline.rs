@@ -17,6 +17,11 @@ impl FusionStage {
         })
     }
 
+    /// [`Fusion::set_cpm_window`].
+    pub fn set_cpm_window(&mut self, radius_m: Option<f64>) {
+        self.fusion.set_cpm_window(radius_m);
+    }
+
     #[allow(clippy::too_many_arguments)]
     /// One tick: the ego's onboard lists and received CPMs (none without
     /// V2X) with the ego's GNSS fix, into `out`.

@@ -201,6 +201,54 @@ fn wide_gates_do_not_let_the_ego_track_absorb_a_far_cpm_object() {
     }
 }
 
+/// The study's CPM window keeps the CPM objects placed within it of the
+/// ego's fix, in both frames, and fuses the rest of the tick as without it;
+/// the received tracks are still counted.
+#[test]
+fn cpm_window_fuses_only_the_objects_within_it() {
+    let onboard = list(0, &[track(1, 50.0, 0.0, 0.5)]);
+    // Objects at 1050 (seen by the ego too), 1300 and 1600 (x).
+    let c1 = cpm(
+        11,
+        [900.0, -1.75],
+        &[
+            track(1, 150.2, 0.0, 1.0),
+            track(2, 400.0, 0.0, 1.0),
+            track(3, 700.0, 3.5, 1.0),
+        ],
+    );
+    let lists = [&*onboard];
+    let cpms = [&*c1];
+    for frame in ["absolute", "ego-relative"] {
+        let cfg = FusionConfig {
+            frame: frame.parse().unwrap(),
+            ..Default::default()
+        };
+        let xs = |window: Option<f64>| {
+            let mut f = Fusion::new(&cfg).unwrap();
+            f.set_cpm_window(window);
+            let mut out = bytemuck::zeroed_box::<FusedList>();
+            f.fuse_ego(&input(&lists, &cpms), &mut out);
+            out.validate().unwrap();
+            assert_eq!(out.counters.input_tracks, 4, "{frame}");
+            let mut xs: Vec<i64> = out
+                .objects()
+                .iter()
+                .map(|o| (o.state[0] + out.origin[0]).round() as i64)
+                .collect();
+            xs.sort();
+            xs
+        };
+        assert_eq!(xs(None), [1050, 1300, 1600], "{frame}");
+        assert_eq!(xs(Some(500.0)), [1050, 1300], "{frame}");
+        assert_eq!(xs(Some(100.0)), [1050], "{frame}");
+        assert!(
+            xs(Some(10.0)).len() == 1,
+            "{frame}: the onboard track stays"
+        );
+    }
+}
+
 #[test]
 fn onboard_only_has_no_ego_track() {
     let onboard = list(0, &[track(1, 0.0, 0.0, 0.5)]);

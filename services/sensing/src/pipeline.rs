@@ -52,6 +52,45 @@ pub struct CavView {
     pub labels: Vec<TruthLabels>,
 }
 
+/// What a CAV's reports of one tick are needed for
+/// ([`SensingStage::step_ref_reporting`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Report {
+    /// Nothing: the filters advance, no list is written.
+    Skip,
+    /// Every track.
+    All,
+    /// With `fused` content, the own fusion takes only the tracks whose
+    /// host-relative position lies within `radius_m` of `centre`; raw
+    /// content is unchanged.
+    Within {
+        /// Centre of the window, host-relative, m.
+        centre: [f64; 2],
+        /// Radius of the window, m.
+        radius_m: f64,
+    },
+}
+
+/// Keeps the tracks of `list` (and their labels) whose position lies
+/// within `radius_m` of `centre`, in order; a non-finite position is kept
+/// (the fusion's intake decides about it).
+fn retain_within(list: &mut TrackList, labels: &mut TruthLabels, centre: [f64; 2], radius_m: f64) {
+    let n = list.tracks().len();
+    let r2 = radius_m * radius_m;
+    let mut kept = 0;
+    for i in 0..n {
+        let t = list.tracks[i];
+        let (dx, dy) = (t.state[0] - centre[0], t.state[1] - centre[1]);
+        if !(dx * dx + dy * dy >= r2) {
+            list.tracks[kept] = t;
+            labels.truth_ids[kept] = labels.truth_ids[i];
+            kept += 1;
+        }
+    }
+    list.count = kept as u32;
+    labels.count = kept as u32;
+}
+
 /// Output of one sensing step.
 #[derive(Debug, Default)]
 pub struct SensingOut {
@@ -144,21 +183,23 @@ impl SensingStage {
         vis: &Visibility,
         draws: Option<&TickDraws>,
     ) -> &SensingOut {
-        self.step_ref_reporting(gt, vis, draws, |_| true)
+        self.step_ref_reporting(gt, vis, draws, |_| Report::All)
     }
 
     /// [`SensingStage::step_ref_with`] where only the ego and the CAVs
-    /// with `reports(id)` produce output this tick: the others' filters
-    /// advance exactly as in a full step (as in [`SensingStage::advance`]),
-    /// but their lists are not written and their own fusion (memoryless,
-    /// docs/model.md §5) is not run. The campaign uses it for CAVs whose
-    /// reports cannot reach a metric at this tick.
+    /// with a `reports(id)` other than [`Report::Skip`] produce output this
+    /// tick: the others' filters advance exactly as in a full step (as in
+    /// [`SensingStage::advance`]), but their lists are not written and
+    /// their own fusion (memoryless, docs/model.md §5) is not run; with
+    /// [`Report::Within`] a CAV's own fusion (`fused` content) takes only
+    /// its tracks inside the window. The campaign uses it for CAVs whose
+    /// reports, or parts of them, cannot reach a metric at this tick.
     pub fn step_ref_reporting(
         &mut self,
         gt: &GroundTruthFrame,
         vis: &Visibility,
         draws: Option<&TickDraws>,
-        reports: impl Fn(u32) -> bool,
+        reports: impl Fn(u32) -> Report,
     ) -> &SensingOut {
         // Last tick's buffers go back to the pools.
         self.buf.append(&mut self.out.ego);
@@ -174,7 +215,12 @@ impl SensingStage {
         let n = self.shard.begin_tick(gt, vis);
         for k in 0..n {
             let host_id = self.shard.tick_host(k);
-            if Some(host_id) != ego_id && !reports(host_id) {
+            let report = if Some(host_id) == ego_id {
+                Report::All
+            } else {
+                reports(host_id)
+            };
+            if let Report::Skip = report {
                 self.shard
                     .step_host(gt, vis, draws, host_id, &mut self.buf, None);
                 continue;
@@ -211,6 +257,11 @@ impl SensingStage {
                 }
                 self.out.cavs.push(view);
             } else {
+                if let Report::Within { centre, radius_m } = report {
+                    for s in sensors.iter_mut() {
+                        retain_within(&mut s.list, &mut s.labels, centre, radius_m);
+                    }
+                }
                 let mut lists: Vec<&TrackList> = self.list_refs.take();
                 let mut labels: Vec<&TruthLabels> = self.label_refs.take();
                 lists.extend(sensors.iter().map(|s| &*s.list));
@@ -316,6 +367,26 @@ mod tests {
     /// [`SensingShard::step`] first, then each CAV's own fusion on its
     /// group (fused content) or a copy of its lists (raw content), for the
     /// three noise levels, with the perceiver set changing between ticks.
+    /// The own-fusion window keeps, in order, the tracks inside it and
+    /// their labels, and drops the others.
+    #[test]
+    fn retain_within_keeps_tracks_and_labels_inside() {
+        let mut list: Box<TrackList> = bytemuck::zeroed_box();
+        let mut labels: Box<TruthLabels> = bytemuck::zeroed_box();
+        for (k, x) in [-300.0, 10.0, 350.0, f64::NAN, 90.0].into_iter().enumerate() {
+            list.tracks[k].track_id = k as u32;
+            list.tracks[k].state = [x, 3.5, 30.0, 0.0];
+            labels.truth_ids[k] = 100 + k as u32;
+        }
+        list.count = 5;
+        labels.count = 5;
+        // centre 100 m ahead, radius 200 m: 10 and 90 inside, NaN kept
+        retain_within(&mut list, &mut labels, [100.0, 0.0], 200.0);
+        let ids: Vec<u32> = list.tracks().iter().map(|t| t.track_id).collect();
+        assert_eq!(ids, [1, 3, 4]);
+        assert_eq!(labels.labels(), [101, 103, 104]);
+    }
+
     #[test]
     fn host_by_host_equals_sense_all_then_fuse() {
         let wcfg = world::WorldConfig {

@@ -46,6 +46,23 @@ impl Placement {
     };
 }
 
+/// The study's CPM window ([`Fusion::set_cpm_window`]).
+struct CpmWindow {
+    centre: [f64; 2],
+    /// Squared radius (infinite: no window).
+    r2: f64,
+}
+
+impl CpmWindow {
+    /// Is a placed position inside (a non-finite one is: the intake's
+    /// checks decide about it)?
+    #[inline]
+    fn contains(&self, p: [f64; 2]) -> bool {
+        let (dx, dy) = (p[0] - self.centre[0], p[1] - self.centre[1]);
+        !(dx * dx + dy * dy >= self.r2)
+    }
+}
+
 impl Fusion {
     fn reject(&mut self) {
         self.counters.rejected_tracks += 1;
@@ -367,6 +384,13 @@ impl Fusion {
     fn cpm_intake(&mut self, input: &EgoInput) {
         let temporal = self.temporal == Temporal::Timestamp;
         let var = input.gnss_sigma_m * input.gnss_sigma_m;
+        let window = CpmWindow {
+            centre: match self.frame {
+                FrameKind::Absolute => input.ego_fix,
+                FrameKind::EgoRelative => [0.0, 0.0],
+            },
+            r2: self.cpm_window_m.map_or(f64::INFINITY, |r| r * r),
+        };
         for (ci, cpm) in input.cpms.iter().enumerate() {
             let objs = cpm.objects();
             self.counters.input_tracks += objs.len() as u32;
@@ -392,6 +416,9 @@ impl Fusion {
             self.raw_subs.clear();
             let mut fused_src = None;
             for (ti, t) in objs.iter().enumerate() {
+                if !window.contains([t.state[0] + offset[0], t.state[1] + offset[1]]) {
+                    continue;
+                }
                 let src = if raw {
                     match self.raw_subs.iter().find(|s| s.0 == t.sub_source) {
                         Some(s) => s.1,
@@ -416,7 +443,7 @@ impl Fusion {
                 };
                 self.add_track(src, TrackClass::Cpm, t, &place, temporal, r);
             }
-            if self.cfg.cam {
+            if self.cfg.cam && window.contains(offset) {
                 let src =
                     self.add_source(SourceKind::Cpm as u32, cpm.transmitter_id, CAM_SUB_SOURCE);
                 let pv = if var > 0.0 {

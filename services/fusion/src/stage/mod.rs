@@ -258,6 +258,10 @@ pub struct Fusion {
     /// cost and bounding box.
     aligned_slot: Vec<u32>,
     aligned_box: Vec<AlignedBox>,
+    /// The study's CPM window ([`Fusion::set_cpm_window`]): CPM objects
+    /// and CAM tracks placed farther than this from the ego's position in
+    /// the fusion frame are not fused (`None`: every one).
+    cpm_window_m: Option<f64>,
 }
 
 impl Fusion {
@@ -319,6 +323,7 @@ impl Fusion {
             cl_members: Vec::new(),
             out: Vec::new(),
             raw_subs: Vec::new(),
+            cpm_window_m: None,
             fill: Vec::new(),
             rank_start: Vec::new(),
             pair_buf: Vec::new(),
@@ -396,6 +401,17 @@ impl Fusion {
     /// iterative weight optimiser ([`Fuser::paths`]).
     pub fn fuser_paths(&self) -> (u64, u64) {
         self.fuser.paths()
+    }
+
+    /// Fuse at the ego only the CPM objects (and CAM tracks) placed within
+    /// `radius_m` of the ego's position in the fusion frame (its fix, or
+    /// the origin in `ego-relative`); `None` (the default) fuses every one.
+    /// The study sets it to the distance beyond which no placed track
+    /// reaches a metric (`launcher::Config::cpm_window_m`: the evaluated
+    /// region, one gate, one match and ten GNSS sigmas); the received
+    /// CPMs and every counter of them are unchanged.
+    pub fn set_cpm_window(&mut self, radius_m: Option<f64>) {
+        self.cpm_window_m = radius_m;
     }
 
     fn begin(&mut self, sim_time_s: f64) {
