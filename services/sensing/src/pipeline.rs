@@ -81,7 +81,8 @@ fn retain_within(list: &mut TrackList, labels: &mut TruthLabels, centre: [f64; 2
     for i in 0..n {
         let t = list.tracks[i];
         let (dx, dy) = (t.state[0] - centre[0], t.state[1] - centre[1]);
-        if !(dx * dx + dy * dy >= r2) {
+        let d2 = dx * dx + dy * dy;
+        if d2 < r2 || d2.is_nan() {
             list.tracks[kept] = t;
             labels.truth_ids[kept] = labels.truth_ids[i];
             kept += 1;

@@ -59,7 +59,8 @@ impl CpmWindow {
     #[inline]
     fn contains(&self, p: [f64; 2]) -> bool {
         let (dx, dy) = (p[0] - self.centre[0], p[1] - self.centre[1]);
-        !(dx * dx + dy * dy >= self.r2)
+        let d2 = dx * dx + dy * dy;
+        d2 < self.r2 || d2.is_nan()
     }
 }
 
