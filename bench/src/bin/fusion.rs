@@ -885,9 +885,7 @@ fn main() {
             "mahalanobis",
             Gate {
                 kind: GateKind::Mahalanobis,
-                gate_m: 5.0,
-                threshold: fusion::config::CHI2_2DF_P99,
-                m4: Default::default(),
+                ..Gate::euclidean(5.0)
             },
         ),
     ] {
