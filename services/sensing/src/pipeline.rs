@@ -374,7 +374,10 @@ mod tests {
     fn retain_within_keeps_tracks_and_labels_inside() {
         let mut list: Box<TrackList> = bytemuck::zeroed_box();
         let mut labels: Box<TruthLabels> = bytemuck::zeroed_box();
-        for (k, x) in [-300.0, 10.0, 350.0, f64::NAN, 90.0].into_iter().enumerate() {
+        for (k, x) in [-300.0, 10.0, 350.0, f64::NAN, 90.0]
+            .into_iter()
+            .enumerate()
+        {
             list.tracks[k].track_id = k as u32;
             list.tracks[k].state = [x, 3.5, 30.0, 0.0];
             labels.truth_ids[k] = 100 + k as u32;
