@@ -337,10 +337,6 @@ pub struct PairScratch {
     counts: Vec<u32>,
     tmp: Vec<u128>,
     groups: Vec<u32>,
-    /// The `mahalanobis4` sweep's direction classes and index lists.
-    dirs: Vec<u8>,
-    dir_with: [Vec<u32>; 2],
-    dir_only: [Vec<u32>; 2],
 }
 
 /// Room for `n` items in `v`, with as much again of headroom when it has
@@ -362,10 +358,6 @@ impl PairScratch {
         room(&mut self.ids, m);
         room(&mut self.vals, m);
         room(&mut self.tmp, m);
-        room(&mut self.dirs, m);
-        for v in self.dir_with.iter_mut().chain(self.dir_only.iter_mut()) {
-            room(v, m);
-        }
         // (`groups` is lent out by `candidate_pairs` during the call)
     }
 }
@@ -757,193 +749,82 @@ fn sweep_m4(
             x.max(m4.floor_m).min(r)
         }
     };
-    // The pair test: the cost if (a, b) is a candidate, `dx` = b.x - a.x.
-    let test = |a: &SweepItem4, b: &SweepItem4, dx: f64| -> Option<f64> {
-        let ego_pair = ego && (a.class | b.class) & CLASS_EGO != 0;
-        if a.source == b.source || (ego_pair && (a.class | b.class) != (CLASS_EGO | CLASS_CPM)) {
-            return None;
-        }
-        let dy = b.s[1] - a.s[1];
-        let e2 = dx * dx + dy * dy;
-        if e2.is_nan() || e2 >= r2 || (ego_pair && e2 >= sr2) {
-            return None;
-        }
-        if e2 >= floor2 {
-            let g = match m4.gnss {
-                GnssTerm::None => 0.0,
-                GnssTerm::CrossReference if a.reference == b.reference => 0.0,
-                _ => 2.0 * m4.gnss_var,
-            };
-            let dvx = b.s[2] - a.s[2];
-            let dvy = b.s[3] - a.s[3];
-            if dvx * dvx >= t * (a.var[2] + b.var[2])
-                || dvy * dvy >= t * (a.var[3] + b.var[3])
-                || dx * dx >= t * (a.var[0] + b.var[0] + g)
-                || dy * dy >= t * (a.var[1] + b.var[1] + g)
-            {
-                return None;
-            }
-        }
-        let found = if a.sep && b.sep {
-            // `Mahalanobis4::distance`'s two 2x2 forms, term for term
-            let g = match m4.gnss {
-                GnssTerm::None => 0.0,
-                GnssTerm::CrossReference if a.reference == b.reference => 0.0,
-                _ => 2.0 * m4.gnss_var,
-            };
-            let (p, q) = (&a.raw, &b.raw);
-            let sx = p[0].max(fl) + q[0].max(fl) + g;
-            let sy = p[3].max(fl) + q[3].max(fl) + g;
-            let dvx = b.s[2] - a.s[2];
-            let dvy = b.s[3] - a.s[3];
-            match (
-                quad2(sx, p[1] + q[1], p[2] + q[2], dx, dvx),
-                quad2(sy, p[4] + q[4], p[5] + q[5], dy, dvy),
-            ) {
-                (Some(u), Some(v)) if (u + v).is_finite() => {
-                    let d2 = (u + v).max(0.0);
-                    Some((d2, d2 < m4.threshold || e2 < floor2))
-                }
-                _ => None,
-            }
-        } else {
-            m4.distance(&items[a.id as usize], &items[b.id as usize])
-        };
-        match found {
-            Some((cost, true)) => Some(cost),
-            _ => None,
-        }
-    };
-    // Direction of travel (docs/fusion.md, "The 4-D gate"): a track moving
-    // along +x (or -x) at DIR_MIN_SPEED or more with an x-velocity variance
-    // of at most `dir_var` is *directed*; for two tracks directed opposite
-    // ways dvx^2 >= (2 DIR_MIN_SPEED)^2 >= t (var_a + var_b), so the early
-    // rejection refuses them unless they are closer than the Euclidean
-    // floor. Each directed track therefore scans the tracks directed its
-    // way and the undirected ones over its reach, and those directed the
-    // other way only over the floor; an undirected track scans everything.
-    // The pairs, their costs and the groups are those of one full scan.
-    let dir_var = (2.0 * DIR_MIN_SPEED).powi(2) / (2.0 * t) * (1.0 - 1e-9);
-    let dir = |it: &SweepItem4| -> u8 {
-        if it.var[2] <= dir_var {
-            if it.s[2] >= DIR_MIN_SPEED {
-                return 1;
-            }
-            if it.s[2] <= -DIR_MIN_SPEED {
-                return 2;
-            }
-        }
-        0
-    };
     let n = sorted.len();
-    // Per direction d (1, 2): `with[d]` the positions of the tracks
-    // directed d or undirected, `only[d]` those directed d; sorted by x as
-    // subsequences of `sorted`.
-    let (with, only) = (&mut scratch.dir_with, &mut scratch.dir_only);
-    for v in with.iter_mut().chain(only.iter_mut()) {
-        v.clear();
-    }
-    let dirs = &mut scratch.dirs;
-    dirs.clear();
-    for (q, it) in sorted.iter().enumerate() {
-        let d = dir(it);
-        dirs.push(d);
-        match d {
-            0 => {
-                with[0].push(q as u32);
-                with[1].push(q as u32);
-            }
-            d => {
-                with[d as usize - 1].push(q as u32);
-                only[d as usize - 1].push(q as u32);
-            }
-        }
-    }
-    // Next unscanned entry of each index list (entries at or before p
-    // skipped).
-    let mut next = [[0usize; 2]; 2];
     let mut max_q = 0usize;
     for p in 0..n {
         if p > max_q && *groups.last().unwrap_or(&0) != out.len() as u32 {
             groups.push(out.len() as u32);
         }
-        for (k, list) in [&with[0], &with[1], &only[0], &only[1]]
-            .into_iter()
-            .enumerate()
-        {
-            let c = &mut next[k / 2][k % 2];
-            while *c < list.len() && list[*c] as usize <= p {
-                *c += 1;
-            }
-        }
         let a = sorted[p];
         let ra = reach(a.var[0]);
-        let mut emit = |q: usize, cost: f64| {
-            let b = &sorted[q];
-            let (lo, hi) = if a.id < b.id {
-                (a.id, b.id)
-            } else {
-                (b.id, a.id)
-            };
-            out.push(Pair { cost, a: lo, b: hi });
-            max_q = max_q.max(q);
-        };
-        let d = dirs[p] as usize;
-        if d == 0 {
-            for (q, b) in sorted.iter().enumerate().skip(p + 1) {
-                let dx = b.s[0] - a.s[0];
-                if dx >= ra {
-                    break;
-                }
-                if let Some(cost) = test(&a, b, dx) {
-                    emit(q, cost);
+        for (q, b) in sorted.iter().enumerate().skip(p + 1) {
+            let dx = b.s[0] - a.s[0];
+            if dx >= ra {
+                break;
+            }
+            let ego_pair = ego && (a.class | b.class) & CLASS_EGO != 0;
+            if a.source == b.source || (ego_pair && (a.class | b.class) != (CLASS_EGO | CLASS_CPM))
+            {
+                continue;
+            }
+            let dy = b.s[1] - a.s[1];
+            let e2 = dx * dx + dy * dy;
+            if e2.is_nan() || e2 >= r2 || (ego_pair && e2 >= sr2) {
+                continue;
+            }
+            if e2 >= floor2 {
+                let g = match m4.gnss {
+                    GnssTerm::None => 0.0,
+                    GnssTerm::CrossReference if a.reference == b.reference => 0.0,
+                    _ => 2.0 * m4.gnss_var,
+                };
+                let dvx = b.s[2] - a.s[2];
+                let dvy = b.s[3] - a.s[3];
+                if dvx * dvx >= t * (a.var[2] + b.var[2])
+                    || dvy * dvy >= t * (a.var[3] + b.var[3])
+                    || dx * dx >= t * (a.var[0] + b.var[0] + g)
+                    || dy * dy >= t * (a.var[1] + b.var[1] + g)
+                {
+                    continue;
                 }
             }
-            continue;
-        }
-        // Same direction and undirected over the reach, then the other
-        // direction over the floor, merged in position order (the order
-        // of one full scan).
-        let (same, other) = (
-            &with[d - 1][next[0][d - 1]..],
-            &only[2 - d][next[1][2 - d]..],
-        );
-        let other_reach = ra.min(m4.floor_m);
-        let (mut i, mut j) = (0, 0);
-        loop {
-            let qs = same
-                .get(i)
-                .map(|&q| q as usize)
-                .filter(|&q| sorted[q].s[0] - a.s[0] < ra);
-            let qo = other
-                .get(j)
-                .map(|&q| q as usize)
-                .filter(|&q| sorted[q].s[0] - a.s[0] < other_reach);
-            let q = match (qs, qo) {
-                (Some(x), Some(y)) if x < y => {
-                    i += 1;
-                    x
+            let found = if a.sep && b.sep {
+                // `Mahalanobis4::distance`'s two 2x2 forms, term for term
+                let g = match m4.gnss {
+                    GnssTerm::None => 0.0,
+                    GnssTerm::CrossReference if a.reference == b.reference => 0.0,
+                    _ => 2.0 * m4.gnss_var,
+                };
+                let (p, q) = (&a.raw, &b.raw);
+                let sx = p[0].max(fl) + q[0].max(fl) + g;
+                let sy = p[3].max(fl) + q[3].max(fl) + g;
+                let dvx = b.s[2] - a.s[2];
+                let dvy = b.s[3] - a.s[3];
+                match (
+                    quad2(sx, p[1] + q[1], p[2] + q[2], dx, dvx),
+                    quad2(sy, p[4] + q[4], p[5] + q[5], dy, dvy),
+                ) {
+                    (Some(u), Some(v)) if (u + v).is_finite() => {
+                        let d2 = (u + v).max(0.0);
+                        Some((d2, d2 < m4.threshold || e2 < floor2))
+                    }
+                    _ => None,
                 }
-                (Some(x), None) => {
-                    i += 1;
-                    x
-                }
-                (_, Some(y)) => {
-                    j += 1;
-                    y
-                }
-                (None, None) => break,
+            } else {
+                m4.distance(&items[a.id as usize], &items[b.id as usize])
             };
-            let b = &sorted[q];
-            if let Some(cost) = test(&a, b, b.s[0] - a.s[0]) {
-                emit(q, cost);
+            if let Some((cost, true)) = found {
+                let (lo, hi) = if a.id < b.id {
+                    (a.id, b.id)
+                } else {
+                    (b.id, a.id)
+                };
+                out.push(Pair { cost, a: lo, b: hi });
+                max_q = max_q.max(q);
             }
         }
     }
 }
-
-/// Smallest |vx| of a directed track in the `mahalanobis4` sweep, m/s.
-const DIR_MIN_SPEED: f64 = 5.0;
 
 #[cfg(test)]
 mod tests {
@@ -1297,24 +1178,6 @@ mod tests {
                 track4([x, y], [v, 0.0], 0.5 + 4.0 * unit(&mut s), 0.5, k % 7)
             })
             .collect();
-        // Both directions of travel (lanes 0-1 along +x, 2-3 along -x),
-        // with undirected tracks among them: slow ones, ones near the
-        // direction threshold, wide velocity variances.
-        let both: Vec<AssocItem> = (0..400)
-            .map(|k| {
-                let x = unit(&mut s) * 300.0;
-                let lane = k % 4;
-                let y = lane as f64 * 3.5 - 5.25 + unit(&mut s) - 0.5;
-                let sign = if lane < 2 { 1.0 } else { -1.0 };
-                let (v, vv) = match k % 9 {
-                    0 => (unit(&mut s) * 4.0, 0.5),
-                    1 => (4.9 + 0.2 * unit(&mut s), 0.5 + 2.0 * unit(&mut s)),
-                    2 => (25.0, 50.0 * unit(&mut s)),
-                    _ => (20.0 + 10.0 * unit(&mut s), 0.01 + unit(&mut s)),
-                };
-                track4([x, y], [sign * v, 0.0], 0.5 + 4.0 * unit(&mut s), vv, k % 7)
-            })
-            .collect();
         let mut sc = PairScratch::default();
         // The per-track reach along x: narrow tracks (reach set by the
         // widest one), a wide track, no GNSS term, the Euclidean floor above
@@ -1330,56 +1193,13 @@ mod tests {
             (&items, floored),
             (&with_wide, gate4(GnssTerm::CrossReference, 4.0)),
             (&with_wide, floored),
-            (&both, gate4(GnssTerm::CrossReference, 4.0)),
-            (&both, floored),
         ] {
-            let (mut a, mut b, mut groups) = (Vec::new(), Vec::new(), Vec::new());
-            candidate_pairs_grouped(
-                items,
-                &g,
-                CandidateSearch::Sweep,
-                &mut sc,
-                &mut a,
-                &mut groups,
-            );
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            candidate_pairs(items, &g, CandidateSearch::Sweep, &mut sc, &mut a);
             candidate_pairs(items, &g, CandidateSearch::AllPairs, &mut sc, &mut b);
             assert!(!a.is_empty());
-            let exact = |v: &[Pair]| {
-                let mut v: Vec<(u32, u32, u64)> =
-                    v.iter().map(|p| (p.a, p.b, p.cost.to_bits())).collect();
-                v.sort();
-                v
-            };
-            assert_eq!(exact(&a), exact(&b));
-            // groups: increasing offsets over all pairs, no track in two
-            assert_eq!((groups[0], *groups.last().unwrap()), (0, a.len() as u32));
-            let mut group_of = vec![u32::MAX; items.len()];
-            for (gi, w) in groups.windows(2).enumerate() {
-                for p in &a[w[0] as usize..w[1] as usize] {
-                    for t in [p.a, p.b] {
-                        let seen = &mut group_of[t as usize];
-                        assert!(
-                            *seen == u32::MAX || *seen == gi as u32,
-                            "track {t} in two groups"
-                        );
-                        *seen = gi as u32;
-                    }
-                }
-            }
+            assert_eq!(sorted(a), sorted(b));
         }
-        // The opposite directions do pair, but only within the floor.
-        let mut opposite = Vec::new();
-        candidate_pairs(
-            &both,
-            &floored,
-            CandidateSearch::Sweep,
-            &mut sc,
-            &mut opposite,
-        );
-        assert!(opposite.iter().any(|p| {
-            let (a, b) = (&both[p.a as usize], &both[p.b as usize]);
-            a.vel[0] * b.vel[0] < -100.0
-        }));
     }
 
     #[test]
