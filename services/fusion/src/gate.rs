@@ -1178,6 +1178,24 @@ mod tests {
                 track4([x, y], [v, 0.0], 0.5 + 4.0 * unit(&mut s), 0.5, k % 7)
             })
             .collect();
+        // Both directions of travel (lanes 0-1 along +x, 2-3 along -x),
+        // with undirected tracks among them: slow ones, ones near the
+        // direction threshold, wide velocity variances.
+        let both: Vec<AssocItem> = (0..400)
+            .map(|k| {
+                let x = unit(&mut s) * 300.0;
+                let lane = k % 4;
+                let y = lane as f64 * 3.5 - 5.25 + unit(&mut s) - 0.5;
+                let sign = if lane < 2 { 1.0 } else { -1.0 };
+                let (v, vv) = match k % 9 {
+                    0 => (unit(&mut s) * 4.0, 0.5),
+                    1 => (4.9 + 0.2 * unit(&mut s), 0.5 + 2.0 * unit(&mut s)),
+                    2 => (25.0, 50.0 * unit(&mut s)),
+                    _ => (20.0 + 10.0 * unit(&mut s), 0.01 + unit(&mut s)),
+                };
+                track4([x, y], [sign * v, 0.0], 0.5 + 4.0 * unit(&mut s), vv, k % 7)
+            })
+            .collect();
         let mut sc = PairScratch::default();
         // The per-track reach along x: narrow tracks (reach set by the
         // widest one), a wide track, no GNSS term, the Euclidean floor above
@@ -1193,13 +1211,56 @@ mod tests {
             (&items, floored),
             (&with_wide, gate4(GnssTerm::CrossReference, 4.0)),
             (&with_wide, floored),
+            (&both, gate4(GnssTerm::CrossReference, 4.0)),
+            (&both, floored),
         ] {
-            let (mut a, mut b) = (Vec::new(), Vec::new());
-            candidate_pairs(items, &g, CandidateSearch::Sweep, &mut sc, &mut a);
+            let (mut a, mut b, mut groups) = (Vec::new(), Vec::new(), Vec::new());
+            candidate_pairs_grouped(
+                items,
+                &g,
+                CandidateSearch::Sweep,
+                &mut sc,
+                &mut a,
+                &mut groups,
+            );
             candidate_pairs(items, &g, CandidateSearch::AllPairs, &mut sc, &mut b);
             assert!(!a.is_empty());
-            assert_eq!(sorted(a), sorted(b));
+            let exact = |v: &[Pair]| {
+                let mut v: Vec<(u32, u32, u64)> =
+                    v.iter().map(|p| (p.a, p.b, p.cost.to_bits())).collect();
+                v.sort();
+                v
+            };
+            assert_eq!(exact(&a), exact(&b));
+            // groups: increasing offsets over all pairs, no track in two
+            assert_eq!((groups[0], *groups.last().unwrap()), (0, a.len() as u32));
+            let mut group_of = vec![u32::MAX; items.len()];
+            for (gi, w) in groups.windows(2).enumerate() {
+                for p in &a[w[0] as usize..w[1] as usize] {
+                    for t in [p.a, p.b] {
+                        let seen = &mut group_of[t as usize];
+                        assert!(
+                            *seen == u32::MAX || *seen == gi as u32,
+                            "track {t} in two groups"
+                        );
+                        *seen = gi as u32;
+                    }
+                }
+            }
         }
+        // The opposite directions do pair, but only within the floor.
+        let mut opposite = Vec::new();
+        candidate_pairs(
+            &both,
+            &floored,
+            CandidateSearch::Sweep,
+            &mut sc,
+            &mut opposite,
+        );
+        assert!(opposite.iter().any(|p| {
+            let (a, b) = (&both[p.a as usize], &both[p.b as usize]);
+            a.vel[0] * b.vel[0] < -100.0
+        }));
     }
 
     #[test]
