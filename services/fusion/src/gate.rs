@@ -125,7 +125,7 @@ impl Default for Mahalanobis4 {
 #[inline]
 fn quad2(a: f64, b: f64, c: f64, u: f64, v: f64) -> Option<f64> {
     let det = a * c - b * b;
-    if !(det > 0.0 && a > 0.0 && det.is_finite()) {
+    if !(positive_finite(det) && a > 0.0) {
         return None;
     }
     Some((u * u * c - 2.0 * u * v * b + v * v * a) / det)
@@ -332,6 +332,7 @@ pub struct PairScratch {
     sorted: Vec<AssocItem>,
     compact: Vec<SweepItem>,
     compact4: Vec<SweepItem4>,
+    dirs: Vec<u8>,
     ids: Vec<u32>,
     vals: Vec<f64>,
     counts: Vec<u32>,
@@ -355,6 +356,7 @@ impl PairScratch {
         room(&mut self.sorted, m);
         room(&mut self.compact, m);
         room(&mut self.compact4, m);
+        room(&mut self.dirs, m);
         room(&mut self.ids, m);
         room(&mut self.vals, m);
         room(&mut self.tmp, m);
@@ -670,148 +672,131 @@ fn sweep_euclidean(
 }
 
 /// One track of the `mahalanobis4` sweep, compact: state, the diagonal of
-/// its covariance with the position floor applied, source, reference,
-/// class code and index.
+/// its covariance with the position floor applied, the two in-axis cross
+/// terms, source, reference, the admissibility codes, index and position
+/// in the order along x.
 #[derive(Debug, Clone, Copy, Default)]
 struct SweepItem4 {
     s: [f64; 4],
+    /// xx and yy raised to the floor, vx-vx and vy-vy as they are.
     var: [f64; 4],
-    /// Raw covariance entries (xx, x-vx, vx-vx, yy, y-vy, vy-vy).
-    raw: [f64; 6],
-    /// No entry couples the x axis (x, vx) with the y axis (y, vy).
-    sep: bool,
+    /// x-vx and y-vy.
+    cross: [f64; 2],
+    /// Squared candidate radius of a pair with this track: the radius, or
+    /// for the ego track the smaller of it and the self-report radius.
+    lim2: f64,
     source: u32,
     reference: u32,
     id: u32,
+    /// Position in the order along x.
+    q: u32,
+    /// The track's class bit, and the class bits it may not pair with
+    /// ([`classes_compatible`]: the ego track pairs only with CPM objects).
     class: u8,
+    refuses: u8,
+    /// No entry couples the x axis (x, vx) with the y axis (y, vy).
+    sep: bool,
 }
 
-/// The `mahalanobis4` case of [`sweep_pairs`] on the sorted keys in
-/// `scratch.keys`: the same pairs with the same costs, groups and order as
-/// the general path, from a compact copy of the sorted tracks. A pair is
-/// rejected early, before the full form, when one component alone rules
-/// it out: for a positive-definite S, d^2 >= u_k^2 / S_kk for every
-/// component k of the difference u (the quadratic form is at least its
-/// minimum over the other components, u_k^2 / S_kk), so u_k^2 >= t S_kk
-/// with t the threshold means d^2 >= t; such a pair passes only by the
-/// Euclidean floor, which is checked first.
-fn sweep_m4(
-    items: &[AssocItem],
-    m4: &Mahalanobis4,
-    self_report_m: f64,
-    scratch: &mut PairScratch,
-    out: &mut Vec<Pair>,
-    groups: &mut Vec<u32>,
-) {
-    let sorted = &mut scratch.compact4;
-    sorted.clear();
-    let mut ego = false;
-    let fl = m4.pos_var_floor;
-    sorted.extend(scratch.keys.iter().map(|&k| {
-        let i = k as u32;
-        let it = &items[i as usize];
-        let class = sweep_class(it.class);
-        ego |= class == CLASS_EGO;
-        SweepItem4 {
-            s: [it.pos[0], it.pos[1], it.vel[0], it.vel[1]],
-            var: [it.cov[0].max(fl), it.cov[5].max(fl), it.cov[10], it.cov[15]],
-            raw: [
-                it.cov[0], it.cov[2], it.cov[10], it.cov[5], it.cov[7], it.cov[15],
-            ],
-            sep: crate::linalg::axis_separable(&it.cov),
-            source: it.source,
-            reference: it.reference,
-            id: i,
-            class,
-        }
-    }));
-    let (r, r2) = (m4.radius_m, m4.radius_m * m4.radius_m);
-    let sr2 = self_report_m * self_report_m;
-    let floor2 = m4.floor_m * m4.floor_m;
-    // (a relative margin keeps the early rejection clear of the rounding
-    // of the full form at the threshold)
-    let t = m4.threshold * (1.0 + 1e-9);
-    // Each track's reach along x: beyond sqrt(t (P_a,xx + max P_xx + g))
-    // (floored variances, the largest GNSS term) the early rejection below
-    // refuses every partner, so the scan stops there (at least the
-    // Euclidean floor, at most the candidate radius; a relative margin
-    // covers the rounding of the square root).
-    let max_v0 = sorted.iter().fold(0.0f64, |m, it| m.max(it.var[0]));
-    let g_max = match m4.gnss {
-        GnssTerm::None => 0.0,
-        _ => 2.0 * m4.gnss_var,
-    };
-    let reach = |v0: f64| {
-        let x = (t * (v0 + max_v0 + g_max)).sqrt() * (1.0 + 1e-12);
-        if x.is_nan() {
-            r
-        } else {
-            x.max(m4.floor_m).min(r)
-        }
-    };
-    let n = sorted.len();
-    let mut max_q = 0usize;
-    for p in 0..n {
-        if p > max_q && *groups.last().unwrap_or(&0) != out.len() as u32 {
-            groups.push(out.len() as u32);
-        }
-        let a = sorted[p];
-        let ra = reach(a.var[0]);
-        for (q, b) in sorted.iter().enumerate().skip(p + 1) {
+/// Class bits of [`SweepItem4`].
+const BIT_EGO: u8 = 1;
+const BIT_CPM: u8 = 2;
+const BIT_OTHER: u8 = 4;
+
+/// Directions of travel of the `mahalanobis4` sweep: along +x, along -x,
+/// undirected.
+const DIR_POS: usize = 0;
+const DIR_NEG: usize = 1;
+const DIR_NONE: usize = 2;
+
+/// `0 < x < inf` (not NaN), from the bits: positive subnormals and normals
+/// are exactly the patterns 1..=0x7FEF_FFFF_FFFF_FFFF. (One subtraction and
+/// one compare, where the float comparisons compile to a classification.)
+#[inline]
+fn positive_finite(x: f64) -> bool {
+    x.to_bits().wrapping_sub(1) < 0x7FEF_FFFF_FFFF_FFFF
+}
+
+/// What every pair test of the `mahalanobis4` sweep reads.
+struct Sweep4<'s> {
+    /// The gate's parameters, and the tracks (for the general form).
+    m4: &'s Mahalanobis4,
+    items: &'s [AssocItem],
+    /// Threshold with the early rejection's margin.
+    t: f64,
+    /// The threshold itself.
+    threshold: f64,
+    /// Squared Euclidean floor.
+    floor2: f64,
+    /// The GNSS term, and whether it applies to every pair (else only to
+    /// pairs of different references).
+    g_cross: f64,
+    g_all: bool,
+}
+
+impl Sweep4<'_> {
+    /// The pairs of `a` with the tracks `bs` ahead of it along x closer
+    /// than `limit` along x (`bs` sorted by x), appended to `out`;
+    /// `max_q`: the largest position along x of a partner so far.
+    #[inline(always)]
+    fn scan(
+        &self,
+        a: &SweepItem4,
+        bs: &[SweepItem4],
+        limit: f64,
+        out: &mut Vec<Pair>,
+        max_q: &mut u32,
+    ) {
+        let t = self.t;
+        for b in bs {
             let dx = b.s[0] - a.s[0];
-            if dx >= ra {
+            if dx >= limit {
                 break;
-            }
-            let ego_pair = ego && (a.class | b.class) & CLASS_EGO != 0;
-            if a.source == b.source || (ego_pair && (a.class | b.class) != (CLASS_EGO | CLASS_CPM))
-            {
-                continue;
             }
             let dy = b.s[1] - a.s[1];
             let e2 = dx * dx + dy * dy;
-            if e2.is_nan() || e2 >= r2 || (ego_pair && e2 >= sr2) {
+            let g = self.g_cross * f64::from(u8::from(self.g_all | (a.reference != b.reference)));
+            let dvx = b.s[2] - a.s[2];
+            let dvy = b.s[3] - a.s[3];
+            // S's diagonal: the floored position variances plus the GNSS
+            // term, the velocity variances.
+            let sx = a.var[0] + b.var[0] + g;
+            let sy = a.var[1] + b.var[1] + g;
+            let svx = a.var[2] + b.var[2];
+            let svy = a.var[3] + b.var[3];
+            let floor = e2 < self.floor2;
+            // (NaN fails the comparison)
+            let inside = e2 < a.lim2.min(b.lim2);
+            // Refused: the same source, incompatible classes, outside the
+            // candidate (for the ego track also the self-report) radius,
+            // or ruled out by one component
+            // and not inside the floor. (One branch for all of them.)
+            let refused = (a.source == b.source)
+                | ((a.class & b.refuses) | (b.class & a.refuses) != 0)
+                | !inside
+                | (!floor
+                    & ((dvx * dvx >= t * svx)
+                        | (dvy * dvy >= t * svy)
+                        | (dx * dx >= t * sx)
+                        | (dy * dy >= t * sy)));
+            if refused {
                 continue;
-            }
-            if e2 >= floor2 {
-                let g = match m4.gnss {
-                    GnssTerm::None => 0.0,
-                    GnssTerm::CrossReference if a.reference == b.reference => 0.0,
-                    _ => 2.0 * m4.gnss_var,
-                };
-                let dvx = b.s[2] - a.s[2];
-                let dvy = b.s[3] - a.s[3];
-                if dvx * dvx >= t * (a.var[2] + b.var[2])
-                    || dvy * dvy >= t * (a.var[3] + b.var[3])
-                    || dx * dx >= t * (a.var[0] + b.var[0] + g)
-                    || dy * dy >= t * (a.var[1] + b.var[1] + g)
-                {
-                    continue;
-                }
             }
             let found = if a.sep && b.sep {
                 // `Mahalanobis4::distance`'s two 2x2 forms, term for term
-                let g = match m4.gnss {
-                    GnssTerm::None => 0.0,
-                    GnssTerm::CrossReference if a.reference == b.reference => 0.0,
-                    _ => 2.0 * m4.gnss_var,
-                };
-                let (p, q) = (&a.raw, &b.raw);
-                let sx = p[0].max(fl) + q[0].max(fl) + g;
-                let sy = p[3].max(fl) + q[3].max(fl) + g;
-                let dvx = b.s[2] - a.s[2];
-                let dvy = b.s[3] - a.s[3];
                 match (
-                    quad2(sx, p[1] + q[1], p[2] + q[2], dx, dvx),
-                    quad2(sy, p[4] + q[4], p[5] + q[5], dy, dvy),
+                    quad2(sx, a.cross[0] + b.cross[0], svx, dx, dvx),
+                    quad2(sy, a.cross[1] + b.cross[1], svy, dy, dvy),
                 ) {
-                    (Some(u), Some(v)) if (u + v).is_finite() => {
+                    (Some(u), Some(v)) if (u + v).abs() < f64::INFINITY => {
                         let d2 = (u + v).max(0.0);
-                        Some((d2, d2 < m4.threshold || e2 < floor2))
+                        Some((d2, d2 < self.threshold || floor))
                     }
                     _ => None,
                 }
             } else {
-                m4.distance(&items[a.id as usize], &items[b.id as usize])
+                self.m4
+                    .distance(&self.items[a.id as usize], &self.items[b.id as usize])
             };
             if let Some((cost, true)) = found {
                 let (lo, hi) = if a.id < b.id {
@@ -820,7 +805,156 @@ fn sweep_m4(
                     (b.id, a.id)
                 };
                 out.push(Pair { cost, a: lo, b: hi });
-                max_q = max_q.max(q);
+                *max_q = (*max_q).max(b.q);
+            }
+        }
+    }
+}
+
+/// The `mahalanobis4` case of [`sweep_pairs`] on the sorted keys in
+/// `scratch.keys`: the same pairs with the same costs and groups as the
+/// general path, from a compact copy of the sorted tracks.
+///
+/// A pair is rejected early, before the full form, when one component
+/// alone rules it out: for a positive-definite S, d^2 >= u_k^2 / S_kk for
+/// every component k of the difference u (the quadratic form is at least
+/// its minimum over the other components, u_k^2 / S_kk), so u_k^2 >= t S_kk
+/// with t the threshold means d^2 >= t; such a pair passes only by the
+/// Euclidean floor.
+///
+/// By direction of travel: a track is directed along +x (-x) when
+/// vx > 0 (< 0) and vx^2 >= t P_vxvx (with a margin). Two tracks directed
+/// opposite ways have dvx^2 = (|vx_a| + |vx_b|)^2 >= vx_a^2 + vx_b^2 >=
+/// t (P_a,vxvx + P_b,vxvx): the early rejection refuses them outside the
+/// floor. So the tracks are kept in three runs (along +x, along -x,
+/// undirected), each sorted by x, and a directed track scans its own
+/// direction and the undirected ones over its reach, the other direction
+/// only over the floor; an undirected track scans all three. Each track's
+/// partners ahead of it are visited in the order of the runs, not along x,
+/// so the pairs of one track come in another order than the general path's
+/// (the groups are the same).
+fn sweep_m4(
+    items: &[AssocItem],
+    m4: &Mahalanobis4,
+    self_report_m: f64,
+    scratch: &mut PairScratch,
+    out: &mut Vec<Pair>,
+    groups: &mut Vec<u32>,
+) {
+    let fl = m4.pos_var_floor;
+    let (r, r2) = (m4.radius_m, m4.radius_m * m4.radius_m);
+    let ego_lim2 = r2.min(self_report_m * self_report_m);
+    // (a relative margin keeps the early rejection clear of the rounding
+    // of the full form at the threshold)
+    let t = m4.threshold * (1.0 + 1e-9);
+    let (g_cross, g_all) = match m4.gnss {
+        GnssTerm::None => (0.0, true),
+        GnssTerm::CrossReference => (2.0 * m4.gnss_var, false),
+        GnssTerm::All => (2.0 * m4.gnss_var, true),
+    };
+    let sw = Sweep4 {
+        m4,
+        items,
+        t,
+        threshold: m4.threshold,
+        floor2: m4.floor_m * m4.floor_m,
+        g_cross,
+        g_all,
+    };
+    // Directions, in the order along x (the margin 1e-6 covers the
+    // rounding of the pair test's dvx^2 and t (P_a + P_b)).
+    let direction = |it: &AssocItem| {
+        let (v, w) = (it.vel[0], it.cov[10]);
+        if v * v >= t * (1.0 + 1e-6) * w {
+            if v > 0.0 {
+                DIR_POS
+            } else if v < 0.0 {
+                DIR_NEG
+            } else {
+                DIR_NONE
+            }
+        } else {
+            DIR_NONE
+        }
+    };
+    let dirs = &mut scratch.dirs;
+    dirs.clear();
+    let mut start = [0usize; 4];
+    for &k in &scratch.keys {
+        let d = direction(&items[k as u32 as usize]);
+        dirs.push(d as u8);
+        start[d + 1] += 1;
+    }
+    for d in 0..3 {
+        start[d + 1] += start[d];
+    }
+    let sorted = &mut scratch.compact4;
+    sorted.clear();
+    sorted.resize(scratch.keys.len(), SweepItem4::default());
+    let mut next = [start[0], start[1], start[2]];
+    for (p, (&k, &d)) in scratch.keys.iter().zip(dirs.iter()).enumerate() {
+        let i = k as u32;
+        let it = &items[i as usize];
+        let (class, refuses, lim2) = match it.class {
+            TrackClass::Ego => (BIT_EGO, BIT_EGO | BIT_OTHER, ego_lim2),
+            TrackClass::Cpm => (BIT_CPM, 0, r2),
+            TrackClass::Onboard | TrackClass::Cam => (BIT_OTHER, BIT_EGO, r2),
+        };
+        sorted[next[d as usize]] = SweepItem4 {
+            s: [it.pos[0], it.pos[1], it.vel[0], it.vel[1]],
+            var: [it.cov[0].max(fl), it.cov[5].max(fl), it.cov[10], it.cov[15]],
+            cross: [it.cov[2], it.cov[7]],
+            lim2,
+            source: it.source,
+            reference: it.reference,
+            id: i,
+            q: p as u32,
+            class,
+            refuses,
+            sep: crate::linalg::axis_separable(&it.cov),
+        };
+        next[d as usize] += 1;
+    }
+    // Each track's reach along x: beyond sqrt(t (P_a,xx + max P_xx + g))
+    // (floored variances, the largest GNSS term) the early rejection
+    // refuses every partner, so the scan stops there (at least the
+    // Euclidean floor, at most the candidate radius; a relative margin
+    // covers the rounding of the square root).
+    let max_v0 = sorted.iter().fold(0.0f64, |m, it| m.max(it.var[0]));
+    let reach = |v0: f64| {
+        let x = (t * (v0 + max_v0 + g_cross)).sqrt() * (1.0 + 1e-12);
+        if x.is_nan() {
+            r
+        } else {
+            x.max(m4.floor_m).min(r)
+        }
+    };
+    // The opposite direction's partners: only inside the floor (and the
+    // candidate radius).
+    let floor_reach = m4.floor_m.min(r);
+    // cursor[d]: the first track of run d after the current one along x.
+    let mut cursor = [start[0], start[1], start[2]];
+    let mut max_q = 0u32;
+    for (p, &d) in dirs.iter().enumerate() {
+        if p as u32 > max_q && *groups.last().unwrap_or(&0) != out.len() as u32 {
+            groups.push(out.len() as u32);
+        }
+        let d = d as usize;
+        let a = &sorted[cursor[d]];
+        cursor[d] += 1;
+        let ra = reach(a.var[0]);
+        let run = |e: usize| &sorted[cursor[e]..start[e + 1]];
+        match d {
+            DIR_NONE => {
+                for e in [DIR_POS, DIR_NEG, DIR_NONE] {
+                    sw.scan(a, run(e), ra, out, &mut max_q);
+                }
+            }
+            _ => {
+                let other = if d == DIR_POS { DIR_NEG } else { DIR_POS };
+                sw.scan(a, run(d), ra, out, &mut max_q);
+                sw.scan(a, run(DIR_NONE), ra, out, &mut max_q);
+                sw.scan(a, run(other), floor_reach.min(ra), out, &mut max_q);
             }
         }
     }
@@ -1196,6 +1330,37 @@ mod tests {
                 track4([x, y], [sign * v, 0.0], 0.5 + 4.0 * unit(&mut s), vv, k % 7)
             })
             .collect();
+        // The same with every class (onboard tracks of shared sources,
+        // the ego track with an uninformative velocity, which pairs only
+        // with CPM objects inside the self-report radius), in-axis
+        // position-velocity correlations and a few covariances that couple
+        // the axes (the general form).
+        let mut mixed = both.clone();
+        for (k, it) in mixed.iter_mut().enumerate() {
+            if k % 5 == 0 {
+                it.class = TrackClass::Onboard;
+                it.source = 100 + (k % 3) as u32;
+            }
+            if k % 3 == 0 {
+                let c = 0.3 * (it.cov[0] * it.cov[10]).sqrt();
+                it.cov[2] = c;
+                it.cov[8] = c;
+                it.cov[7] = -c.min((it.cov[5] * it.cov[15]).sqrt() * 0.3);
+                it.cov[13] = it.cov[7];
+            }
+            if k % 37 == 0 {
+                let c = 0.2 * (it.cov[0] * it.cov[5]).sqrt();
+                it.cov[1] = c;
+                it.cov[4] = c;
+            }
+        }
+        mixed[200].class = TrackClass::Ego;
+        mixed[200].source = 200;
+        mixed[200].vel = [0.0, 0.0];
+        mixed[200].cov[10] = 1e4;
+        mixed[200].cov[15] = 1e4;
+        let mut self_report = gate4(GnssTerm::CrossReference, 4.0);
+        self_report.self_report_m = 12.0;
         let mut sc = PairScratch::default();
         // The per-track reach along x: narrow tracks (reach set by the
         // widest one), a wide track, no GNSS term, the Euclidean floor above
@@ -1213,6 +1378,9 @@ mod tests {
             (&with_wide, floored),
             (&both, gate4(GnssTerm::CrossReference, 4.0)),
             (&both, floored),
+            (&mixed, gate4(GnssTerm::CrossReference, 4.0)),
+            (&mixed, floored),
+            (&mixed, self_report),
         ] {
             let (mut a, mut b, mut groups) = (Vec::new(), Vec::new(), Vec::new());
             candidate_pairs_grouped(
@@ -1248,6 +1416,21 @@ mod tests {
                 }
             }
         }
+        // The ego track does pair (with CPM objects only).
+        let mut ego_pairs = Vec::new();
+        candidate_pairs(
+            &mixed,
+            &self_report,
+            CandidateSearch::Sweep,
+            &mut sc,
+            &mut ego_pairs,
+        );
+        ego_pairs.retain(|p| p.a == 200 || p.b == 200);
+        assert!(!ego_pairs.is_empty());
+        assert!(ego_pairs.iter().all(|p| {
+            let other = if p.a == 200 { p.b } else { p.a };
+            mixed[other as usize].class == TrackClass::Cpm
+        }));
         // The opposite directions do pair, but only within the floor.
         let mut opposite = Vec::new();
         candidate_pairs(
