@@ -31,8 +31,11 @@
 //! the profile of `configs/robust.toml` (`mahalanobis4` gate with the 5 m
 //! Euclidean floor, `greedy-consistent`, `split-ci`) against today's
 //! greedy + ci on the same ego frames (the synthetic frame nearest 700
-//! tracks and the two simulated V4 frames), interleaved in three rounds;
-//! the issue's target: under 2x greedy + ci's cost.
+//! tracks and the two simulated V4 frames), interleaved in 30 rounds of
+//! 100 calls; the issue's target: under 2x greedy + ci's cost.
+//! `ROBUST_FRAMES=synthetic,low,high` picks frames, `ROBUST_STAGE=greedy`
+//! or `robust` times one configuration only (for `perf record` or
+//! callgrind).
 
 use std::time::Instant;
 
@@ -516,17 +519,30 @@ fn robust_config() -> FusionConfig {
     }
 }
 
-/// The robust profile against greedy + ci on one ego frame: three
-/// interleaved rounds of 1000 calls each per configuration; CPU mean per
-/// call, p50 and p99 over all rounds, and the ratios.
+/// The robust profile against greedy + ci on one ego frame: 30
+/// interleaved rounds of 100 calls each per configuration (so that a
+/// change of the machine's speed during the run weighs on both alike),
+/// after 5 untimed calls per round; CPU mean per call, p50 and p99 over all
+/// rounds, and the ratios. `ROBUST_STAGE=greedy|robust` times one of the
+/// two only (for profiles; no ratio).
 fn time_robust(what: &str, input: &EgoInput, out: &mut FusedList) {
-    const CALLS: usize = 1000;
+    const ROUNDS: usize = 30;
+    const CALLS: usize = 100;
+    const ROUND_WARMUP: usize = 5;
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load = load.split_whitespace().next().unwrap_or("?").to_string();
     println!(
         "
-robust: {what}, {CALLS} calls x 3 rounds, load average {load}"
+robust: {what}, {ROUNDS} rounds x {CALLS} calls, load average {load}"
     );
+    let names = ["greedy + ci", "robust"];
+    let only = std::env::var("ROBUST_STAGE")
+        .ok()
+        .map(|s| match s.as_str() {
+            "greedy" => 0,
+            "robust" => 1,
+            other => panic!("ROBUST_STAGE: greedy or robust, not {other:?}"),
+        });
     let mut stages = [
         Fusion::new(&FusionConfig::default()).expect("valid"),
         Fusion::new(&robust_config()).expect("valid"),
@@ -537,9 +553,20 @@ robust: {what}, {CALLS} calls x 3 rounds, load average {load}"
     ];
     let mut cpu = [0u64; 2];
     let mut clusters = [0u32; 2];
-    for _round in 0..3 {
-        for (k, stage) in stages.iter_mut().enumerate() {
+    let timed = |k: usize| only.is_none_or(|o| o == k);
+    for (k, stage) in stages.iter_mut().enumerate() {
+        if timed(k) {
             for _ in 0..WARMUP {
+                stage.fuse_ego(input, out);
+            }
+        }
+    }
+    for _round in 0..ROUNDS {
+        for (k, stage) in stages.iter_mut().enumerate() {
+            if !timed(k) {
+                continue;
+            }
+            for _ in 0..ROUND_WARMUP {
                 stage.fuse_ego(input, out);
             }
             let c0 = thread_cpu_ns();
@@ -554,15 +581,20 @@ robust: {what}, {CALLS} calls x 3 rounds, load average {load}"
             clusters[k] = out.count;
         }
     }
-    let mean = |k: usize| cpu[k] as f64 / (3 * CALLS) as f64 / 1000.0;
-    for (k, name) in ["greedy + ci", "robust"].iter().enumerate() {
-        println!(
-            "  {name:<12} CPU mean {:>7.1} us  p50 {:>7.1} us  p99 {:>7.1} us  clusters {}",
-            mean(k),
-            pct(&hist[k], 0.5),
-            pct(&hist[k], 0.99),
-            clusters[k]
-        );
+    let mean = |k: usize| cpu[k] as f64 / (ROUNDS * CALLS) as f64 / 1000.0;
+    for (k, name) in names.iter().enumerate() {
+        if timed(k) {
+            println!(
+                "  {name:<12} CPU mean {:>7.1} us  p50 {:>7.1} us  p99 {:>7.1} us  clusters {}",
+                mean(k),
+                pct(&hist[k], 0.5),
+                pct(&hist[k], 0.99),
+                clusters[k]
+            );
+        }
+    }
+    if only.is_some() {
+        return;
     }
     let ratio = mean(1) / mean(0);
     println!(
@@ -585,16 +617,28 @@ fn robust_target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
         .unwrap_or(0);
     let f = &frames[k];
     let (onboard, cpms) = f.refs();
-    time_robust(
-        &format!(
-            "synthetic ego frame, {} tracks (5 onboard lists + {} CPMs)",
-            tracks[k],
-            f.cpms.len()
-        ),
-        &f.input(&onboard, &cpms),
-        out,
-    );
+    // ROBUST_FRAMES=synthetic,low,high (any of them; default all)
+    let chosen = std::env::var("ROBUST_FRAMES").ok();
+    let chosen = |name: &str| {
+        chosen
+            .as_deref()
+            .is_none_or(|c| c.split(',').any(|n| n == name))
+    };
+    if chosen("synthetic") {
+        time_robust(
+            &format!(
+                "synthetic ego frame, {} tracks (5 onboard lists + {} CPMs)",
+                tracks[k],
+                f.cpms.len()
+            ),
+            &f.input(&onboard, &cpms),
+            out,
+        );
+    }
     for noise in ["low", "high"] {
+        if !chosen(noise) {
+            continue;
+        }
         match study_frame(1, noise) {
             Ok(f) => {
                 let onboard: Vec<&TrackList> = f.onboard.iter().map(|l| &**l).collect();
