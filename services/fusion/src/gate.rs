@@ -755,7 +755,8 @@ impl Sweep4<'_> {
             }
             let dy = b.s[1] - a.s[1];
             let e2 = dx * dx + dy * dy;
-            let g = self.g_cross * f64::from(u8::from(self.g_all | (a.reference != b.reference)));
+            // (a select by index: no branch, and exact for any g_cross)
+            let g = [0.0, self.g_cross][usize::from(self.g_all | (a.reference != b.reference))];
             let dvx = b.s[2] - a.s[2];
             let dvy = b.s[3] - a.s[3];
             // S's diagonal: the floored position variances plus the GNSS
@@ -769,8 +770,8 @@ impl Sweep4<'_> {
             let inside = e2 < a.lim2.min(b.lim2);
             // Refused: the same source, incompatible classes, outside the
             // candidate (for the ego track also the self-report) radius,
-            // or ruled out by one component
-            // and not inside the floor. (One branch for all of them.)
+            // or ruled out by one component and not inside the floor. (One
+            // branch for all of them.)
             let refused = (a.source == b.source)
                 | ((a.class & b.refuses) | (b.class & a.refuses) != 0)
                 | !inside
