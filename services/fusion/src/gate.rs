@@ -124,11 +124,19 @@ impl Default for Mahalanobis4 {
 /// is positive definite.
 #[inline]
 fn quad2(a: f64, b: f64, c: f64, u: f64, v: f64) -> Option<f64> {
+    let (q, pd) = quad2_flagged(a, b, c, u, v);
+    pd.then_some(q)
+}
+
+/// [`quad2`]'s value and whether the matrix is positive definite (the value
+/// means nothing when it is not), with no branch.
+#[inline]
+fn quad2_flagged(a: f64, b: f64, c: f64, u: f64, v: f64) -> (f64, bool) {
     let det = a * c - b * b;
-    if !(positive_finite(det) && a > 0.0) {
-        return None;
-    }
-    Some((u * u * c - 2.0 * u * v * b + v * v * a) / det)
+    (
+        (u * u * c - 2.0 * u * v * b + v * v * a) / det,
+        positive_finite(det) & (a > 0.0),
+    )
 }
 
 impl Mahalanobis4 {
@@ -685,6 +693,8 @@ struct SweepItem4 {
     /// Squared candidate radius of a pair with this track: the radius, or
     /// for the ego track the smaller of it and the self-report radius.
     lim2: f64,
+    /// Reach along x (see [`sweep_m4`]).
+    reach: f64,
     source: u32,
     reference: u32,
     id: u32,
@@ -783,23 +793,24 @@ impl Sweep4<'_> {
             if refused {
                 continue;
             }
-            let found = if a.sep && b.sep {
+            let (cost, pass) = if a.sep && b.sep {
                 // `Mahalanobis4::distance`'s two 2x2 forms, term for term
-                match (
-                    quad2(sx, a.cross[0] + b.cross[0], svx, dx, dvx),
-                    quad2(sy, a.cross[1] + b.cross[1], svy, dy, dvy),
-                ) {
-                    (Some(u), Some(v)) if (u + v).abs() < f64::INFINITY => {
-                        let d2 = (u + v).max(0.0);
-                        Some((d2, d2 < self.threshold || floor))
-                    }
-                    _ => None,
-                }
+                let (u, pd_x) = quad2_flagged(sx, a.cross[0] + b.cross[0], svx, dx, dvx);
+                let (v, pd_y) = quad2_flagged(sy, a.cross[1] + b.cross[1], svy, dy, dvy);
+                let d2 = u + v;
+                let valid = pd_x & pd_y & (d2.abs() < f64::INFINITY);
+                let d2 = d2.max(0.0);
+                (d2, valid & ((d2 < self.threshold) | floor))
             } else {
-                self.m4
+                match self
+                    .m4
                     .distance(&self.items[a.id as usize], &self.items[b.id as usize])
+                {
+                    Some((d2, pass)) => (d2, pass),
+                    None => (0.0, false),
+                }
             };
-            if let Some((cost, true)) = found {
+            if pass {
                 let (lo, hi) = if a.id < b.id {
                     (a.id, b.id)
                 } else {
@@ -906,6 +917,7 @@ fn sweep_m4(
             var: [it.cov[0].max(fl), it.cov[5].max(fl), it.cov[10], it.cov[15]],
             cross: [it.cov[2], it.cov[7]],
             lim2,
+            reach: 0.0,
             source: it.source,
             reference: it.reference,
             id: i,
@@ -922,14 +934,14 @@ fn sweep_m4(
     // Euclidean floor, at most the candidate radius; a relative margin
     // covers the rounding of the square root).
     let max_v0 = sorted.iter().fold(0.0f64, |m, it| m.max(it.var[0]));
-    let reach = |v0: f64| {
-        let x = (t * (v0 + max_v0 + g_cross)).sqrt() * (1.0 + 1e-12);
-        if x.is_nan() {
+    for it in sorted.iter_mut() {
+        let x = (t * (it.var[0] + max_v0 + g_cross)).sqrt() * (1.0 + 1e-12);
+        it.reach = if x.is_nan() {
             r
         } else {
             x.max(m4.floor_m).min(r)
-        }
-    };
+        };
+    }
     // The opposite direction's partners: only inside the floor (and the
     // candidate radius).
     let floor_reach = m4.floor_m.min(r);
@@ -943,7 +955,7 @@ fn sweep_m4(
         let d = d as usize;
         let a = &sorted[cursor[d]];
         cursor[d] += 1;
-        let ra = reach(a.var[0]);
+        let ra = a.reach;
         let run = |e: usize| &sorted[cursor[e]..start[e + 1]];
         match d {
             DIR_NONE => {
