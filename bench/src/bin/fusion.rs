@@ -619,6 +619,12 @@ fn robust_target(frames: &[Frame], tracks: &[usize], out: &mut FusedList) {
     let (onboard, cpms) = f.refs();
     // ROBUST_FRAMES=synthetic,low,high (any of them; default all)
     let chosen = std::env::var("ROBUST_FRAMES").ok();
+    for name in chosen.iter().flat_map(|c| c.split(',')) {
+        assert!(
+            ["synthetic", "low", "high"].contains(&name),
+            "ROBUST_FRAMES: synthetic, low or high, not {name:?}"
+        );
+    }
     let chosen = |name: &str| {
         chosen
             .as_deref()

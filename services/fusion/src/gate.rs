@@ -802,13 +802,9 @@ impl Sweep4<'_> {
                 let d2 = d2.max(0.0);
                 (d2, valid & ((d2 < self.threshold) | floor))
             } else {
-                match self
-                    .m4
+                self.m4
                     .distance(&self.items[a.id as usize], &self.items[b.id as usize])
-                {
-                    Some((d2, pass)) => (d2, pass),
-                    None => (0.0, false),
-                }
+                    .unwrap_or((0.0, false))
             };
             if pass {
                 let (lo, hi) = if a.id < b.id {
